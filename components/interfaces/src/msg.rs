@@ -1,0 +1,156 @@
+//! Message payloads. Times are seconds on the active clock (wall clock in
+//! real-time mode, the simulator's clock in simulated-time mode). Positions are
+//! metres in the robot base frame; a Cartesian state vector is ordered as in the
+//! paper: `[X, Ẋ, Ẍ, Y, Ẏ, Ÿ, Z, Ż, Z̈]`.
+
+use serde::{Deserialize, Serialize};
+
+/// Length of a Cartesian state `[X, Ẋ, Ẍ, Y, Ẏ, Ÿ, Z, Ż, Z̈]`.
+pub const STATE_DIM: usize = 9;
+
+/// Cartesian state in the paper's order.
+pub type CartState = [f64; STATE_DIM];
+
+/// Kind of horizon the planner publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum HorizonKind {
+    /// An optimal predictive horizon (a solution of the QP, eq. 10).
+    #[default]
+    Plan,
+    /// Hold the given position: the planner found no solution while locked
+    /// (Sec. IV-B, case 2) and waits for a new target.
+    Hold,
+}
+
+/// One predictive horizon `k` (Sec. IV-A): times `t_{k,0..N}` and states
+/// `x_{k,0..N}`. Published by the planner, consumed by the selector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Horizon {
+    /// Increasing id of the horizon (k); unique per planner run.
+    pub id: u64,
+    /// Id of the goal this horizon drives to.
+    pub goal_id: u64,
+    pub kind: HorizonKind,
+    /// `t_{k,0} < t_{k,1} < … < t_{k,N}`, N+1 values.
+    pub t: Vec<f64>,
+    /// `x_{k,i}`, N+1 states.
+    pub x: Vec<CartState>,
+}
+
+/// Reference fed to the controller by the selector at each tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reference {
+    pub t: f64,
+    /// Id of the horizon the reference was interpolated from (0 before the first).
+    pub horizon_id: u64,
+    pub position: [f64; 3],
+    pub velocity: [f64; 3],
+    pub acceleration: [f64; 3],
+    /// Orientation reference, held at the initial end-effector orientation.
+    pub quaternion_xyzw: [f64; 4],
+    /// Locking condition (eq. 13) active at this tick.
+    pub locked: bool,
+    /// Locked time accumulated on `horizon_id` (t_cum of eq. 14).
+    pub t_cum: f64,
+}
+
+/// Locking report of the selector, consumed by the planner (Sec. IV-B).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct LockState {
+    pub t: f64,
+    /// The horizon whose locked time is `t_cum`.
+    pub horizon_id: u64,
+    pub locked: bool,
+    pub t_cum: f64,
+}
+
+/// Measured end-effector state (controller → selector, planner).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EeState {
+    pub t: f64,
+    pub position: [f64; 3],
+    pub velocity: [f64; 3],
+    pub acceleration: [f64; 3],
+    pub quaternion_xyzw: [f64; 4],
+}
+
+impl EeState {
+    /// The Cartesian state `[X, Ẋ, Ẍ, Y, Ẏ, Ÿ, Z, Ż, Z̈]`.
+    pub fn cart_state(&self) -> CartState {
+        let mut x = [0.0; STATE_DIM];
+        for ax in 0..3 {
+            x[3 * ax] = self.position[ax];
+            x[3 * ax + 1] = self.velocity[ax];
+            x[3 * ax + 2] = self.acceleration[ax];
+        }
+        x
+    }
+}
+
+/// A point-to-point goal: reach `target` (position, at rest) `duration`
+/// seconds after the goal is accepted.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Goal {
+    pub target: [f64; 3],
+    pub duration: f64,
+}
+
+/// Joint state of the arm (simulator → controller), with the interaction
+/// force the simulator applies on the tip through active disturbances.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointState {
+    pub t: f64,
+    /// Step counter of the simulator; a torque command answers one `seq`.
+    pub seq: u64,
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+    /// Torque applied during the last step (after saturation).
+    pub tau: Vec<f64>,
+    /// Force the environment (holder, pusher) applies on the tip, base frame, N.
+    pub interaction_force: [f64; 3],
+}
+
+/// Joint torque command (controller → simulator).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TorqueCommand {
+    pub t: f64,
+    /// The `JointState::seq` this command was computed from.
+    pub seq: u64,
+    pub tau: Vec<f64>,
+}
+
+/// What a disturbance does to the tip.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum DisturbanceKind {
+    /// A stiff spring-damper anchoring the tip where it is at `t_start`
+    /// (a person holding the arm); released at `t_end`.
+    Hold { stiffness: f64, damping: f64 },
+    /// A force on the tip, base frame, ramped linearly from zero over `ramp`
+    /// seconds (0 = a step), then held until `t_end`.
+    Push { force: [f64; 3], ramp: f64 },
+}
+
+/// A scripted disturbance active on `[t_start, t_end)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbance {
+    pub t_start: f64,
+    pub t_end: f64,
+    pub kind: DisturbanceKind,
+}
+
+/// Simulated clock tick (simulator → everyone, in simulated-time mode).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Clock {
+    pub t: f64,
+}

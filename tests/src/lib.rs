@@ -1,0 +1,1 @@
+//! Cross-component tests live in the test targets of this crate.
