@@ -1,1 +1,18 @@
-//! placeholder
+//! MPC planner core of dtp (paper Secs. III and IV-B), transport-free.
+//!
+//! - [`model`]: the first-order-hold triple integrator (eqs. 1–4);
+//! - [`qp`]: the fixed-final-time horizon QP (eqs. 5–10), solved with Clarabel;
+//! - [`strategy`]: the planning strategy (eqs. 15–20), the computation-time
+//!   estimator and the paper's baseline scheme.
+//!
+//! Time is always passed in; nothing here reads a clock or touches a network.
+
+pub mod model;
+pub mod qp;
+pub mod strategy;
+
+pub use qp::{HorizonProblem, HorizonSolver, Limits, QpError, SolveReport, SolveStatus, Weights};
+pub use strategy::{
+    ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep, Planner, PlannerConfig,
+    PlannerError, Scheme,
+};

@@ -1,0 +1,652 @@
+//! The fixed-final-time horizon QP of the paper's Sec. III (eq. 10), solved with
+//! Clarabel.
+//!
+//! Decision variables are the jerk samples `u_0 … u_N` of the three axes; the
+//! states are eliminated ("condensed") through the first-order-hold model of
+//! [`crate::model`], so `x_i = Φ^i x_0 + Σ_j S_ij u_j`.
+//!
+//! **Scaling.** Near the end of a motion the horizon shrinks (h → a few ms), far
+//! from it h is about a second: in physical units the QP data then span many
+//! orders of magnitude. We solve in scaled units instead: time over the horizon
+//! length T = t_N − t_0 and, per axis, positions over a length L, so that
+//! `p̃ = (p − p₀)/L, ṽ = vT/L, ã = aT²/L, ũ = uT³/L`. The scaled model has
+//! h̃ = 1/N for every horizon, so the constraint matrix is built once, at
+//! construction, and only P's weights, q and b change between solves. Each axis'
+//! cost is divided by a positive constant; the axes are decoupled, so the
+//! minimiser in physical units is unchanged (tested against an unscaled KKT
+//! solve in physical units).
+//!
+//! **Tolerance.** After each solve the trajectory is re-propagated in physical
+//! units from the returned jerks; a horizon is reported `Solved` only if every
+//! bound holds within [`BOUND_TOL_REL`] of the bound (plus 1e-9 absolute) and the
+//! terminal state within [`TERMINAL_TOL_REL`] of L.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use dtp_interfaces::{CartState, STATE_DIM};
+use serde::{Deserialize, Serialize};
+
+use crate::model::{propagate_axis, Foh};
+
+/// Relative tolerance on v/a/j/s bounds of a returned horizon.
+pub const BOUND_TOL_REL: f64 = 1e-6;
+/// Tolerance on the terminal state, relative to the axis' length scale.
+pub const TERMINAL_TOL_REL: f64 = 1e-6;
+
+/// Cost weights of eq. (9): Q = blkdiag(q_pos, q_vel, q_acc) per axis, R per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Weights {
+    pub q_pos: f64,
+    pub q_vel: f64,
+    pub q_acc: f64,
+    pub r: f64,
+}
+
+impl Default for Weights {
+    /// The paper's Sec. V: Q̄ = blkdiag(0, 1, 1), R̄ = 0.01.
+    fn default() -> Self {
+        Weights {
+            q_pos: 0.0,
+            q_vel: 1.0,
+            q_acc: 1.0,
+            r: 0.01,
+        }
+    }
+}
+
+/// Kinematic limits per axis (X, Y, Z).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    pub v_max: [f64; 3],
+    pub a_max: [f64; 3],
+    pub j_max: [f64; 3],
+    /// Optional |p| ≤ s_max (absolute position in the base frame).
+    pub s_max: Option<[f64; 3]>,
+}
+
+impl Default for Limits {
+    /// The paper's Sec. V: v 0.2 m/s, a 5 m/s², jerk 100 m/s³, no position limit.
+    fn default() -> Self {
+        Limits {
+            v_max: [0.2; 3],
+            a_max: [5.0; 3],
+            j_max: [100.0; 3],
+            s_max: None,
+        }
+    }
+}
+
+/// Why a horizon problem or solver set-up was refused (bad input, not a
+/// numerical outcome).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum QpError {
+    #[error("{field} must be a finite number > 0 (got {value})")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("{field} must be a finite number ≥ 0 (got {value})")]
+    Negative { field: &'static str, value: f64 },
+    #[error("{field} must be finite")]
+    NotFinite { field: &'static str },
+    #[error("N must be at least 2 (got {0})")]
+    HorizonTooShort(usize),
+    #[error("tN ({t_n}) must be greater than t0 ({t0})")]
+    TimeOrder { t0: f64, t_n: f64 },
+    #[error("clarabel refused the problem set-up: {0}")]
+    Setup(String),
+}
+
+/// Outcome of one solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    Solved,
+    Infeasible,
+    NumericalFailure,
+}
+
+/// One horizon problem: from `x0` at `t0` to `[target, 0, 0]` per axis at `t_n`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HorizonProblem {
+    pub x0: CartState,
+    pub t0: f64,
+    pub t_n: f64,
+    pub target: [f64; 3],
+}
+
+impl HorizonProblem {
+    pub fn validate(&self) -> Result<(), QpError> {
+        if self.x0.iter().any(|v| !v.is_finite()) {
+            return Err(QpError::NotFinite { field: "x0" });
+        }
+        if self.target.iter().any(|v| !v.is_finite()) {
+            return Err(QpError::NotFinite { field: "target" });
+        }
+        if !self.t0.is_finite() {
+            return Err(QpError::NotFinite { field: "t0" });
+        }
+        if !self.t_n.is_finite() {
+            return Err(QpError::NotFinite { field: "tN" });
+        }
+        if self.t_n - self.t0 <= 0.0 {
+            return Err(QpError::TimeOrder {
+                t0: self.t0,
+                t_n: self.t_n,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Summary of the last solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveReport {
+    pub status: SolveStatus,
+    /// Value of eq. (9) in physical units (NaN unless solved).
+    pub cost: f64,
+    pub iterations: u32,
+    /// Largest bound violation relative to the bound (≤ BOUND_TOL_REL when solved).
+    pub max_violation: f64,
+}
+
+/// Components of a per-axis state a constraint or cost row refers to.
+const POS: usize = 0;
+const VEL: usize = 1;
+const ACC: usize = 2;
+
+/// Validates limits and weights, naming the bad field.
+pub fn validate_limits(l: &Limits) -> Result<(), QpError> {
+    for (field, v) in [("v_max", l.v_max), ("a_max", l.a_max), ("j_max", l.j_max)] {
+        for x in v {
+            if !(x.is_finite() && x > 0.0) {
+                return Err(QpError::NotPositive { field, value: x });
+            }
+        }
+    }
+    if let Some(s) = l.s_max {
+        for x in s {
+            if !(x.is_finite() && x > 0.0) {
+                return Err(QpError::NotPositive {
+                    field: "s_max",
+                    value: x,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+pub fn validate_weights(w: &Weights) -> Result<(), QpError> {
+    for (field, v) in [("q_pos", w.q_pos), ("q_vel", w.q_vel), ("q_acc", w.q_acc)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(QpError::Negative { field, value: v });
+        }
+    }
+    if !(w.r.is_finite() && w.r > 0.0) {
+        return Err(QpError::NotPositive {
+            field: "r",
+            value: w.r,
+        });
+    }
+    Ok(())
+}
+
+/// A reusable solver for horizons of a fixed N, weights and limit structure.
+/// All buffers are allocated in [`HorizonSolver::new`].
+pub struct HorizonSolver {
+    n: usize,
+    nu: usize,
+    weights: Weights,
+    limits: Limits,
+    /// Scaled model (h̃ = 1/N): `phi_pow[i]` = Φ̃^i.
+    phi_pow: Vec<[[f64; 3]; 3]>,
+    /// Scaled `S[i][c][j]`, flattened: x̃_i[c] = (Φ̃^i x̃0)[c] + Σ_j s[(i*3+c)*nu + j] ũ_j.
+    s: Vec<f64>,
+    /// Σ_{i=1}^{N-1} S_c,iᵀ S_c,i per component c, dense nu×nu.
+    gram: [Vec<f64>; 3],
+    solver: DefaultSolver<f64>,
+    p_vals: Vec<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+    // Per-solve scratch.
+    free: Vec<[f64; 3]>,
+    axis_x: Vec<[f64; 3]>,
+    axis_u: Vec<f64>,
+    // Outputs in physical units.
+    t: Vec<f64>,
+    x: Vec<CartState>,
+    u: Vec<[f64; 3]>,
+    report: SolveReport,
+}
+
+impl std::fmt::Debug for HorizonSolver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HorizonSolver")
+            .field("n", &self.n)
+            .field("weights", &self.weights)
+            .field("limits", &self.limits)
+            .field("report", &self.report)
+            .finish_non_exhaustive()
+    }
+}
+
+fn settings() -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .max_iter(100)
+        .build()
+        .expect("static Clarabel settings are valid")
+}
+
+impl HorizonSolver {
+    /// Builds the QP structure for N intervals. `limits.s_max` being `Some` or
+    /// `None` fixes whether position rows exist; its values may change later
+    /// through [`HorizonSolver::set_limits`].
+    pub fn new(n: usize, weights: Weights, limits: Limits) -> Result<Self, QpError> {
+        if n < 2 {
+            return Err(QpError::HorizonTooShort(n));
+        }
+        validate_limits(&limits)?;
+        validate_weights(&weights)?;
+        let nu = n + 1;
+        let foh = Foh::new(1.0 / n as f64);
+
+        // Φ̃^i and S by the recursion of the model.
+        let mut phi_pow = vec![[[0.0; 3]; 3]; nu];
+        phi_pow[0] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for i in 1..nu {
+            phi_pow[i] = mat3_mul(&foh.phi, &phi_pow[i - 1]);
+        }
+        let mut s = vec![0.0; nu * 3 * nu];
+        for i in 0..n {
+            for c in 0..3 {
+                for j in 0..nu {
+                    let mut v = 0.0;
+                    for k in 0..3 {
+                        v += foh.phi[c][k] * s[(i * 3 + k) * nu + j];
+                    }
+                    if j == i {
+                        v += foh.b0[c];
+                    }
+                    if j == i + 1 {
+                        v += foh.b1[c];
+                    }
+                    s[((i + 1) * 3 + c) * nu + j] = v;
+                }
+            }
+        }
+        let mut gram = [vec![0.0; nu * nu], vec![0.0; nu * nu], vec![0.0; nu * nu]];
+        for (c, g) in gram.iter_mut().enumerate() {
+            for i in 1..n {
+                let row = &s[(i * 3 + c) * nu..(i * 3 + c + 1) * nu];
+                for a in 0..nu {
+                    for bcol in 0..nu {
+                        g[a * nu + bcol] += row[a] * row[bcol];
+                    }
+                }
+            }
+        }
+
+        // P: three dense upper-triangular nu×nu blocks (values set per solve).
+        let nvar = 3 * nu;
+        let mut colptr = Vec::with_capacity(nvar + 1);
+        let mut rowval = Vec::new();
+        colptr.push(0);
+        for ax in 0..3 {
+            for j in 0..nu {
+                for i in 0..=j {
+                    rowval.push(ax * nu + i);
+                }
+                colptr.push(rowval.len());
+            }
+        }
+        let p_vals = vec![1.0; rowval.len()];
+        let p = CscMatrix::new(nvar, nvar, colptr, rowval, p_vals.clone());
+
+        // A: equality rows (terminal state), then inequality rows.
+        let comps = Self::ineq_comps(&limits);
+        let n_eq = 9;
+        let n_ineq_axis = 2 * (n - 1) * comps.len() + 2 * nu;
+        let m = n_eq + 3 * n_ineq_axis;
+        let mut ti = Vec::new();
+        let mut tj = Vec::new();
+        let mut tv = Vec::new();
+        for ax in 0..3 {
+            for c in 0..3 {
+                for j in 0..nu {
+                    ti.push(ax * 3 + c);
+                    tj.push(ax * nu + j);
+                    tv.push(s[(n * 3 + c) * nu + j]);
+                }
+            }
+        }
+        for ax in 0..3 {
+            let mut row = n_eq + ax * n_ineq_axis;
+            for i in 1..n {
+                for &c in &comps {
+                    for sign in [1.0, -1.0] {
+                        for j in 0..=i {
+                            ti.push(row);
+                            tj.push(ax * nu + j);
+                            tv.push(sign * s[(i * 3 + c) * nu + j]);
+                        }
+                        row += 1;
+                    }
+                }
+            }
+            for j in 0..nu {
+                for sign in [1.0, -1.0] {
+                    ti.push(row);
+                    tj.push(ax * nu + j);
+                    tv.push(sign);
+                    row += 1;
+                }
+            }
+        }
+        let a = CscMatrix::new_from_triplets(m, nvar, ti, tj, tv);
+        let q = vec![0.0; nvar];
+        let b = vec![1.0; m];
+        let cones = [
+            SupportedConeT::ZeroConeT(n_eq),
+            SupportedConeT::NonnegativeConeT(3 * n_ineq_axis),
+        ];
+        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings())
+            .map_err(|e| QpError::Setup(e.to_string()))?;
+
+        Ok(HorizonSolver {
+            n,
+            nu,
+            weights,
+            limits,
+            phi_pow,
+            s,
+            gram,
+            solver,
+            p_vals,
+            q,
+            b,
+            free: vec![[0.0; 3]; nu],
+            axis_x: vec![[0.0; 3]; nu],
+            axis_u: vec![0.0; nu],
+            t: vec![0.0; nu],
+            x: vec![[0.0; STATE_DIM]; nu],
+            u: vec![[0.0; 3]; nu],
+            report: SolveReport {
+                status: SolveStatus::NumericalFailure,
+                cost: f64::NAN,
+                iterations: 0,
+                max_violation: f64::NAN,
+            },
+        })
+    }
+
+    fn ineq_comps(limits: &Limits) -> Vec<usize> {
+        if limits.s_max.is_some() {
+            vec![POS, VEL, ACC]
+        } else {
+            vec![VEL, ACC]
+        }
+    }
+
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// Changes limit values; whether a position limit exists cannot change.
+    pub fn set_limits(&mut self, limits: Limits) -> Result<(), QpError> {
+        validate_limits(&limits)?;
+        if limits.s_max.is_some() != self.limits.s_max.is_some() {
+            return Err(QpError::Setup(
+                "s_max presence is fixed when the solver is built".into(),
+            ));
+        }
+        self.limits = limits;
+        Ok(())
+    }
+
+    /// Solves one horizon. Bad input is an `Err`; infeasibility and numerical
+    /// trouble are a [`SolveStatus`] in the report.
+    pub fn solve(&mut self, pb: &HorizonProblem) -> Result<SolveReport, QpError> {
+        pb.validate()?;
+        let n = self.n;
+        let nu = self.nu;
+        let big_t = pb.t_n - pb.t0;
+        let h = big_t / n as f64;
+        let lim = self.limits;
+        let w = self.weights;
+        let comps = Self::ineq_comps(&lim);
+        let n_ineq_axis = 2 * (n - 1) * comps.len() + 2 * nu;
+
+        let mut lscale = [0.0; 3];
+        for ax in 0..3 {
+            let p0 = pb.x0[3 * ax];
+            let v0 = pb.x0[3 * ax + 1];
+            let a0 = pb.x0[3 * ax + 2];
+            // Length scale of the axis: what it must travel, or what its initial
+            // motion would carry it over the horizon; floored so a still axis is
+            // well defined (its solution is then zero anyway).
+            let l = (pb.target[ax] - p0)
+                .abs()
+                .max(v0.abs() * big_t)
+                .max(a0.abs() * big_t * big_t)
+                .max(lim.v_max[ax] * big_t * 1e-6)
+                .max(1e-9);
+            lscale[ax] = l;
+            let xt0 = [0.0, v0 * big_t / l, a0 * big_t * big_t / l];
+            // Free response Φ̃^i x̃0.
+            for i in 0..nu {
+                self.free[i] = mat3_vec(&self.phi_pow[i], &xt0);
+            }
+            // Physical scale of each component in scaled units, and offsets.
+            let cscale = [l, l / big_t, l / (big_t * big_t)];
+            let offset = [p0 / l, 0.0, 0.0];
+            let qw = [w.q_pos, w.q_vel, w.q_acc];
+            let wc = [
+                qw[0] * cscale[0] * cscale[0],
+                qw[1] * cscale[1] * cscale[1],
+                qw[2] * cscale[2] * cscale[2],
+            ];
+            let uscale = l / (big_t * big_t * big_t);
+            let wu = w.r * uscale * uscale;
+            let norm = wc.iter().copied().fold(wu, f64::max);
+
+            // P block (upper triangle, column-major) and q.
+            let pbase = ax * nu * (nu + 1) / 2;
+            let mut k = pbase;
+            for j in 0..nu {
+                for i in 0..=j {
+                    let mut v = 0.0;
+                    for c in 0..3 {
+                        if wc[c] > 0.0 {
+                            v += wc[c] * self.gram[c][i * nu + j];
+                        }
+                    }
+                    if i == j {
+                        v += wu;
+                    }
+                    self.p_vals[k] = 2.0 * v / norm;
+                    k += 1;
+                }
+            }
+            for j in 0..nu {
+                let mut v = 0.0;
+                for c in 0..3 {
+                    if wc[c] == 0.0 {
+                        continue;
+                    }
+                    for i in 1..n {
+                        let g = self.free[i][c] + offset[c];
+                        v += wc[c] * self.s[(i * 3 + c) * nu + j] * g;
+                    }
+                }
+                self.q[ax * nu + j] = 2.0 * v / norm;
+            }
+
+            // b: terminal equality then inequalities.
+            let xt_target = [(pb.target[ax] - p0) / l, 0.0, 0.0];
+            for c in 0..3 {
+                self.b[ax * 3 + c] = xt_target[c] - self.free[n][c];
+            }
+            let mut row = 9 + ax * n_ineq_axis;
+            for i in 1..n {
+                for &c in &comps {
+                    let f = self.free[i][c];
+                    let (hi, lo) = match c {
+                        POS => {
+                            let s = lim.s_max.map_or(f64::INFINITY, |s| s[ax]);
+                            ((s - p0) / l, (s + p0) / l)
+                        }
+                        VEL => {
+                            let v = lim.v_max[ax] * big_t / l;
+                            (v, v)
+                        }
+                        _ => {
+                            let a = lim.a_max[ax] * big_t * big_t / l;
+                            (a, a)
+                        }
+                    };
+                    self.b[row] = hi - f;
+                    self.b[row + 1] = lo + f;
+                    row += 2;
+                }
+            }
+            let jb = lim.j_max[ax] / uscale;
+            for _ in 0..nu {
+                self.b[row] = jb;
+                self.b[row + 1] = jb;
+                row += 2;
+            }
+        }
+
+        self.solver
+            .update_P(&self.p_vals)
+            .and_then(|_| self.solver.update_q(&self.q))
+            .and_then(|_| self.solver.update_b(&self.b))
+            .map_err(|e| QpError::Setup(e.to_string()))?;
+        self.solver.solve();
+        let sol = &self.solver.solution;
+        let iterations = sol.iterations;
+        let status = match sol.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => SolveStatus::Solved,
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                SolveStatus::Infeasible
+            }
+            _ => SolveStatus::NumericalFailure,
+        };
+
+        // Physical trajectory from the jerks, and the checks.
+        for i in 0..nu {
+            self.t[i] = pb.t0 + h * i as f64;
+        }
+        let foh = Foh::new(h);
+        let mut max_violation: f64 = 0.0;
+        let mut terminal_ok = true;
+        let mut cost = 0.0;
+        for ax in 0..3 {
+            let uscale = lscale[ax] / (big_t * big_t * big_t);
+            for j in 0..nu {
+                let uj = if status == SolveStatus::Solved {
+                    sol.x[ax * nu + j] * uscale
+                } else {
+                    0.0
+                };
+                self.axis_u[j] = uj;
+                self.u[j][ax] = uj;
+            }
+            let x0 = [pb.x0[3 * ax], pb.x0[3 * ax + 1], pb.x0[3 * ax + 2]];
+            propagate_axis(&foh, x0, &self.axis_u, &mut self.axis_x);
+            for i in 0..nu {
+                for c in 0..3 {
+                    self.x[i][3 * ax + c] = self.axis_x[i][c];
+                }
+            }
+            let viol = |val: f64, bound: f64| ((val.abs() - bound) / bound).max(0.0);
+            for i in 1..n {
+                let [p, v, a] = self.axis_x[i];
+                max_violation = max_violation
+                    .max(viol(v, lim.v_max[ax] + 1e-9))
+                    .max(viol(a, lim.a_max[ax] + 1e-9));
+                if let Some(s) = lim.s_max {
+                    max_violation = max_violation.max(viol(p, s[ax] + 1e-9));
+                }
+                cost += w.q_pos * p * p + w.q_vel * v * v + w.q_acc * a * a;
+            }
+            for j in 0..nu {
+                max_violation = max_violation.max(viol(self.axis_u[j], lim.j_max[ax] + 1e-9));
+                cost += w.r * self.axis_u[j] * self.axis_u[j];
+            }
+            let [pn, vn, an] = self.axis_x[n];
+            let l = lscale[ax];
+            let tol = TERMINAL_TOL_REL * l + 1e-12;
+            if (pn - pb.target[ax]).abs() > tol
+                || (vn * big_t).abs() > tol
+                || (an * big_t * big_t).abs() > tol
+            {
+                terminal_ok = false;
+            }
+        }
+        let status = if status == SolveStatus::Solved
+            && (max_violation > BOUND_TOL_REL || !terminal_ok || !cost.is_finite())
+        {
+            SolveStatus::NumericalFailure
+        } else {
+            status
+        };
+        self.report = SolveReport {
+            status,
+            cost: if status == SolveStatus::Solved {
+                cost
+            } else {
+                f64::NAN
+            },
+            iterations,
+            max_violation,
+        };
+        Ok(self.report)
+    }
+
+    /// Sample times `t_0 … t_N` of the last solve.
+    pub fn times(&self) -> &[f64] {
+        &self.t
+    }
+
+    /// States `x_0 … x_N` of the last solve (physical units).
+    pub fn states(&self) -> &[CartState] {
+        &self.x
+    }
+
+    /// Jerks `u_0 … u_N` of the last solve (physical units).
+    pub fn inputs(&self) -> &[[f64; 3]] {
+        &self.u
+    }
+
+    pub fn report(&self) -> SolveReport {
+        self.report
+    }
+}
+
+fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let mut out = [[0.0; 3]; 3];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[r][c] = (0..3).map(|k| a[r][k] * b[k][c]).sum();
+        }
+    }
+    out
+}
+
+fn mat3_vec(a: &[[f64; 3]; 3], x: &[f64; 3]) -> [f64; 3] {
+    let mut out = [0.0; 3];
+    for r in 0..3 {
+        out[r] = (0..3).map(|k| a[r][k] * x[k]).sum();
+    }
+    out
+}

@@ -1,0 +1,233 @@
+use super::*;
+use dtp_interfaces::HorizonKind;
+use proptest::prelude::*;
+
+/// A horizon moving along X at constant speed `v` from `x0` over [t0, t0 + T].
+fn ramp(id: u64, t0: f64, big_t: f64, x0: f64, v: f64) -> Horizon {
+    let n = 11;
+    let t: Vec<f64> = (0..=n).map(|i| t0 + big_t * i as f64 / n as f64).collect();
+    let x = t
+        .iter()
+        .map(|&ti| {
+            let mut s = [0.0; STATE_DIM];
+            s[0] = x0 + v * (ti - t0);
+            s[1] = v;
+            s
+        })
+        .collect();
+    Horizon {
+        id,
+        goal_id: 1,
+        kind: HorizonKind::Plan,
+        t,
+        x,
+    }
+}
+
+fn ee(t: f64, p: [f64; 3]) -> EeState {
+    EeState {
+        t,
+        position: p,
+        velocity: [0.0; 3],
+        acceleration: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    }
+}
+
+#[test]
+fn interpolation_is_linear_between_nodes_and_clamped_outside() {
+    let t = [1.0, 2.0, 4.0];
+    let mut x = [[0.0; STATE_DIM]; 3];
+    x[0][0] = 0.0;
+    x[1][0] = 1.0;
+    x[2][0] = 5.0;
+    x[1][4] = -2.0;
+    assert_eq!(interpolate(&t, &x, 0.5)[0], 0.0);
+    assert_eq!(interpolate(&t, &x, 1.0)[0], 0.0);
+    assert!((interpolate(&t, &x, 1.25)[0] - 0.25).abs() < 1e-15);
+    assert!((interpolate(&t, &x, 1.5)[4] + 1.0).abs() < 1e-15);
+    assert_eq!(interpolate(&t, &x, 2.0)[0], 1.0);
+    assert!((interpolate(&t, &x, 3.0)[0] - 3.0).abs() < 1e-15);
+    assert_eq!(interpolate(&t, &x, 4.0)[0], 5.0);
+    assert_eq!(interpolate(&t, &x, 99.0)[0], 5.0);
+}
+
+#[test]
+fn before_the_first_horizon_the_reference_holds_the_first_measured_position() {
+    let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
+    let r = s.step(0.0, &ee(0.0, [0.1, 0.2, 0.3]));
+    assert_eq!(r.position, [0.1, 0.2, 0.3]);
+    let r = s.step(0.1, &ee(0.1, [0.5, 0.5, 0.5]));
+    assert_eq!(r.position, [0.1, 0.2, 0.3]);
+    assert_eq!(r.horizon_id, 0);
+    assert!(!r.locked);
+}
+
+#[test]
+fn locks_when_the_end_effector_is_held_and_accounts_locked_time() {
+    let cfg = SelectorConfig {
+        d_max: 0.05,
+        locking: true,
+    };
+    let mut s = Selector::new(&cfg, 12).unwrap();
+    let dt = 1.0 / 320.0;
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    // The end-effector never moves from 0: the reference runs ahead until it is
+    // d_max away, i.e. after 0.5 s, then waits there.
+    let mut locked_ticks = 0u32;
+    let mut first_lock = None;
+    let mut prev: Option<Reference> = None;
+    for k in 0..=640 {
+        let t = k as f64 * dt;
+        let r = s.step(t, &ee(t, [0.0; 3]));
+        if r.locked {
+            locked_ticks += 1;
+            first_lock.get_or_insert(t);
+            let p = prev.unwrap().position;
+            assert_eq!(r.position, p, "the locked reference stands still");
+            assert_eq!(r.velocity, [0.0; 3]);
+        } else {
+            assert!(r.position[0] < 0.05 + 1e-12);
+        }
+        assert!((r.t_cum - locked_ticks as f64 * dt).abs() < 1e-12);
+        prev = Some(r);
+    }
+    // Rounding of t − t_cum may let a tick at exactly d_max through; the
+    // reference never gets further than d_max from the held end-effector.
+    assert!(locked_ticks as f64 >= (2.0 - 0.5) / dt - 3.0);
+    let first_lock = first_lock.unwrap();
+    assert!(
+        (first_lock - 0.5).abs() <= dt + 1e-12,
+        "locked at {first_lock}"
+    );
+    // Lock state reports the same t_cum for this horizon.
+    let ls = s.lock_state();
+    assert!(ls.locked);
+    assert_eq!(ls.horizon_id, 1);
+    assert!((ls.t_cum - locked_ticks as f64 * dt).abs() < 1e-12);
+}
+
+#[test]
+fn on_release_the_reference_resumes_continuously_from_where_it_waited() {
+    let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
+    let dt = 1.0 / 320.0;
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    let mut prev: Option<Reference> = None;
+    let mut max_step: f64 = 0.0;
+    for k in 0..=1280 {
+        let t = k as f64 * dt;
+        // Held at 0 until t = 2 s, then it catches up with the reference.
+        let p = if t < 2.0 {
+            0.0
+        } else {
+            prev.map_or(0.0, |r| r.position[0])
+        };
+        let r = s.step(t, &ee(t, [p, 0.0, 0.0]));
+        if let Some(pr) = prev {
+            max_step = max_step.max((r.position[0] - pr.position[0]).abs());
+        }
+        prev = Some(r);
+    }
+    let r = prev.unwrap();
+    assert!(!r.locked);
+    // Locked from ~0.5 s to 2 s: the reference lags the horizon by t_cum ≈ 1.5 s.
+    assert!((r.t_cum - 1.5).abs() < 2.0 * dt, "t_cum {}", r.t_cum);
+    assert!((r.position[0] - 0.1 * (4.0 - r.t_cum)).abs() < 1e-9);
+    assert!(
+        max_step <= 0.1 * dt + 1e-12,
+        "reference jumped by {max_step}"
+    );
+}
+
+#[test]
+fn a_newer_horizon_restarts_t_cum_and_an_older_one_is_ignored() {
+    let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
+    s.set_horizon(&ramp(2, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    for k in 0..200 {
+        let t = k as f64 * 0.01;
+        s.step(t, &ee(t, [0.0; 3]));
+    }
+    assert!(s.lock_state().t_cum > 1.0);
+    assert!(!s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap());
+    assert_eq!(s.lock_state().horizon_id, 2);
+    assert!(s.set_horizon(&ramp(3, 2.0, 8.0, 0.0, 0.1)).unwrap());
+    assert_eq!(s.lock_state().t_cum, 0.0);
+    assert_eq!(s.lock_state().horizon_id, 3);
+}
+
+#[test]
+fn locking_disabled_never_locks() {
+    let cfg = SelectorConfig {
+        d_max: 0.05,
+        locking: false,
+    };
+    let mut s = Selector::new(&cfg, 12).unwrap();
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    let r = s.step(5.0, &ee(5.0, [0.0; 3]));
+    assert!(!r.locked);
+    assert!((r.position[0] - 0.5).abs() < 1e-12);
+}
+
+#[test]
+fn malformed_horizons_are_rejected_and_do_not_replace_the_current_one() {
+    let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    let mut h = ramp(2, 0.0, 10.0, 0.0, 0.1);
+    h.t[3] = h.t[2];
+    assert!(s.set_horizon(&h).is_err());
+    let mut h = ramp(3, 0.0, 10.0, 0.0, 0.1);
+    h.x[4][0] = f64::NAN;
+    assert!(s.set_horizon(&h).is_err());
+    let mut h = ramp(4, 0.0, 10.0, 0.0, 0.1);
+    h.x.pop();
+    assert!(s.set_horizon(&h).is_err());
+    let mut h = ramp(5, 0.0, 10.0, 0.0, 0.1);
+    h.t.extend([11.0, 12.0]);
+    h.x.extend([[0.0; STATE_DIM]; 2]);
+    assert!(matches!(
+        s.set_horizon(&h),
+        Err(SelectorError::HorizonTooLong { .. })
+    ));
+    assert_eq!(s.lock_state().horizon_id, 1);
+    assert!(Selector::new(
+        &SelectorConfig {
+            d_max: 0.0,
+            locking: true
+        },
+        12
+    )
+    .is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, rng_seed: proptest::test_runner::RngSeed::Fixed(0x5e1ec7), ..ProptestConfig::default() })]
+
+    /// Whatever the end-effector does, the reference never jumps by more than
+    /// the horizon's speed times the tick, and two selectors fed the same
+    /// inputs give bit-identical outputs.
+    #[test]
+    fn reference_is_continuous_and_deterministic(
+        path in proptest::collection::vec(-0.2f64..0.4, 400),
+        v in 0.01f64..0.2,
+    ) {
+        let dt = 1.0 / 320.0;
+        let mut a = Selector::new(&SelectorConfig::default(), 12).unwrap();
+        let mut b = Selector::new(&SelectorConfig::default(), 12).unwrap();
+        let h = ramp(1, 0.0, 2.0, 0.0, v);
+        a.set_horizon(&h).unwrap();
+        b.set_horizon(&h).unwrap();
+        let mut prev: Option<Reference> = None;
+        for (k, &p) in path.iter().enumerate() {
+            let t = k as f64 * dt;
+            let ra = a.step(t, &ee(t, [p, 0.0, 0.0]));
+            let rb = b.step(t, &ee(t, [p, 0.0, 0.0]));
+            prop_assert_eq!(ra, rb);
+            if let Some(pr) = prev {
+                prop_assert!((ra.position[0] - pr.position[0]).abs() <= v * dt + 1e-12);
+                prop_assert!(ra.t_cum >= pr.t_cum);
+            }
+            prop_assert!(ra.t_cum <= t + 1e-12);
+            prev = Some(ra);
+        }
+    }
+}
