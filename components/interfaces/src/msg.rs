@@ -154,3 +154,35 @@ pub struct Disturbance {
 pub struct Clock {
     pub t: f64,
 }
+
+/// Answer to a query on the goal key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalReply {
+    /// True when the planner adopted the goal.
+    pub accepted: bool,
+    /// Id of the accepted (or, for a query without payload, the active) goal;
+    /// 0 when rejected or when there is none.
+    pub goal_id: u64,
+    /// Why the goal was rejected (unreachable in time, outside the workspace,
+    /// malformed); empty when accepted.
+    pub reason: String,
+    /// The goal the reply is about (`None` when there is none or the request
+    /// could not be decoded).
+    pub goal: Option<Goal>,
+}
+
+/// One report per MPC run, for observers and `dtp up`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerStatus {
+    /// Active-clock time the run was sampled at.
+    pub t: f64,
+    pub goal_id: u64,
+    /// Id of the horizon published by this run, 0 if none.
+    pub horizon_id: u64,
+    /// Outcome of the run as the planner core names it (e.g. `solved`).
+    pub status: String,
+    /// Measured computation time of the run on the active clock, s.
+    pub computation_time: f64,
+}

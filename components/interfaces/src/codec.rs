@@ -1,0 +1,666 @@
+//! The one codec of dtp: JSON objects carrying `"schema": SCHEMA_VERSION`.
+//!
+//! [`encode`] refuses what [`decode`] would refuse, so a peer never puts a
+//! payload its peers drop. Decoding checks the payload's shape against the
+//! message's field list ([`Message::FIELDS`], also what
+//! [`describe`] publishes for other implementations) before serde sees it, so
+//! every error names the offending field: unknown schema version, missing or
+//! unknown field, wrong array size, wrong type, non-finite number (serde
+//! writes NaN/∞ as `null`; Python writes `NaN` tokens, which are not JSON).
+//!
+//! The zenoh encoding to set on puts is [`ENCODING`]; receivers must not
+//! reject a payload for its encoding alone (zenoh-cli's `put` sends
+//! `zenoh/bytes`).
+
+use serde::{de::DeserializeOwned, Serialize};
+use serde_json::{Map, Value};
+
+use crate::msg::*;
+
+/// Version of the message schema; every payload carries it as `"schema"`.
+pub const SCHEMA_VERSION: u64 = 1;
+/// Zenoh encoding of every payload.
+pub const ENCODING: &str = "application/json";
+/// Name of the version field.
+pub const SCHEMA_FIELD: &str = "schema";
+
+/// Why a payload was refused. `field` is a path such as `x[3][2]`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CodecError {
+    #[error("payload is not valid JSON: {0}")]
+    Json(String),
+    #[error("payload contains a NaN/Infinity token, which JSON does not allow ({0}); send finite numbers")]
+    NonFiniteToken(String),
+    #[error("payload is not a JSON object")]
+    NotObject,
+    #[error("schema: missing (every message carries \"schema\": {SCHEMA_VERSION})")]
+    MissingSchema,
+    #[error("schema: version {found} is not supported (this build speaks {SCHEMA_VERSION})")]
+    UnsupportedSchema { found: String },
+    #[error("{field}: missing")]
+    Missing { field: String },
+    #[error("{field}: unknown field")]
+    Unknown { field: String },
+    #[error("{field}: not a finite number (NaN or infinity; serde writes those as null)")]
+    NonFinite { field: String },
+    #[error("{field}: expected {expected} elements, found {found}")]
+    WrongSize {
+        field: String,
+        expected: usize,
+        found: usize,
+    },
+    #[error("{field}: expected {expected}")]
+    WrongType {
+        field: String,
+        expected: &'static str,
+    },
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("{message}: cannot serialise: {reason}")]
+    Encode {
+        message: &'static str,
+        reason: String,
+    },
+}
+
+impl CodecError {
+    fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        CodecError::Invalid {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Type of one field, enough to check a payload and to describe it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Ty {
+    /// A finite number.
+    F64,
+    /// A non-negative integer.
+    U64,
+    Bool,
+    Str,
+    /// `[f64; n]`.
+    F64Array(usize),
+    /// `Vec<f64>` (sizes checked across fields by [`Message::check`]).
+    F64Vec,
+    /// `Vec<[f64; n]>`.
+    F64ArrayVec(usize),
+    /// One of these strings.
+    Enum(&'static [&'static str]),
+    /// A nested object.
+    Struct(&'static [Field]),
+    /// An externally tagged enum: `{"variant": {fields…}}`.
+    Tagged(&'static [(&'static str, &'static [Field])]),
+    /// The inner type or `null`.
+    Optional(&'static Ty),
+}
+
+/// One field of a message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Field {
+    pub name: &'static str,
+    pub ty: Ty,
+    pub doc: &'static str,
+}
+
+const fn f(name: &'static str, ty: Ty, doc: &'static str) -> Field {
+    Field { name, ty, doc }
+}
+
+/// A message type of the wire protocol.
+pub trait Message: Serialize + DeserializeOwned {
+    /// Type name (as in `dtp interfaces --json`).
+    const NAME: &'static str;
+    /// Fields, excluding `schema`.
+    const FIELDS: &'static [Field];
+    /// Checks across fields (consistent lengths, ordering, signs).
+    fn check(&self) -> Result<(), CodecError> {
+        Ok(())
+    }
+}
+
+/// Encodes `msg` as a JSON object with `"schema"`; refuses non-finite
+/// numbers and inconsistent sizes, naming the field.
+pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
+    let v = serde_json::to_value(msg).map_err(|e| CodecError::Encode {
+        message: M::NAME,
+        reason: e.to_string(),
+    })?;
+    let Value::Object(mut map) = v else {
+        return Err(CodecError::NotObject);
+    };
+    check_fields("", &map, M::FIELDS)?;
+    msg.check()?;
+    map.insert(SCHEMA_FIELD.to_string(), Value::from(SCHEMA_VERSION));
+    serde_json::to_vec(&Value::Object(map)).map_err(|e| CodecError::Encode {
+        message: M::NAME,
+        reason: e.to_string(),
+    })
+}
+
+/// Decodes a payload produced by [`encode`] (or any implementation that
+/// follows [`describe`]).
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
+    let v: Value = match serde_json::from_slice(bytes) {
+        Ok(v) => v,
+        Err(e) => {
+            let text = String::from_utf8_lossy(bytes);
+            if ["NaN", "Infinity"].iter().any(|t| text.contains(t)) {
+                return Err(CodecError::NonFiniteToken(e.to_string()));
+            }
+            return Err(CodecError::Json(e.to_string()));
+        }
+    };
+    let Value::Object(mut map) = v else {
+        return Err(CodecError::NotObject);
+    };
+    match map.remove(SCHEMA_FIELD) {
+        None => return Err(CodecError::MissingSchema),
+        Some(s) if s.as_u64() == Some(SCHEMA_VERSION) => {}
+        Some(s) => {
+            return Err(CodecError::UnsupportedSchema {
+                found: s.to_string(),
+            })
+        }
+    }
+    check_fields("", &map, M::FIELDS)?;
+    let msg: M =
+        serde_json::from_value(Value::Object(map)).map_err(|e| CodecError::Json(e.to_string()))?;
+    msg.check()?;
+    Ok(msg)
+}
+
+fn join(path: &str, name: &str) -> String {
+    if path.is_empty() {
+        name.to_string()
+    } else {
+        format!("{path}.{name}")
+    }
+}
+
+fn check_fields(path: &str, map: &Map<String, Value>, fields: &[Field]) -> Result<(), CodecError> {
+    for k in map.keys() {
+        if !fields.iter().any(|f| f.name == k) {
+            return Err(CodecError::Unknown {
+                field: join(path, k),
+            });
+        }
+    }
+    for fd in fields {
+        let p = join(path, fd.name);
+        match map.get(fd.name) {
+            None if matches!(fd.ty, Ty::Optional(_)) => {}
+            None => return Err(CodecError::Missing { field: p }),
+            Some(v) => check_value(&p, v, &fd.ty)?,
+        }
+    }
+    Ok(())
+}
+
+fn number(p: &str, v: &Value) -> Result<(), CodecError> {
+    match v {
+        // serde_json numbers are always finite; null is what NaN/∞ become.
+        Value::Number(_) => Ok(()),
+        Value::Null => Err(CodecError::NonFinite {
+            field: p.to_string(),
+        }),
+        _ => Err(CodecError::WrongType {
+            field: p.to_string(),
+            expected: "a number",
+        }),
+    }
+}
+
+fn array<'a>(p: &str, v: &'a Value, size: Option<usize>) -> Result<&'a Vec<Value>, CodecError> {
+    let Value::Array(a) = v else {
+        return Err(CodecError::WrongType {
+            field: p.to_string(),
+            expected: "an array",
+        });
+    };
+    if let Some(n) = size {
+        if a.len() != n {
+            return Err(CodecError::WrongSize {
+                field: p.to_string(),
+                expected: n,
+                found: a.len(),
+            });
+        }
+    }
+    Ok(a)
+}
+
+fn numbers(p: &str, v: &Value, size: Option<usize>) -> Result<(), CodecError> {
+    for (i, x) in array(p, v, size)?.iter().enumerate() {
+        number(&format!("{p}[{i}]"), x)?;
+    }
+    Ok(())
+}
+
+fn check_value(p: &str, v: &Value, ty: &Ty) -> Result<(), CodecError> {
+    let wrong = |expected| CodecError::WrongType {
+        field: p.to_string(),
+        expected,
+    };
+    match ty {
+        Ty::F64 => number(p, v),
+        Ty::U64 => v
+            .as_u64()
+            .map(|_| ())
+            .ok_or_else(|| wrong("a non-negative integer")),
+        Ty::Bool => v
+            .as_bool()
+            .map(|_| ())
+            .ok_or_else(|| wrong("true or false")),
+        Ty::Str => v.as_str().map(|_| ()).ok_or_else(|| wrong("a string")),
+        Ty::F64Array(n) => numbers(p, v, Some(*n)),
+        Ty::F64Vec => numbers(p, v, None),
+        Ty::F64ArrayVec(n) => {
+            for (i, x) in array(p, v, None)?.iter().enumerate() {
+                numbers(&format!("{p}[{i}]"), x, Some(*n))?;
+            }
+            Ok(())
+        }
+        Ty::Enum(names) => match v.as_str() {
+            Some(s) if names.contains(&s) => Ok(()),
+            Some(s) => Err(CodecError::invalid(
+                p,
+                format!("{s:?} is not one of {names:?}"),
+            )),
+            None => Err(wrong("a string")),
+        },
+        Ty::Struct(fields) => match v {
+            Value::Object(m) => check_fields(p, m, fields),
+            _ => Err(wrong("an object")),
+        },
+        Ty::Tagged(variants) => {
+            let names: Vec<&str> = variants.iter().map(|(n, _)| *n).collect();
+            let Value::Object(m) = v else {
+                return Err(wrong("an object with one variant key"));
+            };
+            if m.len() != 1 {
+                return Err(CodecError::invalid(
+                    p,
+                    format!("expected exactly one of {names:?}"),
+                ));
+            }
+            let (k, inner) = m
+                .iter()
+                .next()
+                .ok_or_else(|| wrong("an object with one variant key"))?;
+            let Some((_, fields)) = variants.iter().find(|(n, _)| n == k) else {
+                return Err(CodecError::invalid(
+                    p,
+                    format!("{k:?} is not one of {names:?}"),
+                ));
+            };
+            match inner {
+                Value::Object(im) => check_fields(&join(p, k), im, fields),
+                _ => Err(CodecError::WrongType {
+                    field: join(p, k),
+                    expected: "an object",
+                }),
+            }
+        }
+        Ty::Optional(inner) => match v {
+            Value::Null => Ok(()),
+            _ => check_value(p, v, inner),
+        },
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), CodecError> {
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err(CodecError::invalid(field, format!("must be > 0, got {v}")))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), CodecError> {
+    if v >= 0.0 {
+        Ok(())
+    } else {
+        Err(CodecError::invalid(field, format!("must be >= 0, got {v}")))
+    }
+}
+
+// ---------------------------------------------------------------- messages
+
+const V3: Ty = Ty::F64Array(3);
+const QUAT: Ty = Ty::F64Array(4);
+
+const GOAL_FIELDS: &[Field] = &[
+    f(
+        "target",
+        V3,
+        "target position, base frame, m (reached at rest)",
+    ),
+    f(
+        "duration",
+        Ty::F64,
+        "time to reach the target after acceptance, s (> 0)",
+    ),
+];
+
+impl Message for Horizon {
+    const NAME: &'static str = "Horizon";
+    const FIELDS: &'static [Field] = &[
+        f("id", Ty::U64, "increasing horizon id k"),
+        f("goal_id", Ty::U64, "goal this horizon drives to"),
+        f(
+            "kind",
+            Ty::Enum(&["plan", "hold"]),
+            "plan: QP solution; hold: keep the position",
+        ),
+        f("t", Ty::F64Vec, "t_{k,0..N}, strictly increasing, s"),
+        f(
+            "x",
+            Ty::F64ArrayVec(STATE_DIM),
+            "x_{k,0..N}, [X,Xd,Xdd,Y,Yd,Ydd,Z,Zd,Zdd]",
+        ),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        if self.t.is_empty() {
+            return Err(CodecError::invalid("t", "must hold at least one time"));
+        }
+        if self.x.len() != self.t.len() {
+            return Err(CodecError::WrongSize {
+                field: "x".into(),
+                expected: self.t.len(),
+                found: self.x.len(),
+            });
+        }
+        if let Some(i) = self.t.windows(2).position(|w| w[1] <= w[0]) {
+            return Err(CodecError::invalid(
+                format!("t[{}]", i + 1),
+                "times must be strictly increasing",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Message for Reference {
+    const NAME: &'static str = "Reference";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "time of the tick, s"),
+        f(
+            "horizon_id",
+            Ty::U64,
+            "horizon interpolated (0 before the first)",
+        ),
+        f("position", V3, "m"),
+        f("velocity", V3, "m/s"),
+        f("acceleration", V3, "m/s^2"),
+        f("quaternion_xyzw", QUAT, "orientation reference"),
+        f("locked", Ty::Bool, "locking condition (eq. 13) active"),
+        f("t_cum", Ty::F64, "locked time on horizon_id (eq. 14), s"),
+    ];
+}
+
+impl Message for LockState {
+    const NAME: &'static str = "LockState";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "time of the report, s"),
+        f("horizon_id", Ty::U64, "horizon whose locked time is t_cum"),
+        f("locked", Ty::Bool, "locking condition active"),
+        f("t_cum", Ty::F64, "locked time accumulated, s (>= 0)"),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        non_negative("t_cum", self.t_cum)
+    }
+}
+
+impl Message for EeState {
+    const NAME: &'static str = "EeState";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "measurement time, s"),
+        f("position", V3, "m, base frame"),
+        f("velocity", V3, "m/s"),
+        f("acceleration", V3, "m/s^2"),
+        f("quaternion_xyzw", QUAT, "tip orientation"),
+    ];
+}
+
+impl Message for Goal {
+    const NAME: &'static str = "Goal";
+    const FIELDS: &'static [Field] = GOAL_FIELDS;
+    fn check(&self) -> Result<(), CodecError> {
+        positive("duration", self.duration)
+    }
+}
+
+impl Message for GoalReply {
+    const NAME: &'static str = "GoalReply";
+    const FIELDS: &'static [Field] = &[
+        f("accepted", Ty::Bool, "goal adopted"),
+        f("goal_id", Ty::U64, "id of the goal, 0 if none"),
+        f(
+            "reason",
+            Ty::Str,
+            "why it was rejected; empty when accepted",
+        ),
+        f(
+            "goal",
+            Ty::Optional(&Ty::Struct(GOAL_FIELDS)),
+            "the goal, or null",
+        ),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        match &self.goal {
+            Some(g) => g
+                .check()
+                .map_err(|e| CodecError::invalid("goal", e.to_string())),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Message for JointState {
+    const NAME: &'static str = "JointState";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "simulation/measurement time, s"),
+        f("seq", Ty::U64, "step counter"),
+        f("q", Ty::F64Vec, "joint positions, rad"),
+        f(
+            "qd",
+            Ty::F64Vec,
+            "joint velocities, rad/s (same length as q)",
+        ),
+        f(
+            "tau",
+            Ty::F64Vec,
+            "torque applied in the last step, N m (length of q, or empty)",
+        ),
+        f(
+            "interaction_force",
+            V3,
+            "force of the environment on the tip, N",
+        ),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        let n = self.q.len();
+        if self.qd.len() != n {
+            return Err(CodecError::WrongSize {
+                field: "qd".into(),
+                expected: n,
+                found: self.qd.len(),
+            });
+        }
+        if !self.tau.is_empty() && self.tau.len() != n {
+            return Err(CodecError::WrongSize {
+                field: "tau".into(),
+                expected: n,
+                found: self.tau.len(),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Message for TorqueCommand {
+    const NAME: &'static str = "TorqueCommand";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "time of the joint state answered, s"),
+        f("seq", Ty::U64, "JointState.seq answered"),
+        f("tau", Ty::F64Vec, "joint torques, N m"),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        if self.tau.is_empty() {
+            return Err(CodecError::invalid("tau", "must not be empty"));
+        }
+        Ok(())
+    }
+}
+
+const HOLD_FIELDS: &[Field] = &[
+    f("stiffness", Ty::F64, "N/m (>= 0)"),
+    f("damping", Ty::F64, "N s/m (>= 0)"),
+];
+const PUSH_FIELDS: &[Field] = &[
+    f("force", V3, "N, base frame"),
+    f("ramp", Ty::F64, "ramp-up time, s (>= 0, 0 = step)"),
+];
+
+impl Message for Disturbance {
+    const NAME: &'static str = "Disturbance";
+    const FIELDS: &'static [Field] = &[
+        f("t_start", Ty::F64, "s"),
+        f("t_end", Ty::F64, "s (>= t_start)"),
+        f(
+            "kind",
+            Ty::Tagged(&[("hold", HOLD_FIELDS), ("push", PUSH_FIELDS)]),
+            "{\"hold\": {stiffness, damping}} or {\"push\": {force, ramp}}",
+        ),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        if self.t_end < self.t_start {
+            return Err(CodecError::invalid("t_end", "must be >= t_start"));
+        }
+        match self.kind {
+            DisturbanceKind::Hold { stiffness, damping } => {
+                non_negative("kind.hold.stiffness", stiffness)?;
+                non_negative("kind.hold.damping", damping)
+            }
+            DisturbanceKind::Push { ramp, .. } => non_negative("kind.push.ramp", ramp),
+        }
+    }
+}
+
+impl Message for Clock {
+    const NAME: &'static str = "Clock";
+    const FIELDS: &'static [Field] = &[f("t", Ty::F64, "simulated time, s")];
+}
+
+impl Message for PlannerStatus {
+    const NAME: &'static str = "PlannerStatus";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "time the run was sampled at, s"),
+        f("goal_id", Ty::U64, "active goal"),
+        f(
+            "horizon_id",
+            Ty::U64,
+            "horizon published by the run, 0 if none",
+        ),
+        f("status", Ty::Str, "outcome of the run"),
+        f(
+            "computation_time",
+            Ty::F64,
+            "measured on the active clock, s",
+        ),
+    ];
+}
+
+// ------------------------------------------------------------- description
+
+fn ty_schema(ty: &Ty) -> Value {
+    use serde_json::json;
+    let num = json!({"type": "number"});
+    match ty {
+        Ty::F64 => num,
+        Ty::U64 => json!({"type": "integer", "minimum": 0}),
+        Ty::Bool => json!({"type": "boolean"}),
+        Ty::Str => json!({"type": "string"}),
+        Ty::F64Array(n) => json!({"type": "array", "items": num, "minItems": n, "maxItems": n}),
+        Ty::F64Vec => json!({"type": "array", "items": num}),
+        Ty::F64ArrayVec(n) => json!({"type": "array", "items":
+            {"type": "array", "items": num, "minItems": n, "maxItems": n}}),
+        Ty::Enum(names) => json!({"type": "string", "enum": names}),
+        Ty::Struct(fields) => object_schema(fields, false),
+        Ty::Tagged(variants) => json!({"oneOf": variants.iter().map(|(n, fs)| json!({
+            "type": "object",
+            "properties": {*n: object_schema(fs, false)},
+            "required": [n],
+            "additionalProperties": false,
+        })).collect::<Vec<_>>()}),
+        Ty::Optional(inner) => json!({"anyOf": [ty_schema(inner), {"type": "null"}]}),
+    }
+}
+
+fn object_schema(fields: &[Field], with_schema: bool) -> Value {
+    let mut props = Map::new();
+    let mut required = Vec::new();
+    if with_schema {
+        props.insert(
+            SCHEMA_FIELD.into(),
+            serde_json::json!({"const": SCHEMA_VERSION}),
+        );
+        required.push(Value::from(SCHEMA_FIELD));
+    }
+    for fd in fields {
+        let mut s = ty_schema(&fd.ty);
+        if let Value::Object(m) = &mut s {
+            m.insert("description".into(), Value::from(fd.doc));
+        }
+        props.insert(fd.name.into(), s);
+        if !matches!(fd.ty, Ty::Optional(_)) {
+            required.push(Value::from(fd.name));
+        }
+    }
+    serde_json::json!({
+        "type": "object",
+        "properties": props,
+        "required": required,
+        "additionalProperties": false,
+    })
+}
+
+/// JSON Schema (draft 2020-12 subset) of one message, `schema` included.
+pub fn json_schema<M: Message>() -> Value {
+    let mut s = object_schema(M::FIELDS, true);
+    if let Value::Object(m) = &mut s {
+        m.insert("title".into(), Value::from(M::NAME));
+    }
+    s
+}
+
+/// Machine-readable description of the protocol: schema version, encoding,
+/// every key and a JSON Schema per message. `dtp interfaces --json` prints it.
+pub fn describe(keys: &crate::keys::Keys) -> Value {
+    let mut messages = Map::new();
+    fn add<M: Message>(m: &mut Map<String, Value>) {
+        m.insert(M::NAME.into(), json_schema::<M>());
+    }
+    add::<Horizon>(&mut messages);
+    add::<Reference>(&mut messages);
+    add::<LockState>(&mut messages);
+    add::<EeState>(&mut messages);
+    add::<JointState>(&mut messages);
+    add::<TorqueCommand>(&mut messages);
+    add::<Goal>(&mut messages);
+    add::<GoalReply>(&mut messages);
+    add::<Disturbance>(&mut messages);
+    add::<Clock>(&mut messages);
+    add::<PlannerStatus>(&mut messages);
+    serde_json::json!({
+        "schema_version": SCHEMA_VERSION,
+        "schema_field": SCHEMA_FIELD,
+        "encoding": ENCODING,
+        "key_base": keys.to_string(),
+        "keys": keys.describe(),
+        "messages": messages,
+    })
+}

@@ -1,0 +1,365 @@
+//! Every key expression of dtp, one function each.
+//!
+//! All keys live under `<prefix>/<robot>/…` (default `dtp/<robot>/…`), so one
+//! zenoh network can carry several robots and `dtp/**` observes everything.
+//! Payloads are the JSON messages of [`crate::msg`] encoded by [`crate::codec`].
+
+use std::fmt;
+
+/// Default first chunk of every key.
+pub const DEFAULT_PREFIX: &str = "dtp";
+/// Default robot name.
+pub const DEFAULT_ROBOT: &str = "arm6";
+
+/// A bad prefix or robot name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KeyError {
+    #[error("{field}: must not be empty")]
+    Empty { field: &'static str },
+    #[error("{field}: chunk {index} of {value:?} is empty (no leading, trailing or double '/')")]
+    EmptyChunk {
+        field: &'static str,
+        value: String,
+        index: usize,
+    },
+    #[error("{field}: {value:?} contains {ch:?}; only letters, digits, '_', '-' and '.' are allowed (no wildcards)")]
+    BadChar {
+        field: &'static str,
+        value: String,
+        ch: char,
+    },
+}
+
+/// Checks one name: `/`-separated chunks, none empty, each made of
+/// `[A-Za-z0-9_.-]` (which excludes the zenoh wildcards `*`, `**`, `$*` and
+/// the reserved `?`, `#`).
+pub fn validate_name(field: &'static str, value: &str) -> Result<(), KeyError> {
+    if value.is_empty() {
+        return Err(KeyError::Empty { field });
+    }
+    for (index, chunk) in value.split('/').enumerate() {
+        if chunk.is_empty() {
+            return Err(KeyError::EmptyChunk {
+                field,
+                value: value.to_string(),
+                index,
+            });
+        }
+        if let Some(ch) = chunk
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.')))
+        {
+            return Err(KeyError::BadChar {
+                field,
+                value: value.to_string(),
+                ch,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The key expressions of one robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    base: String,
+}
+
+impl Default for Keys {
+    fn default() -> Self {
+        Keys {
+            base: format!("{DEFAULT_PREFIX}/{DEFAULT_ROBOT}"),
+        }
+    }
+}
+
+impl fmt::Display for Keys {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.base)
+    }
+}
+
+/// Description of one key for `dtp interfaces --json` and the docs.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct KeyInfo {
+    /// Name of the [`Keys`] method.
+    pub name: &'static str,
+    /// Full key expression.
+    pub key: String,
+    /// `"put"` (publish/subscribe) or `"query"` (queryable, get/reply).
+    pub kind: &'static str,
+    pub publisher: &'static str,
+    pub subscribers: &'static str,
+    pub rate: &'static str,
+    /// Message type of the payload (of the query payload for queries).
+    pub payload: &'static str,
+    /// Message type of the reply (queries only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reply: Option<&'static str>,
+}
+
+impl Keys {
+    /// Keys under `<prefix>/<robot>`; both are validated.
+    pub fn new(prefix: &str, robot: &str) -> Result<Self, KeyError> {
+        validate_name("prefix", prefix)?;
+        validate_name("robot", robot)?;
+        Ok(Keys {
+            base: format!("{prefix}/{robot}"),
+        })
+    }
+
+    fn k(&self, leaf: &str) -> String {
+        format!("{}/{leaf}", self.base)
+    }
+
+    /// `…/horizon`: a predictive horizon ([`crate::Horizon`]).
+    /// Publisher: planner, on every MPC run that yields one (≤ 5 Hz).
+    /// Subscribers: selector (adopts newer ids), observers.
+    /// The planner also answers queries on this key with its newest horizon,
+    /// so a selector that starts late or restarts gets it at once.
+    pub fn horizon(&self) -> String {
+        self.k("horizon")
+    }
+
+    /// `…/reference`: the controller reference ([`crate::Reference`]).
+    /// Publisher: selector, 320 Hz. Subscribers: controller, observers.
+    pub fn reference(&self) -> String {
+        self.k("reference")
+    }
+
+    /// `…/lock`: locking state and locked time t_cum ([`crate::LockState`]).
+    /// Publisher: selector, 320 Hz. Subscribers: planner (eq. 14–17), observers.
+    pub fn lock(&self) -> String {
+        self.k("lock")
+    }
+
+    /// `…/ee_state`: measured end-effector state ([`crate::EeState`]).
+    /// Publisher: controller, 1 kHz (one per joint state).
+    /// Subscribers: selector, planner, observers.
+    pub fn ee_state(&self) -> String {
+        self.k("ee_state")
+    }
+
+    /// `…/joint_state`: arm joint state and interaction force
+    /// ([`crate::JointState`]). Publisher: simulator (or the real arm), 1 kHz.
+    /// Subscribers: controller, observers.
+    pub fn joint_state(&self) -> String {
+        self.k("joint_state")
+    }
+
+    /// `…/torque`: joint torque command ([`crate::TorqueCommand`]), answering
+    /// one joint-state `seq`. Publisher: controller, 1 kHz. Subscriber: simulator.
+    pub fn torque(&self) -> String {
+        self.k("torque")
+    }
+
+    /// `…/goal`: queryable. A `get` whose payload is a [`crate::Goal`] is answered
+    /// with a [`crate::GoalReply`] (accepted with the goal id, or rejected with
+    /// a reason). Queryable: planner. Callers: `dtp goal`, `dtp up`, anyone.
+    /// A `get` without payload returns the active goal as a `GoalReply`.
+    pub fn goal(&self) -> String {
+        self.k("goal")
+    }
+
+    /// `…/disturbance`: a scripted disturbance to add ([`crate::Disturbance`]).
+    /// Publisher: `dtp up`, tests, people. Subscriber: simulator. On demand.
+    pub fn disturbance(&self) -> String {
+        self.k("disturbance")
+    }
+
+    /// `…/clock`: the active clock ([`crate::Clock`]) in simulated-time mode.
+    /// Publisher: simulator, once per step (1 kHz of simulated time).
+    /// Subscribers: planner, selector, controller, `dtp up`.
+    pub fn clock(&self) -> String {
+        self.k("clock")
+    }
+
+    /// `…/planner_status`: one report per MPC run ([`crate::PlannerStatus`]).
+    /// Publisher: planner, 5 Hz. Subscribers: `dtp up`, observers.
+    pub fn planner_status(&self) -> String {
+        self.k("planner_status")
+    }
+
+    /// `…/ready/<peer>`: liveliness token of a peer (`planner`, `selector`,
+    /// `controller`, `sim`), no payload. Declared by each peer once its
+    /// subscribers are up; `dtp up` waits for all four before starting.
+    pub fn ready(&self, peer: &str) -> String {
+        self.k(&format!("ready/{peer}"))
+    }
+
+    /// `…/ready/*`: every peer's liveliness token.
+    pub fn ready_all(&self) -> String {
+        self.k("ready/*")
+    }
+
+    /// `…/**`: everything of this robot (for observers).
+    pub fn all(&self) -> String {
+        self.k("**")
+    }
+
+    /// Every key with its publisher, subscribers, rate and payload.
+    pub fn describe(&self) -> Vec<KeyInfo> {
+        let put = |name, key, publisher, subscribers, rate, payload| KeyInfo {
+            name,
+            key,
+            kind: "put",
+            publisher,
+            subscribers,
+            rate,
+            payload,
+            reply: None,
+        };
+        vec![
+            put(
+                "horizon",
+                self.horizon(),
+                "planner (also queryable: newest horizon)",
+                "selector",
+                "<= 5 Hz (one per MPC run)",
+                "Horizon",
+            ),
+            put(
+                "reference",
+                self.reference(),
+                "selector",
+                "controller",
+                "320 Hz",
+                "Reference",
+            ),
+            put(
+                "lock",
+                self.lock(),
+                "selector",
+                "planner",
+                "320 Hz",
+                "LockState",
+            ),
+            put(
+                "ee_state",
+                self.ee_state(),
+                "controller",
+                "selector, planner",
+                "1 kHz",
+                "EeState",
+            ),
+            put(
+                "joint_state",
+                self.joint_state(),
+                "sim",
+                "controller",
+                "1 kHz",
+                "JointState",
+            ),
+            put(
+                "torque",
+                self.torque(),
+                "controller",
+                "sim",
+                "1 kHz",
+                "TorqueCommand",
+            ),
+            KeyInfo {
+                name: "goal",
+                key: self.goal(),
+                kind: "query",
+                publisher: "planner (queryable)",
+                subscribers: "dtp goal, dtp up (get)",
+                rate: "on demand",
+                payload: "Goal",
+                reply: Some("GoalReply"),
+            },
+            put(
+                "disturbance",
+                self.disturbance(),
+                "dtp up, tests, people",
+                "sim",
+                "on demand",
+                "Disturbance",
+            ),
+            put(
+                "clock",
+                self.clock(),
+                "sim (simulated-time mode)",
+                "planner, selector, controller, dtp up",
+                "1 kHz simulated",
+                "Clock",
+            ),
+            put(
+                "planner_status",
+                self.planner_status(),
+                "planner",
+                "dtp up",
+                "5 Hz",
+                "PlannerStatus",
+            ),
+            KeyInfo {
+                name: "ready",
+                key: self.ready("<peer>"),
+                kind: "liveliness",
+                publisher: "each peer",
+                subscribers: "dtp up",
+                rate: "once",
+                payload: "none",
+                reply: None,
+            },
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_keys() {
+        let k = Keys::default();
+        assert_eq!(k.horizon(), "dtp/arm6/horizon");
+        assert_eq!(k.all(), "dtp/arm6/**");
+        assert_eq!(k.ready("sim"), "dtp/arm6/ready/sim");
+    }
+
+    #[test]
+    fn multi_chunk_prefix() {
+        let k = Keys::new("lab/dtp", "left_arm").unwrap();
+        assert_eq!(k.goal(), "lab/dtp/left_arm/goal");
+    }
+
+    #[test]
+    fn rejects_bad_names() {
+        assert_eq!(Keys::new("", "a"), Err(KeyError::Empty { field: "prefix" }));
+        assert!(matches!(
+            Keys::new("dtp", "a//b"),
+            Err(KeyError::EmptyChunk {
+                field: "robot",
+                index: 1,
+                ..
+            })
+        ));
+        assert!(matches!(
+            Keys::new("dtp/", "a"),
+            Err(KeyError::EmptyChunk {
+                field: "prefix",
+                ..
+            })
+        ));
+        for bad in ["*", "**", "a*", "$*", "a?b", "a#", "a b", "é"] {
+            assert!(
+                matches!(
+                    Keys::new("dtp", bad),
+                    Err(KeyError::BadChar { field: "robot", .. })
+                ),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn keys_are_distinct() {
+        let k = Keys::default();
+        let d = k.describe();
+        let mut keys: Vec<_> = d.iter().map(|i| i.key.clone()).collect();
+        keys.sort();
+        keys.dedup();
+        assert_eq!(keys.len(), d.len());
+    }
+}

@@ -1,0 +1,409 @@
+//! Codec round trips (property tests, fixed seed) and rejections of
+//! malformed payloads, each checked against the field the error must name.
+
+use dtp_interfaces::codec::{decode, describe, encode, json_schema, CodecError};
+use dtp_interfaces::*;
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngSeed};
+use serde_json::{json, Value};
+
+const SEED: u64 = 0xD7_2026;
+
+fn cfg() -> Config {
+    Config {
+        cases: 256,
+        rng_seed: RngSeed::Fixed(SEED),
+        failure_persistence: None,
+        ..Config::default()
+    }
+}
+
+fn num() -> impl Strategy<Value = f64> {
+    // Finite values of every magnitude, including subnormals and -0.0.
+    prop_oneof![
+        -1e3..1e3f64,
+        any::<f64>().prop_filter("finite", |x| x.is_finite()),
+        Just(-0.0),
+        Just(f64::MIN_POSITIVE / 4.0),
+    ]
+}
+fn v3() -> impl Strategy<Value = [f64; 3]> {
+    [num(), num(), num()]
+}
+fn v4() -> impl Strategy<Value = [f64; 4]> {
+    [num(), num(), num(), num()]
+}
+fn cart() -> impl Strategy<Value = CartState> {
+    proptest::array::uniform9(num())
+}
+
+fn horizon() -> impl Strategy<Value = Horizon> {
+    (
+        any::<u64>(),
+        any::<u64>(),
+        prop_oneof![Just(HorizonKind::Plan), Just(HorizonKind::Hold)],
+        -10.0..10.0f64,
+        proptest::collection::vec((1e-6..1.0f64, cart()), 1..40),
+    )
+        .prop_map(|(id, goal_id, kind, t0, steps)| {
+            let mut t = Vec::new();
+            let mut x = Vec::new();
+            let mut ti = t0;
+            for (dt, xi) in steps {
+                t.push(ti);
+                x.push(xi);
+                ti += dt;
+            }
+            Horizon {
+                id,
+                goal_id,
+                kind,
+                t,
+                x,
+            }
+        })
+}
+
+fn joint_state() -> impl Strategy<Value = JointState> {
+    (1usize..9).prop_flat_map(|n| {
+        (
+            num(),
+            any::<u64>(),
+            proptest::collection::vec(num(), n),
+            proptest::collection::vec(num(), n),
+            proptest::collection::vec(num(), n),
+            v3(),
+        )
+            .prop_map(|(t, seq, q, qd, tau, interaction_force)| JointState {
+                t,
+                seq,
+                q,
+                qd,
+                tau,
+                interaction_force,
+            })
+    })
+}
+
+fn disturbance() -> impl Strategy<Value = Disturbance> {
+    (
+        -10.0..10.0f64,
+        0.0..10.0f64,
+        prop_oneof![
+            (0.0..1e5f64, 0.0..1e3f64)
+                .prop_map(|(stiffness, damping)| DisturbanceKind::Hold { stiffness, damping }),
+            (v3(), 0.0..2.0f64).prop_map(|(force, ramp)| DisturbanceKind::Push { force, ramp }),
+        ],
+    )
+        .prop_map(|(t_start, len, kind)| Disturbance {
+            t_start,
+            t_end: t_start + len,
+            kind,
+        })
+}
+
+fn roundtrip<M: Message + PartialEq + std::fmt::Debug>(m: &M) {
+    let bytes = encode(m).expect("encode");
+    let v: Value = serde_json::from_slice(&bytes).expect("json");
+    assert_eq!(v["schema"], json!(SCHEMA_VERSION));
+    let back: M = decode(&bytes).expect("decode");
+    // Bit-exact: shortest round-trip printing plus serde_json's
+    // `float_roundtrip` parser (its default parser is off by an ulp at times).
+    assert_eq!(&back, m);
+    assert_eq!(encode(&back).expect("re-encode"), bytes);
+}
+
+proptest! {
+    #![proptest_config(cfg())]
+
+    #[test]
+    fn horizon_roundtrip(h in horizon()) { roundtrip(&h); }
+
+    #[test]
+    fn reference_roundtrip(t in num(), id in any::<u64>(), p in v3(), v in v3(), a in v3(),
+                           q in v4(), locked in any::<bool>(), t_cum in num()) {
+        roundtrip(&Reference { t, horizon_id: id, position: p, velocity: v, acceleration: a,
+                               quaternion_xyzw: q, locked, t_cum });
+    }
+
+    #[test]
+    fn lock_roundtrip(t in num(), id in any::<u64>(), locked in any::<bool>(), t_cum in 0.0..1e6f64) {
+        roundtrip(&LockState { t, horizon_id: id, locked, t_cum });
+    }
+
+    #[test]
+    fn ee_roundtrip(t in num(), p in v3(), v in v3(), a in v3(), q in v4()) {
+        roundtrip(&EeState { t, position: p, velocity: v, acceleration: a, quaternion_xyzw: q });
+    }
+
+    #[test]
+    fn joint_state_roundtrip(js in joint_state()) { roundtrip(&js); }
+
+    #[test]
+    fn torque_roundtrip(t in num(), seq in any::<u64>(), tau in proptest::collection::vec(num(), 1..9)) {
+        roundtrip(&TorqueCommand { t, seq, tau });
+    }
+
+    #[test]
+    fn goal_roundtrip(target in v3(), duration in 1e-3..1e3f64, accepted in any::<bool>(),
+                      id in any::<u64>(), reason in "[ -~]{0,40}", some in any::<bool>()) {
+        let g = Goal { target, duration };
+        roundtrip(&g);
+        roundtrip(&GoalReply { accepted, goal_id: id, reason, goal: some.then_some(g) });
+    }
+
+    #[test]
+    fn disturbance_roundtrip(d in disturbance()) { roundtrip(&d); }
+
+    #[test]
+    fn clock_and_status_roundtrip(t in num(), ct in 0.0..1.0f64, s in "[a-z_]{1,12}") {
+        roundtrip(&Clock { t });
+        roundtrip(&PlannerStatus { t, goal_id: 3, horizon_id: 4, status: s, computation_time: ct });
+    }
+
+    /// Replacing any one number of a valid horizon by NaN or infinity makes
+    /// encode refuse it, naming exactly that element.
+    #[test]
+    fn encode_refuses_non_finite(h in horizon(), pick in any::<prop::sample::Index>(),
+                                 bad in prop_oneof![Just(f64::NAN), Just(f64::INFINITY), Just(f64::NEG_INFINITY)]) {
+        let mut h = h;
+        let n = h.x.len() * (STATE_DIM + 1);
+        let k = pick.index(n);
+        let field = if k < h.x.len() {
+            h.t[k] = bad;
+            format!("t[{k}]")
+        } else {
+            let k = k - h.x.len();
+            h.x[k / STATE_DIM][k % STATE_DIM] = bad;
+            format!("x[{}][{}]", k / STATE_DIM, k % STATE_DIM)
+        };
+        prop_assert_eq!(encode(&h), Err(CodecError::NonFinite { field }));
+    }
+}
+
+fn ee_json() -> Value {
+    json!({"schema": 1, "t": 0.5, "position": [0.1, 0.2, 0.3], "velocity": [0, 0, 0],
+           "acceleration": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]})
+}
+
+fn dec_ee(v: &Value) -> Result<EeState, CodecError> {
+    decode::<EeState>(v.to_string().as_bytes())
+}
+
+#[test]
+fn accepts_hand_written_payload() {
+    let e = dec_ee(&ee_json()).unwrap();
+    assert_eq!(e.position, [0.1, 0.2, 0.3]);
+    assert_eq!(e.quaternion_xyzw[3], 1.0);
+}
+
+#[test]
+fn rejects_schema_problems() {
+    let mut v = ee_json();
+    v.as_object_mut().unwrap().remove("schema");
+    assert_eq!(dec_ee(&v), Err(CodecError::MissingSchema));
+    v["schema"] = json!(2);
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::UnsupportedSchema { found: "2".into() })
+    );
+    v["schema"] = json!("1");
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::UnsupportedSchema {
+            found: "\"1\"".into()
+        })
+    );
+}
+
+#[test]
+fn rejects_shape_problems_naming_the_field() {
+    let mut v = ee_json();
+    v["position"] = json!([0.1, 0.2]);
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::WrongSize {
+            field: "position".into(),
+            expected: 3,
+            found: 2
+        })
+    );
+    let mut v = ee_json();
+    v["velocity"][1] = Value::Null;
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::NonFinite {
+            field: "velocity[1]".into()
+        })
+    );
+    let mut v = ee_json();
+    v["t"] = Value::Null;
+    assert_eq!(dec_ee(&v), Err(CodecError::NonFinite { field: "t".into() }));
+    let mut v = ee_json();
+    v["t"] = json!("soon");
+    assert!(matches!(dec_ee(&v), Err(CodecError::WrongType { field, .. }) if field == "t"));
+    let mut v = ee_json();
+    v.as_object_mut().unwrap().remove("acceleration");
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::Missing {
+            field: "acceleration".into()
+        })
+    );
+    let mut v = ee_json();
+    v["extra"] = json!(1);
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::Unknown {
+            field: "extra".into()
+        })
+    );
+}
+
+#[test]
+fn rejects_python_nan_tokens() {
+    let text = r#"{"schema": 1, "t": NaN, "position": [0,0,0], "velocity": [0,0,0],
+                   "acceleration": [0,0,0], "quaternion_xyzw": [0,0,0,1]}"#;
+    assert!(matches!(
+        decode::<EeState>(text.as_bytes()),
+        Err(CodecError::NonFiniteToken(_))
+    ));
+    let text = r#"{"schema": 1, "t": -Infinity}"#;
+    assert!(matches!(
+        decode::<Clock>(text.as_bytes()),
+        Err(CodecError::NonFiniteToken(_))
+    ));
+}
+
+#[test]
+fn rejects_garbage() {
+    assert!(matches!(
+        decode::<Clock>(b"\xff\xfe"),
+        Err(CodecError::Json(_))
+    ));
+    assert!(matches!(decode::<Clock>(b""), Err(CodecError::Json(_))));
+    assert_eq!(decode::<Clock>(b"[1]"), Err(CodecError::NotObject));
+    assert_eq!(decode::<Clock>(b"1.0"), Err(CodecError::NotObject));
+}
+
+#[test]
+fn rejects_inconsistent_horizons() {
+    let h = json!({"schema": 1, "id": 1, "goal_id": 1, "kind": "plan", "t": [0.0, 0.1],
+                   "x": [[0,0,0,0,0,0,0,0,0]]});
+    assert_eq!(
+        decode::<Horizon>(h.to_string().as_bytes()),
+        Err(CodecError::WrongSize {
+            field: "x".into(),
+            expected: 2,
+            found: 1
+        })
+    );
+    let mut h2 = h.clone();
+    h2["x"] = json!([[0, 0, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 0, 0]]);
+    assert_eq!(
+        decode::<Horizon>(h2.to_string().as_bytes()),
+        Err(CodecError::WrongSize {
+            field: "x[1]".into(),
+            expected: 9,
+            found: 8
+        })
+    );
+    let mut h3 = h.clone();
+    h3["t"] = json!([0.1, 0.1]);
+    h3["x"] = json!([[0, 0, 0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 0, 0, 0]]);
+    assert!(matches!(decode::<Horizon>(h3.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "t[1]"));
+    let mut h4 = h3.clone();
+    h4["t"] = json!([0.0, 0.1]);
+    h4["kind"] = json!("panic");
+    assert!(matches!(decode::<Horizon>(h4.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "kind"));
+    h4["kind"] = json!("hold");
+    assert!(decode::<Horizon>(h4.to_string().as_bytes()).is_ok());
+}
+
+#[test]
+fn rejects_bad_goals_and_disturbances() {
+    let g = json!({"schema": 1, "target": [0.4, 0.0, 0.5], "duration": -1.0});
+    assert!(matches!(decode::<Goal>(g.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "duration"));
+    let d = json!({"schema": 1, "t_start": 2.0, "t_end": 10.5,
+                   "kind": {"hold": {"stiffness": 5000.0, "damping": 100.0}}});
+    let dist = decode::<Disturbance>(d.to_string().as_bytes()).unwrap();
+    assert_eq!(
+        dist.kind,
+        DisturbanceKind::Hold {
+            stiffness: 5000.0,
+            damping: 100.0
+        }
+    );
+    let mut d2 = d.clone();
+    d2["kind"] = json!({"push": {"force": [1, 2], "ramp": 0.0}});
+    assert_eq!(
+        decode::<Disturbance>(d2.to_string().as_bytes()),
+        Err(CodecError::WrongSize {
+            field: "kind.push.force".into(),
+            expected: 3,
+            found: 2
+        })
+    );
+    d2["kind"] = json!({"shove": {}});
+    assert!(matches!(decode::<Disturbance>(d2.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "kind"));
+    let mut d3 = d.clone();
+    d3["t_end"] = json!(1.0);
+    assert!(matches!(decode::<Disturbance>(d3.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "t_end"));
+}
+
+#[test]
+fn rejects_ragged_joint_states() {
+    let js = json!({"schema": 1, "t": 0.0, "seq": 0, "q": [0, 0, 0], "qd": [0, 0],
+                    "tau": [], "interaction_force": [0, 0, 0]});
+    assert_eq!(
+        decode::<JointState>(js.to_string().as_bytes()),
+        Err(CodecError::WrongSize {
+            field: "qd".into(),
+            expected: 3,
+            found: 2
+        })
+    );
+    let mut ok = js.clone();
+    ok["qd"] = json!([0, 0, 0]);
+    assert!(decode::<JointState>(ok.to_string().as_bytes()).is_ok());
+    ok["seq"] = json!(-1);
+    assert!(matches!(decode::<JointState>(ok.to_string().as_bytes()),
+        Err(CodecError::WrongType { field, .. }) if field == "seq"));
+}
+
+/// The published description agrees with what the codec does: every field
+/// the codec writes is in the schema and every required field is written.
+#[test]
+fn description_matches_encoding() {
+    let d = describe(&Keys::default());
+    assert_eq!(d["schema_version"], json!(SCHEMA_VERSION));
+    assert_eq!(d["encoding"], json!("application/json"));
+    let ee = EeState {
+        t: 0.0,
+        position: [0.0; 3],
+        velocity: [0.0; 3],
+        acceleration: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
+    let v: Value = serde_json::from_slice(&encode(&ee).unwrap()).unwrap();
+    let schema = json_schema::<EeState>();
+    let props = schema["properties"].as_object().unwrap();
+    let written: Vec<&String> = v.as_object().unwrap().keys().collect();
+    for k in &written {
+        assert!(props.contains_key(*k), "{k} not described");
+    }
+    for r in schema["required"].as_array().unwrap() {
+        assert!(v.get(r.as_str().unwrap()).is_some(), "{r} not written");
+    }
+    assert_eq!(d["messages"].as_object().unwrap().len(), 11);
+    assert!(d["keys"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|k| k["key"] == json!("dtp/arm6/horizon")));
+}
