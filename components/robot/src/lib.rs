@@ -708,8 +708,18 @@ pub mod arm6 {
     pub const BASE_LINK: &str = "base_link";
     /// Tip link name.
     pub const TIP_LINK: &str = "tool0";
-    /// Home configuration (rad); see `urdf/README.md`.
-    pub const HOME_Q: [f64; 6] = [0.0, -1.9, 1.9, -1.57, -1.57, 0.0];
+    /// Home configuration (rad); see `urdf/README.md`. Elbow bent (q3 = 2.0),
+    /// wrist 2 at −π/2 (far from the wrist singularity q5 = 0), and
+    /// q2 + q3 + q4 = −π/2 so the tool z axis points straight down. The tip is
+    /// at (−0.4956, −0.1333, 0.2603) m in the base frame.
+    pub const HOME_Q: [f64; 6] = [
+        0.0,
+        -1.4,
+        2.0,
+        -std::f64::consts::FRAC_PI_2 - 0.6,
+        -std::f64::consts::FRAC_PI_2,
+        0.0,
+    ];
 
     /// Absolute path of the shipped URDF (from this crate's location).
     pub fn urdf_abs_path() -> std::path::PathBuf {
