@@ -4,3 +4,6 @@
 pub mod plan_cmd;
 pub mod robot_cmd;
 pub mod scenario;
+pub mod goal;
+pub mod peer;
+pub mod up;

@@ -1,0 +1,129 @@
+//! Zenoh session flags as zenoh's own examples have them, and opening.
+
+use std::path::PathBuf;
+
+use zenoh::Wait;
+
+/// Zenoh session configuration: a json5 file (`--config` or `ZENOH_CONFIG`)
+/// and the usual overrides.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh configuration file (json5); default `$ZENOH_CONFIG`, else zenoh's defaults.
+    #[arg(short = 'c', long = "config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Session mode: peer, client or router.
+    #[arg(long, value_parser = ["peer", "client", "router"])]
+    pub mode: Option<String>,
+    /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(short = 'e', long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(short = 'l', long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Disable multicast scouting (needed on loopback).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+    /// Any other setting, `KEY:VALUE` with a json5 value, e.g.
+    /// `--cfg scouting/gossip/enabled:false` (repeatable).
+    #[arg(long, value_name = "KEY:VALUE")]
+    pub cfg: Vec<String>,
+}
+
+impl ZenohArgs {
+    /// Loopback peer settings used by `dtp up` and the tests.
+    pub fn loopback(listen: Option<u16>, connect: &[u16]) -> Self {
+        ZenohArgs {
+            mode: Some("peer".into()),
+            listen: listen
+                .map(|p| format!("tcp/127.0.0.1:{p}"))
+                .into_iter()
+                .collect(),
+            connect: connect
+                .iter()
+                .map(|p| format!("tcp/127.0.0.1:{p}"))
+                .collect(),
+            no_multicast_scouting: true,
+            ..Default::default()
+        }
+    }
+
+    /// The same settings as command-line flags.
+    pub fn to_flags(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(c) = &self.config {
+            v.push("--config".into());
+            v.push(c.display().to_string());
+        }
+        if let Some(m) = &self.mode {
+            v.push("--mode".into());
+            v.push(m.clone());
+        }
+        for e in &self.connect {
+            v.push("--connect".into());
+            v.push(e.clone());
+        }
+        for e in &self.listen {
+            v.push("--listen".into());
+            v.push(e.clone());
+        }
+        if self.no_multicast_scouting {
+            v.push("--no-multicast-scouting".into());
+        }
+        for c in &self.cfg {
+            v.push("--cfg".into());
+            v.push(c.clone());
+        }
+        v
+    }
+
+    /// Builds the zenoh configuration; the error names the bad setting.
+    pub fn config(&self) -> Result<zenoh::Config, String> {
+        let path = self
+            .config
+            .clone()
+            .or_else(|| std::env::var_os("ZENOH_CONFIG").map(PathBuf::from));
+        let mut c = match &path {
+            Some(p) => {
+                zenoh::Config::from_file(p).map_err(|e| format!("--config {}: {e}", p.display()))?
+            }
+            None => zenoh::Config::default(),
+        };
+        if let Some(m) = &self.mode {
+            c.insert_json5("mode", &json(m))
+                .map_err(|e| format!("--mode: {e}"))?;
+        }
+        if !self.connect.is_empty() {
+            c.insert_json5("connect/endpoints", &json(&self.connect))
+                .map_err(|e| format!("--connect: {e}"))?;
+        }
+        if !self.listen.is_empty() {
+            c.insert_json5("listen/endpoints", &json(&self.listen))
+                .map_err(|e| format!("--listen: {e}"))?;
+        }
+        if self.no_multicast_scouting {
+            c.insert_json5("scouting/multicast/enabled", "false")
+                .map_err(|e| format!("--no-multicast-scouting: {e}"))?;
+        }
+        for kv in &self.cfg {
+            let (k, v) = kv
+                .split_once(':')
+                .ok_or_else(|| format!("--cfg {kv:?}: expected KEY:VALUE"))?;
+            c.insert_json5(k, v)
+                .map_err(|e| format!("--cfg {k}: {e}"))?;
+        }
+        Ok(c)
+    }
+
+    /// Opens the session.
+    pub fn open(&self) -> Result<zenoh::Session, String> {
+        let c = self.config()?;
+        zenoh::open(c)
+            .wait()
+            .map_err(|e| format!("cannot open the zenoh session: {e}"))
+    }
+}
+
+/// JSON text of a flag value (a string or a list of strings never fails).
+fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
+}
