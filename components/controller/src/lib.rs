@@ -1,1 +1,470 @@
-//! placeholder
+//! Cartesian impedance controller core (transport-free), after Albu-Schäffer,
+//! Ott, Frese & Hirzinger, ICRA 2003 (the paper's [23]).
+//!
+//! ```text
+//! τ = Jᵀ (K e + D ė) + g(q)            (+ C(q, q̇) q̇ when coriolis_compensation)
+//! e = [p_ref − p ; e_o],   e_o = 2 sgn(η) ε  of  q_ref ⊗ q⁻¹ = (η, ε)   (base frame)
+//! ė = [v_ref − v ; 0 − ω]                 (angular reference velocity is zero)
+//! ```
+//!
+//! `e_o` equals the rotation vector θ·u of the error rotation to first order and
+//! is bounded (|e_o| ≤ 2) for large errors; the shortest rotation is taken.
+//!
+//! **Damping by double diagonalisation.** With the Cartesian inertia
+//! `Λ = (J M⁻¹ Jᵀ)⁻¹` the generalised eigenproblem of (K, Λ) gives `Q` with
+//! `Λ = Q Qᵀ`, `K = Q K₀ Qᵀ` (K₀ diagonal) and `D = 2 Q diag(ξ) K₀^{1/2} Qᵀ`.
+//! It is computed without ever inverting `Λ⁻¹` (which is singular at
+//! kinematic singularities): with `S = K^{1/2}` and the symmetric eigen
+//! decomposition `S Λ⁻¹ S = W Ω² Wᵀ`, `Q = S W Ω⁻¹`, `K₀ = Ω²` (ωᵢ are the
+//! modal natural frequencies, rad/s) and
+//!
+//! ```text
+//! D = 2 S W diag(ξᵢ / ωᵢ) Wᵀ S.
+//! ```
+//!
+//! Near a singularity a modal inertia becomes unbounded, ωᵢ → 0; ωᵢ is then
+//! replaced by `max(ωᵢ, min_natural_frequency)` (a damped inverse with a
+//! physical threshold; exact away from singularities). The same clipped modes
+//! give the regularised Λ returned by [`Controller::cartesian_inertia`].
+//! Modes are matched to the configured per-axis ratios ξ by their dominant
+//! axis (largest |Wᵢⱼ|); with equal ratios (the paper's 0.7 everywhere) the
+//! matching is irrelevant.
+//!
+//! **Acceleration estimate.** The measured linear acceleration is a
+//! first-order low-pass filtered finite difference of the measured velocity
+//! `J q̇` between successive joint states (cut-off `acceleration_cutoff_hz`).
+//! A model-based estimate from the applied torque would be wrong during a hold
+//! (it does not see the external force); the filtered difference is not.
+//!
+//! Torques are saturated at the URDF effort limits. No allocation per step.
+
+use dtp_interfaces::{EeState, JointState, Reference};
+use dtp_robot::{na, RobotData, RobotError, RobotModel};
+use serde::{Deserialize, Serialize};
+
+/// Table I of the paper: translational N/m, rotational N·m/rad.
+pub const PAPER_STIFFNESS: [f64; 6] = [900.0, 900.0, 900.0, 150.0, 150.0, 150.0];
+/// Damping ratio of every axis in the paper (Sec. V).
+pub const PAPER_DAMPING_RATIO: f64 = 0.7;
+
+/// Errors of the controller.
+#[derive(Debug, thiserror::Error)]
+pub enum ControllerError {
+    #[error("invalid config field `{field}`: {reason}")]
+    InvalidConfig { field: String, reason: String },
+    #[error("{what}: got {got} values, expected {expected}")]
+    SizeMismatch {
+        what: &'static str,
+        got: usize,
+        expected: usize,
+    },
+    #[error("{what} is not finite")]
+    NonFinite { what: &'static str },
+    #[error("reference quaternion has zero norm")]
+    ZeroQuaternion,
+    #[error("mass matrix is not positive definite")]
+    MassMatrixNotPd,
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+}
+
+/// Controller configuration with documented defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// Diagonal Cartesian stiffness [x, y, z, roll, pitch, yaw]; N/m and N·m/rad.
+    /// Default [`PAPER_STIFFNESS`] (Table I). Must be finite and > 0.
+    pub stiffness: [f64; 6],
+    /// Modal damping ratios ξ. Default 0.7 on every axis. Must be finite, in [0, 10].
+    pub damping_ratio: [f64; 6],
+    /// Add C(q, q̇) q̇ to the gravity compensation. Default true.
+    pub coriolis_compensation: bool,
+    /// Lower bound on the modal natural frequencies used for the damping and
+    /// for Λ (singularity regularisation), rad/s. Default 0.5. Must be > 0.
+    pub min_natural_frequency: f64,
+    /// Cut-off of the low-pass filter of the acceleration estimate, Hz.
+    /// Default 30. Must be finite and > 0.
+    pub acceleration_cutoff_hz: f64,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            stiffness: PAPER_STIFFNESS,
+            damping_ratio: [PAPER_DAMPING_RATIO; 6],
+            coriolis_compensation: true,
+            min_natural_frequency: 0.5,
+            acceleration_cutoff_hz: 30.0,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks every field; the error names the bad field.
+    pub fn validate(&self) -> Result<(), ControllerError> {
+        let bad = |field: String, reason: &str| ControllerError::InvalidConfig {
+            field,
+            reason: reason.to_string(),
+        };
+        for (i, k) in self.stiffness.iter().enumerate() {
+            if !(k.is_finite() && *k > 0.0) {
+                return Err(bad(format!("stiffness[{i}]"), "must be finite and > 0"));
+            }
+        }
+        for (i, x) in self.damping_ratio.iter().enumerate() {
+            if !(x.is_finite() && (0.0..=10.0).contains(x)) {
+                return Err(bad(format!("damping_ratio[{i}]"), "must be in [0, 10]"));
+            }
+        }
+        if !(self.min_natural_frequency.is_finite() && self.min_natural_frequency > 0.0) {
+            return Err(bad(
+                "min_natural_frequency".into(),
+                "must be finite and > 0",
+            ));
+        }
+        if !(self.acceleration_cutoff_hz.is_finite() && self.acceleration_cutoff_hz > 0.0) {
+            return Err(bad(
+                "acceleration_cutoff_hz".into(),
+                "must be finite and > 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The Cartesian impedance controller core.
+pub struct Controller {
+    model: RobotModel,
+    data: RobotData,
+    cfg: ControllerConfig,
+    /// S = K^{1/2} (diagonal).
+    sqrt_k: na::Vector6<f64>,
+    effort: Vec<f64>,
+    // Last measurement.
+    jac: na::Matrix6xX<f64>,
+    pos: na::Vector3<f64>,
+    rot: na::UnitQuaternion<f64>,
+    twist: na::Vector6<f64>,
+    acc: na::Vector3<f64>,
+    last_vel: Option<(f64, na::Vector3<f64>)>,
+    // Last computed matrices.
+    damping: na::Matrix6<f64>,
+    lambda: na::Matrix6<f64>,
+    // Scratch.
+    mass: na::DMatrix<f64>,
+    minv_jt: na::MatrixXx6<f64>,
+}
+
+impl Controller {
+    /// Builds a controller for `model` (validated config).
+    pub fn new(cfg: &ControllerConfig, model: RobotModel) -> Result<Self, ControllerError> {
+        cfg.validate()?;
+        let n = model.dof();
+        let effort = model
+            .joints()
+            .iter()
+            .map(|j| {
+                if j.effort_limit.is_finite() && j.effort_limit > 0.0 {
+                    j.effort_limit
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
+        Ok(Self {
+            data: model.new_data(),
+            cfg: cfg.clone(),
+            sqrt_k: na::Vector6::from_iterator(cfg.stiffness.iter().map(|k| k.sqrt())),
+            effort,
+            jac: na::Matrix6xX::zeros(n),
+            pos: na::Vector3::zeros(),
+            rot: na::UnitQuaternion::identity(),
+            twist: na::Vector6::zeros(),
+            acc: na::Vector3::zeros(),
+            last_vel: None,
+            damping: na::Matrix6::zeros(),
+            lambda: na::Matrix6::zeros(),
+            mass: na::DMatrix::zeros(n, n),
+            minv_jt: na::MatrixXx6::zeros(n),
+            model,
+        })
+    }
+
+    fn check_joint_state(&self, js: &JointState) -> Result<(), ControllerError> {
+        let n = self.model.dof();
+        for (what, v) in [("q", &js.q), ("qd", &js.qd)] {
+            if v.len() != n {
+                return Err(ControllerError::SizeMismatch {
+                    what,
+                    got: v.len(),
+                    expected: n,
+                });
+            }
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(ControllerError::NonFinite { what });
+            }
+        }
+        if !js.t.is_finite() {
+            return Err(ControllerError::NonFinite { what: "t" });
+        }
+        Ok(())
+    }
+
+    /// Measured end-effector state from a joint state: position and
+    /// orientation by FK, velocity `J q̇`, acceleration the filtered difference
+    /// of the velocity (see the crate docs; zero on the first call, unchanged
+    /// when called twice for the same `t`, reset when `t` goes backwards).
+    pub fn measure(&mut self, js: &JointState) -> Result<EeState, ControllerError> {
+        self.check_joint_state(js)?;
+        let pose = self.model.tip_pose(&mut self.data, &js.q)?;
+        let jac = self.model.tip_jacobian(&mut self.data, &js.q)?;
+        self.jac.copy_from(jac);
+        self.pos = pose.translation.vector;
+        self.rot = pose.rotation;
+        let qd = na::DVectorSlice::from_slice(&js.qd, js.qd.len());
+        self.jac.mul_to(&qd, &mut self.twist);
+        let v = self.twist.fixed_rows::<3>(0).into_owned();
+        match self.last_vel {
+            Some((t_prev, v_prev)) if js.t > t_prev => {
+                let dt = js.t - t_prev;
+                let tau = 1.0 / (2.0 * std::f64::consts::PI * self.cfg.acceleration_cutoff_hz);
+                let alpha = dt / (dt + tau);
+                let raw = (v - v_prev) / dt;
+                self.acc += alpha * (raw - self.acc);
+                self.last_vel = Some((js.t, v));
+            }
+            Some((t_prev, _)) if js.t == t_prev => {}
+            _ => {
+                self.acc = na::Vector3::zeros();
+                self.last_vel = Some((js.t, v));
+            }
+        }
+        let q = self.rot.quaternion();
+        Ok(EeState {
+            t: js.t,
+            position: [self.pos.x, self.pos.y, self.pos.z],
+            velocity: [v.x, v.y, v.z],
+            acceleration: [self.acc.x, self.acc.y, self.acc.z],
+            quaternion_xyzw: [q.i, q.j, q.k, q.w],
+        })
+    }
+
+    /// Torque for this joint state and reference, written to `tau_out`
+    /// (saturated at the effort limits); returns the measured EE state.
+    /// On `Err` `tau_out` is left untouched.
+    pub fn step(
+        &mut self,
+        js: &JointState,
+        reference: &Reference,
+        tau_out: &mut [f64],
+    ) -> Result<EeState, ControllerError> {
+        let n = self.model.dof();
+        if tau_out.len() != n {
+            return Err(ControllerError::SizeMismatch {
+                what: "tau_out",
+                got: tau_out.len(),
+                expected: n,
+            });
+        }
+        let q_ref = check_reference(reference)?;
+        let ee = self.measure(js)?;
+        self.update_damping(&js.q)?;
+
+        // Error e and its rate ė.
+        let mut e = na::Vector6::zeros();
+        let mut ed = na::Vector6::zeros();
+        for r in 0..3 {
+            e[r] = reference.position[r] - self.pos[r];
+            ed[r] = reference.velocity[r] - self.twist[r];
+            ed[r + 3] = -self.twist[r + 3];
+        }
+        let qe = q_ref * self.rot.inverse();
+        let s = if qe.w >= 0.0 { 2.0 } else { -2.0 };
+        e[3] = s * qe.i;
+        e[4] = s * qe.j;
+        e[5] = s * qe.k;
+        let mut f = self.damping * ed;
+        for r in 0..6 {
+            f[r] += self.cfg.stiffness[r] * e[r];
+        }
+        let comp = if self.cfg.coriolis_compensation {
+            self.model
+                .nonlinear_effects(&mut self.data, &js.q, &js.qd)?
+        } else {
+            self.model.gravity_torques(&mut self.data, &js.q)?
+        };
+        for i in 0..n {
+            let mut t = comp[i];
+            for r in 0..6 {
+                t += self.jac[(r, i)] * f[r];
+            }
+            if !t.is_finite() {
+                return Err(ControllerError::NonFinite { what: "tau" });
+            }
+            tau_out[i] = t.clamp(-self.effort[i], self.effort[i]);
+        }
+        Ok(ee)
+    }
+
+    /// Λ⁻¹ = J M⁻¹ Jᵀ at `q` (uses the Jacobian of the last measurement), then
+    /// the double-diagonalisation damping and the regularised Λ.
+    fn update_damping(&mut self, q: &[f64]) -> Result<(), ControllerError> {
+        let n = self.model.dof();
+        let m = self.model.mass_matrix(&mut self.data, q)?;
+        self.mass.copy_from(m);
+        if !cholesky_in_place(&mut self.mass) {
+            return Err(ControllerError::MassMatrixNotPd);
+        }
+        for c in 0..6 {
+            for i in 0..n {
+                self.minv_jt[(i, c)] = self.jac[(c, i)];
+            }
+            cholesky_solve_column(&self.mass, &mut self.minv_jt, c);
+        }
+        let mut b = na::Matrix6::zeros();
+        for r in 0..6 {
+            for c in r..6 {
+                let mut s = 0.0;
+                for i in 0..n {
+                    s += self.jac[(r, i)] * self.minv_jt[(i, c)];
+                }
+                s *= self.sqrt_k[r] * self.sqrt_k[c];
+                b[(r, c)] = s;
+                b[(c, r)] = s;
+            }
+        }
+        let eig = na::SymmetricEigen::new(b);
+        let w = eig.eigenvectors;
+        let xi = self.modal_ratios(&w);
+        let wmin = self.cfg.min_natural_frequency;
+        let mut dmode = na::Vector6::zeros();
+        let mut lmode = na::Vector6::zeros();
+        for i in 0..6 {
+            let om = eig.eigenvalues[i].max(0.0).sqrt().max(wmin);
+            dmode[i] = 2.0 * xi[i] / om;
+            lmode[i] = 1.0 / (om * om);
+        }
+        let sw = na::Matrix6::from_diagonal(&self.sqrt_k) * w;
+        self.damping = sw * na::Matrix6::from_diagonal(&dmode) * sw.transpose();
+        self.lambda = sw * na::Matrix6::from_diagonal(&lmode) * sw.transpose();
+        Ok(())
+    }
+
+    /// Damping ratio of each mode (columns of `w`), matched to axes by dominance.
+    fn modal_ratios(&self, w: &na::Matrix6<f64>) -> [f64; 6] {
+        let r = self.cfg.damping_ratio;
+        if r.iter().all(|x| *x == r[0]) {
+            return [r[0]; 6];
+        }
+        // Greedy: repeatedly take the largest |w_ij| among free modes and axes.
+        let mut out = [0.0; 6];
+        let mut mode_done = [false; 6];
+        let mut axis_done = [false; 6];
+        for _ in 0..6 {
+            let mut best = (0, 0, -1.0);
+            for (m, md) in mode_done.iter().enumerate() {
+                if *md {
+                    continue;
+                }
+                for (a, ad) in axis_done.iter().enumerate() {
+                    if !*ad && w[(a, m)].abs() > best.2 {
+                        best = (m, a, w[(a, m)].abs());
+                    }
+                }
+            }
+            let (m, a, _) = best;
+            mode_done[m] = true;
+            axis_done[a] = true;
+            out[m] = r[a];
+        }
+        out
+    }
+
+    /// Last computed damping matrix D (N·s/m, N·m·s/rad blocks).
+    pub fn damping_matrix(&self) -> na::Matrix6<f64> {
+        self.damping
+    }
+
+    /// Last computed (regularised) Cartesian inertia Λ.
+    pub fn cartesian_inertia(&self) -> na::Matrix6<f64> {
+        self.lambda
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// The robot model in use.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+}
+
+/// Validates a reference and returns its normalised orientation.
+fn check_reference(r: &Reference) -> Result<na::UnitQuaternion<f64>, ControllerError> {
+    let fields: [(&'static str, &[f64]); 5] = [
+        ("reference.t", std::slice::from_ref(&r.t)),
+        ("reference.position", &r.position),
+        ("reference.velocity", &r.velocity),
+        ("reference.acceleration", &r.acceleration),
+        ("reference.quaternion_xyzw", &r.quaternion_xyzw),
+    ];
+    for (what, v) in fields {
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(ControllerError::NonFinite { what });
+        }
+    }
+    let [x, y, z, w] = r.quaternion_xyzw;
+    let q = na::Quaternion::new(w, x, y, z);
+    if q.norm() < 1e-9 {
+        return Err(ControllerError::ZeroQuaternion);
+    }
+    Ok(na::UnitQuaternion::from_quaternion(q))
+}
+
+/// In-place Cholesky factorisation (lower triangle) of an SPD matrix.
+fn cholesky_in_place(a: &mut na::DMatrix<f64>) -> bool {
+    let n = a.nrows();
+    for j in 0..n {
+        let mut d = a[(j, j)];
+        for k in 0..j {
+            d -= a[(j, k)] * a[(j, k)];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[(j, j)] = d;
+        for i in (j + 1)..n {
+            let mut s = a[(i, j)];
+            for k in 0..j {
+                s -= a[(i, k)] * a[(j, k)];
+            }
+            a[(i, j)] = s / d;
+        }
+    }
+    true
+}
+
+/// Solves L Lᵀ x = b for column `c` of `x` in place.
+fn cholesky_solve_column(l: &na::DMatrix<f64>, x: &mut na::MatrixXx6<f64>, c: usize) {
+    let n = l.nrows();
+    for i in 0..n {
+        let mut s = x[(i, c)];
+        for k in 0..i {
+            s -= l[(i, k)] * x[(k, c)];
+        }
+        x[(i, c)] = s / l[(i, i)];
+    }
+    for i in (0..n).rev() {
+        let mut s = x[(i, c)];
+        for k in (i + 1)..n {
+            s -= l[(k, i)] * x[(k, c)];
+        }
+        x[(i, c)] = s / l[(i, i)];
+    }
+}
+
+#[cfg(test)]
+mod tests;

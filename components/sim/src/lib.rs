@@ -1,1 +1,720 @@
-//! placeholder
+//! Rigid-body arm simulator core (transport-free).
+//!
+//! [`Sim`] integrates the joint-space dynamics of a URDF serial arm
+//!
+//! ```text
+//! M(q) q̈ + h(q, q̇) = τ_sat + J_tipᵀ F_ext − B q̇
+//! ```
+//!
+//! with a fixed step `dt` (default 1 ms) advanced by [`Sim::step`]. Time is the
+//! simulator's own: `t = seq · dt`; nothing here reads a clock or touches a
+//! transport. The zenoh peer shell and the scenario runner drive it.
+//!
+//! # Integrator
+//!
+//! Default: classical RK4 on (q, q̇) with the command held over the step
+//! ([`Integrator::Rk4`]), each stage `q̈ = M⁻¹(τ − h(q, q̇) − B q̇ + Jᵀ F)` from
+//! the robot crate's forward dynamics. Why: the joint-space dynamics have a
+//! configuration-dependent `M(q)` and velocity-dependent Coriolis terms, so the
+//! cheap "symplectic" semi-implicit Euler is not symplectic here and measurably
+//! dissipates energy (≈ 28 % of the kinetic energy lost over 60 s of free
+//! swinging of the shipped arm at 1 kHz), whereas RK4 keeps the energy error at
+//! the 1e-6 level (test `energy_drift_free_motion`, numbers in its output and
+//! in the crate README). Its stability limit (|λ h| ≲ 2.8) leaves a wide margin
+//! at 1 kHz for holder stiffnesses up to ~1e5 N/m and the default friction;
+//! for stiffer contacts raise `substeps` or choose
+//! [`Integrator::SemiImplicitEuler`], a linearly-implicit Euler per substep
+//! `h = dt / substeps`:
+//!
+//! ```text
+//! (M + h B + h Jᵀ(D_h + h K_h)J) q̇⁺ = M q̇ + h (τ − h(q, q̇) + Jᵀ(K_h (a − p(q)) + F_push))
+//! q⁺ = q + h q̇⁺
+//! ```
+//!
+//! which treats friction, the holder damper and the (linearised) holder spring
+//! implicitly and is unconditionally stable for them.
+//!
+//! # Disturbances
+//!
+//! A script of [`Disturbance`]s is set with [`Sim::set_disturbances`]. A
+//! disturbance acts during the step starting at `t` when `t_start ≤ t < t_end`
+//! (compared with a 1 ns tolerance, so scripted times on the `dt` grid are hit
+//! exactly): disturbances switch on the `dt` grid.
+//! * *Hold*: a spring-damper anchoring the tip position at the point where the
+//!   tip is in the first state whose time is ≥ `t_start`: `F = K_h (a − p) − D_h ṗ`
+//!   (linear force only). It is released (F = 0) from `t_end` on.
+//! * *Push*: `F = force · min(1, (t − t_start)/ramp)` (`ramp = 0` is a step).
+//!
+//! Forces of simultaneously active disturbances add up.
+//! [`JointState::interaction_force`] of [`Sim::state`] is the force the
+//! environment applies on the tip at the state's time, evaluated from that
+//! state with the laws above (the arm pushes the holder with its negative).
+//!
+//! # Limits
+//! * Commanded torques are saturated at the URDF effort limits (a limit that is
+//!   not finite or not positive means "no limit").
+//! * Joint position limits (revolute and prismatic joints with finite
+//!   `lower < upper`) act as a perfectly inelastic stop: the position is clamped
+//!   and the velocity into the limit is zeroed.
+//! * A non-finite or wrong-size command is an `Err` and leaves the state as it
+//!   was; so does a step whose result is not finite ([`SimError::Diverged`]).
+
+use dtp_interfaces::{Disturbance, DisturbanceKind, JointState};
+use dtp_robot::{na, JointKind, RobotData, RobotError, RobotModel};
+use serde::{Deserialize, Serialize};
+
+/// Default step of the simulator, s (1 kHz).
+pub const DEFAULT_DT: f64 = 0.001;
+/// Default viscous joint friction, N·m·s/rad (or N·s/m for prismatic joints).
+pub const DEFAULT_VISCOUS_FRICTION: f64 = 0.05;
+/// Tolerance used when comparing the simulated time with scripted times, s.
+pub const TIME_TOLERANCE: f64 = 1e-9;
+
+/// Errors of the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("invalid config field `{field}`: {reason}")]
+    InvalidConfig { field: String, reason: String },
+    #[error("{what}: got {got} values, expected {expected}")]
+    SizeMismatch {
+        what: &'static str,
+        got: usize,
+        expected: usize,
+    },
+    #[error("{what}[{index}] is not finite")]
+    NonFinite { what: &'static str, index: usize },
+    #[error("disturbance {index}, field `{field}`: {reason}")]
+    InvalidDisturbance {
+        index: usize,
+        field: &'static str,
+        reason: String,
+    },
+    #[error("integration diverged at t = {t} s (non-finite state); state left unchanged")]
+    Diverged { t: f64 },
+    #[error("mass matrix not positive definite at t = {t} s")]
+    Singular { t: f64 },
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+}
+
+/// Integration scheme of [`Sim::step`] (see the crate docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Integrator {
+    /// Classical 4th-order Runge–Kutta on (q, q̇), all forces explicit. Default.
+    #[default]
+    Rk4,
+    /// Linearly-implicit Euler: friction, holder damper and (linearised)
+    /// holder spring implicit. One dynamics evaluation per substep; for very
+    /// stiff holders, but it dissipates energy at high joint speeds.
+    SemiImplicitEuler,
+}
+
+/// Configuration of the simulator. Vectors left empty take their documented
+/// per-joint default, so a config file may omit them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Step of [`Sim::step`], s. Default [`DEFAULT_DT`] = 0.001. Must be in (0, 0.01].
+    pub dt: f64,
+    /// Integration scheme. Default [`Integrator::Rk4`].
+    pub integrator: Integrator,
+    /// Integrator substeps per step (the command is held over all of them).
+    /// Default 1. Must be in 1..=1000.
+    pub substeps: u32,
+    /// Viscous friction per joint, N·m·s/rad; empty = [`DEFAULT_VISCOUS_FRICTION`]
+    /// on every joint. Must be finite and ≥ 0.
+    pub viscous_friction: Vec<f64>,
+    /// Initial joint positions; empty = all zero. Must lie within the joint limits.
+    pub q0: Vec<f64>,
+    /// Initial joint velocities; empty = all zero.
+    pub qd0: Vec<f64>,
+    /// Enforce the URDF joint position limits as inelastic stops. Default true.
+    pub enforce_joint_limits: bool,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            dt: DEFAULT_DT,
+            integrator: Integrator::Rk4,
+            substeps: 1,
+            viscous_friction: Vec::new(),
+            q0: Vec::new(),
+            qd0: Vec::new(),
+            enforce_joint_limits: true,
+        }
+    }
+}
+
+impl SimConfig {
+    /// Defaults with the given initial configuration.
+    pub fn with_q0(q0: &[f64]) -> Self {
+        Self {
+            q0: q0.to_vec(),
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field for a robot with `dof` joints; the error names the bad field.
+    pub fn validate(&self, dof: usize) -> Result<(), SimError> {
+        let bad = |field: String, reason: &str| SimError::InvalidConfig {
+            field,
+            reason: reason.to_string(),
+        };
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.01) {
+            return Err(bad("dt".into(), "must be finite and in (0, 0.01] s"));
+        }
+        if !(1..=1000).contains(&self.substeps) {
+            return Err(bad("substeps".into(), "must be in 1..=1000"));
+        }
+        for (name, v) in [
+            ("viscous_friction", &self.viscous_friction),
+            ("q0", &self.q0),
+            ("qd0", &self.qd0),
+        ] {
+            if !v.is_empty() && v.len() != dof {
+                return Err(bad(
+                    name.into(),
+                    &format!("has {} values, expected {dof} (or none)", v.len()),
+                ));
+            }
+            for (i, x) in v.iter().enumerate() {
+                if !x.is_finite() {
+                    return Err(bad(format!("{name}[{i}]"), "must be finite"));
+                }
+                if name == "viscous_friction" && *x < 0.0 {
+                    return Err(bad(format!("{name}[{i}]"), "must be >= 0"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Run-time state of one scripted disturbance.
+#[derive(Debug, Clone, Copy)]
+struct ScriptedDisturbance {
+    d: Disturbance,
+    /// Anchor of a hold, captured when the hold is first seen active.
+    anchor: Option<[f64; 3]>,
+}
+
+/// Contribution of the active disturbances at one time.
+#[derive(Debug, Clone, Copy, Default)]
+struct ExtTerms {
+    /// Sum of the active holds' stiffnesses (isotropic), N/m.
+    k: f64,
+    /// Sum of the active holds' dampings (isotropic), N·s/m.
+    d: f64,
+    /// Force without the damper term: Σ K_h (a − p) + Σ F_push, N.
+    f_explicit: [f64; 3],
+}
+
+/// The arm simulator core. See the crate docs for the model and integrator.
+pub struct Sim {
+    model: RobotModel,
+    data: RobotData,
+    dt: f64,
+    substeps: u32,
+    friction: Vec<f64>,
+    /// Effort limit per joint (∞ = none).
+    effort: Vec<f64>,
+    /// Position limits per joint (±∞ = none).
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    integrator: Integrator,
+    script: Vec<ScriptedDisturbance>,
+    /// Which scripted disturbances act during the current step.
+    active: Vec<bool>,
+    any_active: bool,
+    state: JointState,
+    tip: [f64; 3],
+    // Scratch, allocated in `new`.
+    a: na::DMatrix<f64>,
+    rhs: na::DVector<f64>,
+    jac: na::Matrix6xX<f64>,
+    q_new: Vec<f64>,
+    qd_new: Vec<f64>,
+    tau_sat: Vec<f64>,
+    tau_eff: Vec<f64>,
+    acc: Vec<f64>,
+    stage_q: Vec<f64>,
+    stage_v: Vec<f64>,
+    sum_q: Vec<f64>,
+    sum_v: Vec<f64>,
+}
+
+impl Sim {
+    /// Builds a simulator for `model` from `cfg` (validated; `q0` must respect the joint limits).
+    pub fn new(cfg: &SimConfig, model: RobotModel) -> Result<Self, SimError> {
+        let n = model.dof();
+        cfg.validate(n)?;
+        let fill = |v: &Vec<f64>, default: f64| {
+            if v.is_empty() {
+                vec![default; n]
+            } else {
+                v.clone()
+            }
+        };
+        let friction = fill(&cfg.viscous_friction, DEFAULT_VISCOUS_FRICTION);
+        let q0 = fill(&cfg.q0, 0.0);
+        let qd0 = fill(&cfg.qd0, 0.0);
+        let mut effort = Vec::with_capacity(n);
+        let mut lower = Vec::with_capacity(n);
+        let mut upper = Vec::with_capacity(n);
+        for j in model.joints() {
+            effort.push(if j.effort_limit.is_finite() && j.effort_limit > 0.0 {
+                j.effort_limit
+            } else {
+                f64::INFINITY
+            });
+            let limited = cfg.enforce_joint_limits
+                && j.kind != JointKind::Continuous
+                && j.lower.is_finite()
+                && j.upper.is_finite()
+                && j.lower < j.upper;
+            lower.push(if limited { j.lower } else { f64::NEG_INFINITY });
+            upper.push(if limited { j.upper } else { f64::INFINITY });
+        }
+        for i in 0..n {
+            if q0[i] < lower[i] || q0[i] > upper[i] {
+                return Err(SimError::InvalidConfig {
+                    field: format!("q0[{i}]"),
+                    reason: format!(
+                        "{} is outside the joint limits [{}, {}]",
+                        q0[i], lower[i], upper[i]
+                    ),
+                });
+            }
+        }
+        let data = model.new_data();
+        let mut sim = Self {
+            data,
+            dt: cfg.dt,
+            substeps: cfg.substeps,
+            friction,
+            effort,
+            lower,
+            upper,
+            integrator: cfg.integrator,
+            script: Vec::new(),
+            active: Vec::new(),
+            any_active: false,
+            state: JointState {
+                t: 0.0,
+                seq: 0,
+                q: q0,
+                qd: qd0,
+                tau: vec![0.0; n],
+                interaction_force: [0.0; 3],
+            },
+            tip: [0.0; 3],
+            a: na::DMatrix::zeros(n, n),
+            rhs: na::DVector::zeros(n),
+            jac: na::Matrix6xX::zeros(n),
+            q_new: vec![0.0; n],
+            qd_new: vec![0.0; n],
+            tau_sat: vec![0.0; n],
+            tau_eff: vec![0.0; n],
+            acc: vec![0.0; n],
+            stage_q: vec![0.0; n],
+            stage_v: vec![0.0; n],
+            sum_q: vec![0.0; n],
+            sum_v: vec![0.0; n],
+            model,
+        };
+        sim.refresh_output()?;
+        Ok(sim)
+    }
+
+    /// Replaces the disturbance script (validated: finite times, `t_end > t_start`,
+    /// finite non-negative stiffness, damping and ramp, finite force). Holds
+    /// already active at the current time anchor at the current tip position.
+    pub fn set_disturbances(&mut self, script: &[Disturbance]) -> Result<(), SimError> {
+        for (index, d) in script.iter().enumerate() {
+            let bad = |field: &'static str, reason: &str| SimError::InvalidDisturbance {
+                index,
+                field,
+                reason: reason.to_string(),
+            };
+            if !d.t_start.is_finite() {
+                return Err(bad("t_start", "must be finite"));
+            }
+            if !d.t_end.is_finite() {
+                return Err(bad("t_end", "must be finite"));
+            }
+            if d.t_end <= d.t_start {
+                return Err(bad("t_end", "must be greater than t_start"));
+            }
+            match d.kind {
+                DisturbanceKind::Hold { stiffness, damping } => {
+                    if !(stiffness.is_finite() && stiffness >= 0.0) {
+                        return Err(bad("stiffness", "must be finite and >= 0"));
+                    }
+                    if !(damping.is_finite() && damping >= 0.0) {
+                        return Err(bad("damping", "must be finite and >= 0"));
+                    }
+                }
+                DisturbanceKind::Push { force, ramp } => {
+                    if !force.iter().all(|f| f.is_finite()) {
+                        return Err(bad("force", "must be finite"));
+                    }
+                    if !(ramp.is_finite() && ramp >= 0.0) {
+                        return Err(bad("ramp", "must be finite and >= 0"));
+                    }
+                }
+            }
+        }
+        self.script.clear();
+        self.active.clear();
+        self.active.resize(script.len(), false);
+        self.script.extend(
+            script
+                .iter()
+                .map(|&d| ScriptedDisturbance { d, anchor: None }),
+        );
+        self.refresh_output()
+    }
+
+    /// Advances one step of `dt` with `tau_cmd` held (saturated at the effort
+    /// limits) and returns the new state. On `Err` the state is unchanged.
+    pub fn step(&mut self, tau_cmd: &[f64]) -> Result<&JointState, SimError> {
+        let n = self.model.dof();
+        if tau_cmd.len() != n {
+            return Err(SimError::SizeMismatch {
+                what: "tau_cmd",
+                got: tau_cmd.len(),
+                expected: n,
+            });
+        }
+        if let Some(index) = tau_cmd.iter().position(|x| !x.is_finite()) {
+            return Err(SimError::NonFinite {
+                what: "tau_cmd",
+                index,
+            });
+        }
+        for i in 0..n {
+            let lim = self.effort[i];
+            self.tau_sat[i] = tau_cmd[i].clamp(-lim, lim);
+        }
+        let h = self.dt / f64::from(self.substeps);
+        let t0 = self.state.t;
+        // The set of active disturbances (and the hold anchors) is that of the
+        // step's start: disturbances switch on the dt grid.
+        for (k, s) in self.script.iter().enumerate() {
+            self.active[k] = Self::is_active(&s.d, t0);
+        }
+        self.any_active = self.active.iter().any(|a| *a);
+        self.q_new.copy_from_slice(&self.state.q);
+        self.qd_new.copy_from_slice(&self.state.qd);
+        for s in 0..self.substeps {
+            let t = t0 + f64::from(s) * h;
+            match self.integrator {
+                Integrator::Rk4 => self.substep_rk4(t, h)?,
+                Integrator::SemiImplicitEuler => self.substep_euler(t, h)?,
+            }
+            self.apply_joint_stops();
+        }
+        if self
+            .q_new
+            .iter()
+            .chain(self.qd_new.iter())
+            .any(|x| !x.is_finite())
+        {
+            return Err(SimError::Diverged { t: t0 });
+        }
+        self.state.q.copy_from_slice(&self.q_new);
+        self.state.qd.copy_from_slice(&self.qd_new);
+        self.state.tau.copy_from_slice(&self.tau_sat);
+        self.state.seq += 1;
+        self.state.t = self.state.seq as f64 * self.dt;
+        self.refresh_output()?;
+        Ok(&self.state)
+    }
+
+    /// Inelastic joint stops on (`q_new`, `qd_new`).
+    fn apply_joint_stops(&mut self) {
+        for i in 0..self.q_new.len() {
+            if self.q_new[i] > self.upper[i] {
+                self.q_new[i] = self.upper[i];
+                self.qd_new[i] = self.qd_new[i].min(0.0);
+            } else if self.q_new[i] < self.lower[i] {
+                self.q_new[i] = self.lower[i];
+                self.qd_new[i] = self.qd_new[i].max(0.0);
+            }
+        }
+    }
+
+    /// External force on the tip at time `t` for tip position `p` and tip
+    /// linear velocity `v`, from the disturbances active in this step.
+    fn ext_terms(&self, t: f64, p: &[f64; 3]) -> ExtTerms {
+        let mut e = ExtTerms::default();
+        for (s, active) in self.script.iter().zip(&self.active) {
+            if !*active {
+                continue;
+            }
+            match s.d.kind {
+                DisturbanceKind::Hold { stiffness, damping } => {
+                    // Anchors of active holds are captured in `refresh_output`.
+                    let a = s.anchor.unwrap_or(*p);
+                    e.k += stiffness;
+                    e.d += damping;
+                    for r in 0..3 {
+                        e.f_explicit[r] += stiffness * (a[r] - p[r]);
+                    }
+                }
+                DisturbanceKind::Push { force, ramp } => {
+                    let f = push_factor(t - s.d.t_start, ramp);
+                    for r in 0..3 {
+                        e.f_explicit[r] += f * force[r];
+                    }
+                }
+            }
+        }
+        e
+    }
+
+    /// q̈ at (`t`, `q`, `qd`) into `self.acc`: M⁻¹(τ − h − B q̇ + Jᵀ F).
+    fn accel(&mut self, t: f64, q: &[f64], qd: &[f64]) -> Result<(), SimError> {
+        let n = q.len();
+        for i in 0..n {
+            self.tau_eff[i] = self.tau_sat[i] - self.friction[i] * qd[i];
+        }
+        if self.any_active {
+            let pose = self.model.tip_pose(&mut self.data, q)?;
+            let p = pose.translation.vector;
+            let jac = self.model.tip_jacobian(&mut self.data, q)?;
+            self.jac.copy_from(jac);
+            let ext = self.ext_terms(t, &[p.x, p.y, p.z]);
+            let mut f = ext.f_explicit;
+            for (r, fr) in f.iter_mut().enumerate() {
+                let mut v = 0.0;
+                for (i, qdi) in qd.iter().enumerate() {
+                    v += self.jac[(r, i)] * qdi;
+                }
+                *fr -= ext.d * v;
+            }
+            for i in 0..n {
+                self.tau_eff[i] += (0..3).map(|r| self.jac[(r, i)] * f[r]).sum::<f64>();
+            }
+        }
+        let a = self
+            .model
+            .forward_dynamics(&mut self.data, q, qd, &self.tau_eff)?;
+        self.acc.copy_from_slice(a.as_slice());
+        Ok(())
+    }
+
+    /// One classical RK4 substep on (`q_new`, `qd_new`) in place.
+    fn substep_rk4(&mut self, t: f64, h: f64) -> Result<(), SimError> {
+        let n = self.q_new.len();
+        // Stage weights and time offsets of classical RK4.
+        const C: [f64; 4] = [0.0, 0.5, 0.5, 1.0];
+        const W: [f64; 4] = [1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0];
+        self.sum_q.fill(0.0);
+        self.sum_v.fill(0.0);
+        // Stage state y_s = y_0 + c_s h k_{s-1}; k = (q̇, q̈).
+        self.stage_q.copy_from_slice(&self.q_new);
+        self.stage_v.copy_from_slice(&self.qd_new);
+        for s in 0..4 {
+            let (sq, sv) = (
+                std::mem::take(&mut self.stage_q),
+                std::mem::take(&mut self.stage_v),
+            );
+            let r = self.accel(t + C[s] * h, &sq, &sv);
+            self.stage_q = sq;
+            self.stage_v = sv;
+            r?;
+            for i in 0..n {
+                let kq = self.stage_v[i];
+                let kv = self.acc[i];
+                self.sum_q[i] += W[s] * kq;
+                self.sum_v[i] += W[s] * kv;
+                if s < 3 {
+                    let c = C[s + 1] * h;
+                    self.stage_q[i] = self.q_new[i] + c * kq;
+                    self.stage_v[i] = self.qd_new[i] + c * kv;
+                }
+            }
+        }
+        for i in 0..n {
+            self.q_new[i] += h * self.sum_q[i];
+            self.qd_new[i] += h * self.sum_v[i];
+        }
+        Ok(())
+    }
+
+    /// One linearly-implicit Euler substep on (`q_new`, `qd_new`) in place.
+    fn substep_euler(&mut self, t: f64, h: f64) -> Result<(), SimError> {
+        let n = self.model.dof();
+        let ext = if self.any_active {
+            let pose = self.model.tip_pose(&mut self.data, &self.q_new)?;
+            let p = pose.translation.vector;
+            let jac = self.model.tip_jacobian(&mut self.data, &self.q_new)?;
+            self.jac.copy_from(jac);
+            self.ext_terms(t, &[p.x, p.y, p.z])
+        } else {
+            ExtTerms::default()
+        };
+        // A = M + h B + h (D + h K) Jᵣᵀ Jᵣ (linear rows; isotropic holder),
+        // rhs = M q̇ + h (τ − h(q, q̇) + Jᵣᵀ F_explicit).
+        let m = self.model.mass_matrix(&mut self.data, &self.q_new)?;
+        self.a.copy_from(m);
+        for i in 0..n {
+            let mut s = 0.0;
+            for j in 0..n {
+                s += self.a[(i, j)] * self.qd_new[j];
+            }
+            self.rhs[i] = s;
+        }
+        let nle = self
+            .model
+            .nonlinear_effects(&mut self.data, &self.q_new, &self.qd_new)?;
+        for i in 0..n {
+            self.rhs[i] += h * (self.tau_sat[i] - nle[i]);
+            self.a[(i, i)] += h * self.friction[i];
+        }
+        if self.any_active {
+            let c = h * (ext.d + h * ext.k);
+            for i in 0..n {
+                let mut f = 0.0;
+                for r in 0..3 {
+                    f += self.jac[(r, i)] * ext.f_explicit[r];
+                }
+                self.rhs[i] += h * f;
+                if c != 0.0 {
+                    for j in 0..n {
+                        let mut jj = 0.0;
+                        for r in 0..3 {
+                            jj += self.jac[(r, i)] * self.jac[(r, j)];
+                        }
+                        self.a[(i, j)] += c * jj;
+                    }
+                }
+            }
+        }
+        if !cholesky_solve_in_place(&mut self.a, &mut self.rhs) {
+            return Err(SimError::Singular { t });
+        }
+        for i in 0..n {
+            self.qd_new[i] = self.rhs[i];
+            self.q_new[i] += h * self.rhs[i];
+        }
+        Ok(())
+    }
+
+    fn is_active(d: &Disturbance, t: f64) -> bool {
+        t >= d.t_start - TIME_TOLERANCE && t < d.t_end - TIME_TOLERANCE
+    }
+
+    /// Captures the anchors of holds active at the current time, then
+    /// recomputes the tip position and the interaction force of the state.
+    fn refresh_output(&mut self) -> Result<(), SimError> {
+        let pose = self.model.tip_pose(&mut self.data, &self.state.q)?;
+        let p = pose.translation.vector;
+        self.tip = [p.x, p.y, p.z];
+        let t = self.state.t;
+        for (k, s) in self.script.iter_mut().enumerate() {
+            self.active[k] = Self::is_active(&s.d, t);
+            if self.active[k]
+                && matches!(s.d.kind, DisturbanceKind::Hold { .. })
+                && s.anchor.is_none()
+            {
+                s.anchor = Some(self.tip);
+            }
+        }
+        self.any_active = self.active.iter().any(|a| *a);
+        let mut f = [0.0; 3];
+        if self.any_active {
+            let ext = self.ext_terms(t, &self.tip);
+            let jac = self.model.tip_jacobian(&mut self.data, &self.state.q)?;
+            for (r, fr) in f.iter_mut().enumerate() {
+                let mut v = 0.0;
+                for i in 0..self.state.qd.len() {
+                    v += jac[(r, i)] * self.state.qd[i];
+                }
+                *fr = ext.f_explicit[r] - ext.d * v;
+            }
+        }
+        self.state.interaction_force = f;
+        Ok(())
+    }
+
+    /// The current state (time, seq, q, q̇, last applied torque, interaction force).
+    pub fn state(&self) -> &JointState {
+        &self.state
+    }
+
+    /// Tip position of the current state, base frame, m.
+    pub fn tip_position(&self) -> [f64; 3] {
+        self.tip
+    }
+
+    /// The robot model being simulated.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// Step of the simulator, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// Anchor of scripted disturbance `index` if it is a hold that has started.
+    pub fn hold_anchor(&self, index: usize) -> Option<[f64; 3]> {
+        self.script.get(index).and_then(|s| s.anchor)
+    }
+}
+
+/// Ramp factor of a push `elapsed` seconds after its start.
+fn push_factor(elapsed: f64, ramp: f64) -> f64 {
+    if ramp <= 0.0 {
+        1.0
+    } else {
+        (elapsed / ramp).clamp(0.0, 1.0)
+    }
+}
+
+/// Solves `A x = b` for symmetric positive definite `A` in place (`A` is
+/// overwritten by its Cholesky factor, `b` by `x`). Returns false if `A` is not
+/// positive definite. No allocation.
+pub(crate) fn cholesky_solve_in_place(a: &mut na::DMatrix<f64>, b: &mut na::DVector<f64>) -> bool {
+    let n = a.nrows();
+    for j in 0..n {
+        let mut d = a[(j, j)];
+        for k in 0..j {
+            d -= a[(j, k)] * a[(j, k)];
+        }
+        if !(d > 0.0) || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        a[(j, j)] = d;
+        for i in (j + 1)..n {
+            let mut s = a[(i, j)];
+            for k in 0..j {
+                s -= a[(i, k)] * a[(j, k)];
+            }
+            a[(i, j)] = s / d;
+        }
+    }
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= a[(i, k)] * b[k];
+        }
+        b[i] = s / a[(i, i)];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in (i + 1)..n {
+            s -= a[(k, i)] * b[k];
+        }
+        b[i] = s / a[(i, i)];
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests;

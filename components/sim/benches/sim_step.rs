@@ -1,0 +1,71 @@
+//! Simulator step on the shipped arm (held at home by gravity compensation,
+//! so the state stays representative), with and without an active hold.
+use criterion::{criterion_group, criterion_main, Criterion};
+use dtp_interfaces::{Disturbance, DisturbanceKind};
+use dtp_robot::{arm6, RobotModel};
+use dtp_sim::{Sim, SimConfig};
+use std::hint::black_box;
+
+const ARM_URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../urdf/dtp_arm6.urdf");
+
+fn bench(c: &mut Criterion) {
+    let model = RobotModel::from_urdf_file(ARM_URDF, arm6::BASE_LINK, arm6::TIP_LINK).expect("arm");
+    let mut d = model.new_data();
+    let g: Vec<f64> = model
+        .gravity_torques(&mut d, &arm6::HOME_Q)
+        .expect("g")
+        .iter()
+        .copied()
+        .collect();
+    let q = arm6::HOME_Q;
+    let qd = [0.1, -0.2, 0.3, 0.1, 0.2, -0.1];
+    c.bench_function("robot_mass_matrix", |b| {
+        b.iter(|| {
+            model
+                .mass_matrix(&mut d, black_box(&q))
+                .map(|m| m[(0, 0)])
+                .ok()
+        })
+    });
+    c.bench_function("robot_nonlinear_effects", |b| {
+        b.iter(|| {
+            model
+                .nonlinear_effects(&mut d, black_box(&q), black_box(&qd))
+                .map(|m| m[0])
+                .ok()
+        })
+    });
+    c.bench_function("robot_tip_pose", |b| {
+        b.iter(|| model.tip_pose(&mut d, black_box(&q)).ok())
+    });
+    c.bench_function("robot_tip_jacobian", |b| {
+        b.iter(|| {
+            model
+                .tip_jacobian(&mut d, black_box(&q))
+                .map(|m| m[(0, 0)])
+                .ok()
+        })
+    });
+
+    let mut sim = Sim::new(&SimConfig::with_q0(&arm6::HOME_Q), model.clone()).expect("sim");
+    c.bench_function("sim_step_free", |b| {
+        b.iter(|| sim.step(black_box(&g)).map(|s| s.q[0]).ok())
+    });
+
+    let mut sim = Sim::new(&SimConfig::with_q0(&arm6::HOME_Q), model).expect("sim");
+    sim.set_disturbances(&[Disturbance {
+        t_start: 0.0,
+        t_end: 1e9,
+        kind: DisturbanceKind::Hold {
+            stiffness: 2e4,
+            damping: 300.0,
+        },
+    }])
+    .expect("script");
+    c.bench_function("sim_step_hold", |b| {
+        b.iter(|| sim.step(black_box(&g)).map(|s| s.q[0]).ok())
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
