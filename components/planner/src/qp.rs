@@ -1,9 +1,9 @@
 //! The fixed-final-time horizon QP of the paper's Sec. III (eq. 10), solved with
 //! Clarabel.
 //!
-//! Decision variables are the jerk samples `u_0 … u_N` of the three axes; the
-//! states are eliminated ("condensed") through the first-order-hold model of
-//! [`crate::model`], so `x_i = Φ^i x_0 + Σ_j S_ij u_j`.
+//! Decision variables are the jerk samples `u_0 … u_N` of the three axes and,
+//! to keep the KKT system sparse, the states `x_1 … x_N` tied to them by the
+//! first-order-hold model of [`crate::model`] as equality rows.
 //!
 //! **Scaling.** Near the end of a motion the horizon shrinks (h → a few ms), far
 //! from it h is about a second: in physical units the QP data then span many
@@ -11,7 +11,7 @@
 //! length T = t_N − t_0 and, per axis, positions over a length L, so that
 //! `p̃ = (p − p₀)/L, ṽ = vT/L, ã = aT²/L, ũ = uT³/L`. The scaled model has
 //! h̃ = 1/N for every horizon, so the constraint matrix is built once, at
-//! construction, and only P's weights, q and b change between solves. Each axis'
+//! construction, and only P's (diagonal) weights, q and b change between solves. Each axis'
 //! cost is divided by a positive constant; the axes are decoupled, so the
 //! minimiser in physical units is unchanged (tested against an unscaled KKT
 //! solve in physical units).
@@ -193,25 +193,95 @@ pub fn validate_weights(w: &Weights) -> Result<(), QpError> {
     Ok(())
 }
 
+/// Where each quantity sits in the QP, per axis.
+///
+/// Variables per axis: the jerks `ũ_0 … ũ_N`, then the states `x̃_1 … x̃_N`
+/// (x̃_0 is data). Positions are variables only when they are limited or
+/// weighted (`pos_vars`); otherwise they are eliminated and the terminal
+/// position becomes one dense row `p̃_N = Σ (h̃ṽ_i + h̃²/2 ã_i + …)`, which
+/// shrinks the KKT system by a third.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    n: usize,
+    nu: usize,
+    pos_vars: bool,
+    /// State components per step that are variables (3 or 2).
+    nc: usize,
+    /// Variables per axis.
+    nv: usize,
+    n_eq_axis: usize,
+    n_ineq_axis: usize,
+}
+
+impl Layout {
+    fn new(n: usize, limits: &Limits, weights: &Weights) -> Self {
+        let pos_vars = limits.s_max.is_some() || weights.q_pos > 0.0;
+        let nu = n + 1;
+        let nc = if pos_vars { 3 } else { 2 };
+        let limited = if limits.s_max.is_some() { 3 } else { 2 };
+        Layout {
+            n,
+            nu,
+            pos_vars,
+            nc,
+            nv: nu + nc * n,
+            // Model rows per step, terminal rows; without positions, one
+            // position row replaces the position model rows and terminal row.
+            n_eq_axis: nc * n + nc + usize::from(!pos_vars),
+            n_ineq_axis: 2 * (n - 1) * limited + 2 * nu,
+        }
+    }
+
+    /// Components that are variables, and the first one.
+    fn comps(&self) -> std::ops::Range<usize> {
+        if self.pos_vars {
+            POS..ACC + 1
+        } else {
+            VEL..ACC + 1
+        }
+    }
+
+    /// Index of state component `c` at step `i ≥ 1` of the axis at `base`.
+    fn x(&self, base: usize, i: usize, c: usize) -> usize {
+        let first = if self.pos_vars { POS } else { VEL };
+        base + self.nu + (i - 1) * self.nc + (c - first)
+    }
+
+    /// Coefficient of ũ_j in p̃_N (eliminated-position row).
+    fn pos_u_coef(&self, foh: &Foh, j: usize) -> f64 {
+        let mut c = 0.0;
+        if j < self.n {
+            c += foh.b0[POS];
+        }
+        if j >= 1 {
+            c += foh.b1[POS];
+        }
+        c
+    }
+}
+
 /// A reusable solver for horizons of a fixed N, weights and limit structure.
 /// All buffers are allocated in [`HorizonSolver::new`].
+///
+/// QP layout, per axis (the axes are independent blocks), see [`Layout`]:
+/// equality rows are the model `x̃_{i+1} − Φ̃x̃_i − b̃₀ũ_i − b̃₁ũ_{i+1} = 0` and
+/// the terminal state; inequality rows are `±v, ±a (±p)` at i = 1…N−1 and `±u`
+/// at i = 0…N, one non-zero each. Keeping the states as variables keeps the
+/// KKT system banded and small to factor, where the condensed form (states
+/// eliminated) has dense triangular blocks.
 pub struct HorizonSolver {
     n: usize,
     nu: usize,
     weights: Weights,
     limits: Limits,
-    /// Scaled model (h̃ = 1/N): `phi_pow[i]` = Φ̃^i.
-    phi_pow: Vec<[[f64; 3]; 3]>,
-    /// Scaled `S[i][c][j]`, flattened: x̃_i[c] = (Φ̃^i x̃0)[c] + Σ_j s[(i*3+c)*nu + j] ũ_j.
-    s: Vec<f64>,
-    /// Σ_{i=1}^{N-1} S_c,iᵀ S_c,i per component c, dense nu×nu.
-    gram: [Vec<f64>; 3],
+    /// Scaled model (h̃ = 1/N).
+    foh: Foh,
+    layout: Layout,
     solver: DefaultSolver<f64>,
     p_vals: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
     // Per-solve scratch.
-    free: Vec<[f64; 3]>,
     axis_x: Vec<[f64; 3]>,
     axis_u: Vec<f64>,
     // Outputs in physical units.
@@ -238,6 +308,7 @@ fn settings() -> DefaultSettings<f64> {
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
         .max_iter(100)
+        .iterative_refinement_enable(false)
         .build()
         .expect("static Clarabel settings are valid")
 }
@@ -253,96 +324,75 @@ impl HorizonSolver {
         validate_limits(&limits)?;
         validate_weights(&weights)?;
         let nu = n + 1;
+        let lay = Layout::new(n, &limits, &weights);
+        let nv = lay.nv;
+        let nvar = 3 * nv;
         let foh = Foh::new(1.0 / n as f64);
 
-        // Φ̃^i and S by the recursion of the model.
-        let mut phi_pow = vec![[[0.0; 3]; 3]; nu];
-        phi_pow[0] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        for i in 1..nu {
-            phi_pow[i] = mat3_mul(&foh.phi, &phi_pow[i - 1]);
-        }
-        let mut s = vec![0.0; nu * 3 * nu];
-        for i in 0..n {
-            for c in 0..3 {
-                for j in 0..nu {
-                    let mut v = 0.0;
-                    for k in 0..3 {
-                        v += foh.phi[c][k] * s[(i * 3 + k) * nu + j];
-                    }
-                    if j == i {
-                        v += foh.b0[c];
-                    }
-                    if j == i + 1 {
-                        v += foh.b1[c];
-                    }
-                    s[((i + 1) * 3 + c) * nu + j] = v;
-                }
-            }
-        }
-        let mut gram = [vec![0.0; nu * nu], vec![0.0; nu * nu], vec![0.0; nu * nu]];
-        for (c, g) in gram.iter_mut().enumerate() {
-            for i in 1..n {
-                let row = &s[(i * 3 + c) * nu..(i * 3 + c + 1) * nu];
-                for a in 0..nu {
-                    for bcol in 0..nu {
-                        g[a * nu + bcol] += row[a] * row[bcol];
-                    }
-                }
-            }
-        }
-
-        // P: three dense upper-triangular nu×nu blocks (values set per solve).
-        let nvar = 3 * nu;
-        let mut colptr = Vec::with_capacity(nvar + 1);
-        let mut rowval = Vec::new();
-        colptr.push(0);
-        for ax in 0..3 {
-            for j in 0..nu {
-                for i in 0..=j {
-                    rowval.push(ax * nu + i);
-                }
-                colptr.push(rowval.len());
-            }
-        }
-        let p_vals = vec![1.0; rowval.len()];
+        // P: diagonal (values set per solve).
+        let colptr: Vec<usize> = (0..=nvar).collect();
+        let rowval: Vec<usize> = (0..nvar).collect();
+        let p_vals = vec![1.0; nvar];
         let p = CscMatrix::new(nvar, nvar, colptr, rowval, p_vals.clone());
 
-        // A: equality rows (terminal state), then inequality rows.
-        let comps = Self::ineq_comps(&limits);
-        let n_eq = 9;
-        let n_ineq_axis = 2 * (n - 1) * comps.len() + 2 * nu;
-        let m = n_eq + 3 * n_ineq_axis;
+        let m = 3 * (lay.n_eq_axis + lay.n_ineq_axis);
         let mut ti = Vec::new();
         let mut tj = Vec::new();
         let mut tv = Vec::new();
+        let mut push = |r: usize, c: usize, v: f64| {
+            ti.push(r);
+            tj.push(c);
+            tv.push(v);
+        };
         for ax in 0..3 {
-            for c in 0..3 {
+            let base = ax * nv;
+            let mut row = ax * lay.n_eq_axis;
+            // Model rows: x_{i+1} − Φ x_i − b0 u_i − b1 u_{i+1} = (Φ x_0 for i = 0).
+            for i in 0..n {
+                for c in lay.comps() {
+                    push(row, lay.x(base, i + 1, c), 1.0);
+                    if i > 0 {
+                        for k in lay.comps() {
+                            if foh.phi[c][k] != 0.0 {
+                                push(row, lay.x(base, i, k), -foh.phi[c][k]);
+                            }
+                        }
+                    }
+                    push(row, base + i, -foh.b0[c]);
+                    push(row, base + i + 1, -foh.b1[c]);
+                    row += 1;
+                }
+            }
+            // Terminal state.
+            for c in lay.comps() {
+                push(row, lay.x(base, n, c), 1.0);
+                row += 1;
+            }
+            if !lay.pos_vars {
+                // p̃_N − p̃_0 = Σ_{i<N} (h̃ ṽ_i + h̃²/2 ã_i) + Σ_j coef_j ũ_j.
+                for i in 1..n {
+                    push(row, lay.x(base, i, VEL), foh.phi[POS][VEL]);
+                    push(row, lay.x(base, i, ACC), foh.phi[POS][ACC]);
+                }
                 for j in 0..nu {
-                    ti.push(ax * 3 + c);
-                    tj.push(ax * nu + j);
-                    tv.push(s[(n * 3 + c) * nu + j]);
+                    push(row, base + j, lay.pos_u_coef(&foh, j));
                 }
             }
         }
         for ax in 0..3 {
-            let mut row = n_eq + ax * n_ineq_axis;
+            let base = ax * nv;
+            let mut row = 3 * lay.n_eq_axis + ax * lay.n_ineq_axis;
             for i in 1..n {
-                for &c in &comps {
+                for c in Self::limited(&limits) {
                     for sign in [1.0, -1.0] {
-                        for j in 0..=i {
-                            ti.push(row);
-                            tj.push(ax * nu + j);
-                            tv.push(sign * s[(i * 3 + c) * nu + j]);
-                        }
+                        push(row, lay.x(base, i, c), sign);
                         row += 1;
                     }
                 }
             }
             for j in 0..nu {
                 for sign in [1.0, -1.0] {
-                    ti.push(row);
-                    tj.push(ax * nu + j);
-                    tv.push(sign);
+                    push(row, base + j, sign);
                     row += 1;
                 }
             }
@@ -351,8 +401,8 @@ impl HorizonSolver {
         let q = vec![0.0; nvar];
         let b = vec![1.0; m];
         let cones = [
-            SupportedConeT::ZeroConeT(n_eq),
-            SupportedConeT::NonnegativeConeT(3 * n_ineq_axis),
+            SupportedConeT::ZeroConeT(3 * lay.n_eq_axis),
+            SupportedConeT::NonnegativeConeT(3 * lay.n_ineq_axis),
         ];
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings())
             .map_err(|e| QpError::Setup(e.to_string()))?;
@@ -362,14 +412,12 @@ impl HorizonSolver {
             nu,
             weights,
             limits,
-            phi_pow,
-            s,
-            gram,
+            foh,
+            layout: lay,
             solver,
             p_vals,
             q,
             b,
-            free: vec![[0.0; 3]; nu],
             axis_x: vec![[0.0; 3]; nu],
             axis_u: vec![0.0; nu],
             t: vec![0.0; nu],
@@ -384,11 +432,12 @@ impl HorizonSolver {
         })
     }
 
-    fn ineq_comps(limits: &Limits) -> Vec<usize> {
+    /// State components with bounds.
+    fn limited(limits: &Limits) -> std::ops::Range<usize> {
         if limits.s_max.is_some() {
-            vec![POS, VEL, ACC]
+            POS..ACC + 1
         } else {
-            vec![VEL, ACC]
+            VEL..ACC + 1
         }
     }
 
@@ -418,12 +467,12 @@ impl HorizonSolver {
         pb.validate()?;
         let n = self.n;
         let nu = self.nu;
+        let lay = self.layout;
+        let nv = lay.nv;
         let big_t = pb.t_n - pb.t0;
         let h = big_t / n as f64;
         let lim = self.limits;
         let w = self.weights;
-        let comps = Self::ineq_comps(&lim);
-        let n_ineq_axis = 2 * (n - 1) * comps.len() + 2 * nu;
 
         let mut lscale = [0.0; 3];
         for ax in 0..3 {
@@ -441,13 +490,9 @@ impl HorizonSolver {
                 .max(1e-9);
             lscale[ax] = l;
             let xt0 = [0.0, v0 * big_t / l, a0 * big_t * big_t / l];
-            // Free response Φ̃^i x̃0.
-            for i in 0..nu {
-                self.free[i] = mat3_vec(&self.phi_pow[i], &xt0);
-            }
-            // Physical scale of each component in scaled units, and offsets.
+            // Cost weights of each scaled component, normalised per axis (the
+            // axes are independent, so this leaves the minimiser unchanged).
             let cscale = [l, l / big_t, l / (big_t * big_t)];
-            let offset = [p0 / l, 0.0, 0.0];
             let qw = [w.q_pos, w.q_vel, w.q_acc];
             let wc = [
                 qw[0] * cscale[0] * cscale[0],
@@ -457,48 +502,47 @@ impl HorizonSolver {
             let uscale = l / (big_t * big_t * big_t);
             let wu = w.r * uscale * uscale;
             let norm = wc.iter().copied().fold(wu, f64::max);
-
-            // P block (upper triangle, column-major) and q.
-            let pbase = ax * nu * (nu + 1) / 2;
-            let mut k = pbase;
+            let base = ax * nv;
             for j in 0..nu {
-                for i in 0..=j {
-                    let mut v = 0.0;
-                    for c in 0..3 {
-                        if wc[c] > 0.0 {
-                            v += wc[c] * self.gram[c][i * nu + j];
-                        }
-                    }
-                    if i == j {
-                        v += wu;
-                    }
-                    self.p_vals[k] = 2.0 * v / norm;
-                    k += 1;
+                self.p_vals[base + j] = 2.0 * wu / norm;
+                self.q[base + j] = 0.0;
+            }
+            for i in 1..=n {
+                for c in lay.comps() {
+                    let k = lay.x(base, i, c);
+                    // x_N is fixed by the terminal constraint and not in eq. (9).
+                    let wgt = if i < n { wc[c] / norm } else { 0.0 };
+                    self.p_vals[k] = 2.0 * wgt;
+                    // Position is weighted in absolute terms: (p̃ + p₀/L)².
+                    self.q[k] = if c == POS { 2.0 * wgt * p0 / l } else { 0.0 };
                 }
             }
-            for j in 0..nu {
-                let mut v = 0.0;
-                for c in 0..3 {
-                    if wc[c] == 0.0 {
-                        continue;
-                    }
-                    for i in 1..n {
-                        let g = self.free[i][c] + offset[c];
-                        v += wc[c] * self.s[(i * 3 + c) * nu + j] * g;
-                    }
-                }
-                self.q[ax * nu + j] = 2.0 * v / norm;
-            }
 
-            // b: terminal equality then inequalities.
+            // b: model rows (x̃_0 enters the first), terminal, inequalities.
+            let phi = &self.foh.phi;
+            let mut row = ax * lay.n_eq_axis;
+            for i in 0..n {
+                for c in lay.comps() {
+                    self.b[row] = if i == 0 {
+                        (0..3).map(|k| phi[c][k] * xt0[k]).sum()
+                    } else {
+                        0.0
+                    };
+                    row += 1;
+                }
+            }
             let xt_target = [(pb.target[ax] - p0) / l, 0.0, 0.0];
-            for c in 0..3 {
-                self.b[ax * 3 + c] = xt_target[c] - self.free[n][c];
+            for c in lay.comps() {
+                self.b[row] = xt_target[c];
+                row += 1;
             }
-            let mut row = 9 + ax * n_ineq_axis;
-            for i in 1..n {
-                for &c in &comps {
-                    let f = self.free[i][c];
+            if !lay.pos_vars {
+                // The i = 0 terms of the position row are data.
+                self.b[row] = xt_target[POS] - phi[POS][VEL] * xt0[VEL] - phi[POS][ACC] * xt0[ACC];
+            }
+            let mut row = 3 * lay.n_eq_axis + ax * lay.n_ineq_axis;
+            for _ in 1..n {
+                for c in Self::limited(&lim) {
                     let (hi, lo) = match c {
                         POS => {
                             let s = lim.s_max.map_or(f64::INFINITY, |s| s[ax]);
@@ -513,8 +557,8 @@ impl HorizonSolver {
                             (a, a)
                         }
                     };
-                    self.b[row] = hi - f;
-                    self.b[row + 1] = lo + f;
+                    self.b[row] = hi;
+                    self.b[row + 1] = lo;
                     row += 2;
                 }
             }
@@ -554,7 +598,7 @@ impl HorizonSolver {
             let uscale = lscale[ax] / (big_t * big_t * big_t);
             for j in 0..nu {
                 let uj = if status == SolveStatus::Solved {
-                    sol.x[ax * nu + j] * uscale
+                    sol.x[ax * nv + j] * uscale
                 } else {
                     0.0
                 };
@@ -631,22 +675,4 @@ impl HorizonSolver {
     pub fn report(&self) -> SolveReport {
         self.report
     }
-}
-
-fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let mut out = [[0.0; 3]; 3];
-    for r in 0..3 {
-        for c in 0..3 {
-            out[r][c] = (0..3).map(|k| a[r][k] * b[k][c]).sum();
-        }
-    }
-    out
-}
-
-fn mat3_vec(a: &[[f64; 3]; 3], x: &[f64; 3]) -> [f64; 3] {
-    let mut out = [0.0; 3];
-    for r in 0..3 {
-        out[r] = (0..3).map(|k| a[r][k] * x[k]).sum();
-    }
-    out
 }

@@ -278,10 +278,12 @@ impl Planner {
         };
         match self.solver.solve(&pb) {
             Ok(r) if r.status == SolveStatus::Solved => {}
-            Ok(r) if r.status == SolveStatus::Infeasible => return reject(format!(
+            Ok(r) if r.status == SolveStatus::Infeasible => {
+                return reject(format!(
                 "unreachable in time: no trajectory within the limits reaches the target in {} s",
                 goal.duration
-            )),
+            ))
+            }
             Ok(_) => return reject("numerical failure while checking the goal".into()),
             Err(e) => return reject(format!("malformed: {e}")),
         }
