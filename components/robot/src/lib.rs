@@ -17,6 +17,7 @@ pub use k::nalgebra as na;
 mod chain;
 
 use na::{Matrix3, Matrix6, Vector3, Vector6};
+use std::ops::AddAssign;
 
 /// Kind of a movable joint of the chain.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -658,18 +659,32 @@ impl RobotModel {
             if i > 0 {
                 let ia = d.ia[i] - u6 * u6.transpose() / dd;
                 let pa = d.pa[i] + ia * d.cc[i] + u6 * (ui / dd);
-                let x = motion_x(&d.rot[i], &d.pos[i]);
-                let xt = x.transpose();
-                d.ia[i - 1] += xt * ia * x;
-                d.pa[i - 1] += xt * pa;
+                let (r, p) = (d.rot[i], d.pos[i]);
+                d.ia[i - 1] += inertia_to_parent(&r, &p, &ia);
+                let (fn_, ff) = (
+                    pa.fixed_rows::<3>(0).into_owned(),
+                    pa.fixed_rows::<3>(3).into_owned(),
+                );
+                let rf = r * ff;
+                let rn = r * fn_ + p.cross(&rf);
+                let mut pp = d.pa[i - 1];
+                pp.fixed_rows_mut::<3>(0).add_assign(&rn);
+                pp.fixed_rows_mut::<3>(3).add_assign(&rf);
+                d.pa[i - 1] = pp;
             }
         }
         // Pass 3: accelerations, base to tip.
         let g = Vector3::from(self.gravity);
         let mut a = Vector6::new(0.0, 0.0, 0.0, -g.x, -g.y, -g.z);
         for i in 0..n {
-            let x = motion_x(&d.rot[i], &d.pos[i]);
-            let ap = x * a + d.cc[i];
+            let rt = d.rot[i].transpose();
+            let (aw, av) = (
+                a.fixed_rows::<3>(0).into_owned(),
+                a.fixed_rows::<3>(3).into_owned(),
+            );
+            let xw = rt * aw;
+            let xv = rt * (av + aw.cross(&d.pos[i]));
+            let ap = Vector6::new(xw.x, xw.y, xw.z, xv.x, xv.y, xv.z) + d.cc[i];
             let qdd = (d.ui[i] - d.uu[i].dot(&ap)) / d.dd[i];
             d.qdd[i] = qdd;
             a = ap + self.s6(i) * qdd;
@@ -688,16 +703,25 @@ impl RobotModel {
     }
 }
 
-/// Spatial motion transform from the parent frame to a child placed at
-/// (r, p) in the parent: [[Rᵀ, 0], [−Rᵀ[p]×, Rᵀ]].
-fn motion_x(r: &Matrix3<f64>, p: &Vector3<f64>) -> Matrix6<f64> {
+/// Xᵀ I X for the motion transform X from the parent frame to a child placed
+/// at (r, p): the child's spatial inertia `ia` = [[A, B], [Bᵀ, C]] expressed in
+/// the parent frame, by 3×3 blocks: rotate (A', B', C' = R · Rᵀ), then shift
+/// by P = [p]×: [[A' + P B'ᵀ − (B' + P C') P, B' + P C'], [B'ᵀ − C' P, C']].
+fn inertia_to_parent(r: &Matrix3<f64>, p: &Vector3<f64>, ia: &Matrix6<f64>) -> Matrix6<f64> {
     let rt = r.transpose();
-    let mut x = Matrix6::zeros();
-    x.fixed_slice_mut::<3, 3>(0, 0).copy_from(&rt);
-    x.fixed_slice_mut::<3, 3>(3, 3).copy_from(&rt);
-    x.fixed_slice_mut::<3, 3>(3, 0)
-        .copy_from(&(-rt * chain::hat(p)));
-    x
+    let a = r * ia.fixed_slice::<3, 3>(0, 0) * rt;
+    let b = r * ia.fixed_slice::<3, 3>(0, 3) * rt;
+    let c = r * ia.fixed_slice::<3, 3>(3, 3) * rt;
+    let pm = chain::hat(p);
+    let b2 = b + pm * c;
+    let a2 = a + pm * b.transpose() - b2 * pm;
+    let bl = b.transpose() - c * pm;
+    let mut out = Matrix6::zeros();
+    out.fixed_slice_mut::<3, 3>(0, 0).copy_from(&a2);
+    out.fixed_slice_mut::<3, 3>(0, 3).copy_from(&b2);
+    out.fixed_slice_mut::<3, 3>(3, 0).copy_from(&bl);
+    out.fixed_slice_mut::<3, 3>(3, 3).copy_from(&c);
+    out
 }
 
 /// The 6-DoF arm shipped with the project (`urdf/dtp_arm6.urdf`).
