@@ -54,42 +54,42 @@
   <joint name="shoulder_pan_joint" type="revolute">
     <parent link="base_link"/>
     <child link="shoulder_link"/>
-    <origin xyz="0 0 0.1625" rpy="0 0 0"/>
+    <origin xyz="0 0 0.1625" rpy="0.0 0.0 0.0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.28318531" upper="6.28318531" effort="150" velocity="3.14159265"/>
   </joint>
   <joint name="shoulder_lift_joint" type="revolute">
     <parent link="shoulder_link"/>
     <child link="upper_arm_link"/>
-    <origin xyz="0 0 0" rpy="1.57079633 0 0"/>
+    <origin xyz="0 0 0" rpy="1.5707963267948966 0.0 0.0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.28318531" upper="6.28318531" effort="150" velocity="3.14159265"/>
   </joint>
   <joint name="elbow_joint" type="revolute">
     <parent link="upper_arm_link"/>
     <child link="forearm_link"/>
-    <origin xyz="-0.425 0 0" rpy="0 0 0"/>
+    <origin xyz="-0.425 0 0" rpy="0.0 0.0 0.0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-3.14159265" upper="3.14159265" effort="150" velocity="3.14159265"/>
   </joint>
   <joint name="wrist_1_joint" type="revolute">
     <parent link="forearm_link"/>
     <child link="wrist_1_link"/>
-    <origin xyz="-0.3922 0 0" rpy="0 0 0"/>
+    <origin xyz="-0.3922 0 0" rpy="0.0 0.0 0.0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.28318531" upper="6.28318531" effort="28" velocity="3.14159265"/>
   </joint>
   <joint name="wrist_2_joint" type="revolute">
     <parent link="wrist_1_link"/>
     <child link="wrist_2_link"/>
-    <origin xyz="0 0 0.1333" rpy="1.57079633 0 0"/>
+    <origin xyz="0 0 0.1333" rpy="1.5707963267948966 0.0 0.0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.28318531" upper="6.28318531" effort="28" velocity="3.14159265"/>
   </joint>
   <joint name="wrist_3_joint" type="revolute">
     <parent link="wrist_2_link"/>
     <child link="wrist_3_link"/>
-    <origin xyz="0 0 0.0997" rpy="-1.57079633 0 0"/>
+    <origin xyz="0 0 0.0997" rpy="-1.5707963267948966 0.0 0.0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-6.28318531" upper="6.28318531" effort="28" velocity="3.14159265"/>
   </joint>

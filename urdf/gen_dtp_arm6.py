@@ -106,7 +106,7 @@ def main():
         out.append(f'  <joint name="{NAMES[k]}_joint" type="revolute">')
         out.append(f'    <parent link="{parents[k]}"/>')
         out.append(f'    <child link="{LINKS[k]}"/>')
-        out.append(f'    <origin xyz="{f(xyz[0])} {f(xyz[1])} {f(xyz[2])}" rpy="{f(rpy[0])} {f(rpy[1])} {f(rpy[2])}"/>')
+        out.append(f'    <origin xyz="{f(xyz[0])} {f(xyz[1])} {f(xyz[2])}" rpy="{rpy[0]!r} {rpy[1]!r} {rpy[2]!r}"/>')
         out.append('    <axis xyz="0 0 1"/>')
         out.append(
             f'    <limit lower="{f(LOWER[k])}" upper="{f(UPPER[k])}" effort="{f(EFFORT[k])}" velocity="{f(VEL[k])}"/>'

@@ -626,3 +626,42 @@ fn errors_are_typed() {
     .to_string();
     assert!(msg.contains('q') && msg.contains('3') && msg.contains('2'));
 }
+
+#[test]
+fn arm6_home_pose_and_inertias_are_valid() {
+    let m = arm();
+    let mut d = m.new_data();
+    let t = m.tip_pose(&mut d, &arm6::HOME_Q).expect("pose");
+    let p = t.translation.vector;
+    // documented in urdf/README.md
+    assert!(
+        (p - na::Vector3::new(-0.4956, -0.1333, 0.2603)).amax() < 1e-4,
+        "{p}"
+    );
+    // tool z axis points down
+    let z = t.rotation * na::Vector3::z();
+    assert!((z + na::Vector3::z()).norm() < 1e-9, "{z}");
+    // every URDF inertia is physically valid: PD, triangle inequality
+    let robot = urdf_rs::read_file(arm6::urdf_abs_path()).expect("urdf");
+    let mut n_inertial = 0;
+    for l in &robot.links {
+        let i = &l.inertial.inertia;
+        if l.inertial.mass.value == 0.0 {
+            continue;
+        }
+        n_inertial += 1;
+        let mat = na::Matrix3::new(
+            i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
+        );
+        let e = mat.symmetric_eigen().eigenvalues;
+        assert!(e.min() > 0.0, "{}: not PD", l.name);
+        for k in 0..3 {
+            assert!(
+                e[k] <= e[(k + 1) % 3] + e[(k + 2) % 3] + 1e-15,
+                "{}: triangle",
+                l.name
+            );
+        }
+    }
+    assert_eq!(n_inertial, 7);
+}
