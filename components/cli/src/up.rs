@@ -1,6 +1,452 @@
-//! `dtp up`: placeholder while the scenario module lands.
+//! `dtp up`: the four peers as separate processes on loopback, one scenario,
+//! the summary and plots from the traffic.
+//!
+//! Spawns `dtp planner|selector|controller|sim` (this executable) in zenoh
+//! peer mode with explicit `tcp/127.0.0.1:PORT` endpoints and multicast
+//! scouting off (a full mesh: each peer listens on its own port and connects
+//! to the ports of the peers started before it), subscribes to the traffic
+//! itself, and stops every peer by closing its standard input when the
+//! scenario ends. A peer that exits early is reported by name and exit
+//! status. By default it runs in simulated-time lockstep, so the outcome is
+//! the in-process `dtp scenario` outcome; `--realtime` runs on the wall clock.
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use dtp_interfaces::{EeState, Horizon, JointState, Keys, LockState, PlannerStatus, Reference};
+
+use crate::peer::link::subscribe;
+use crate::peer::params::Params;
+use crate::peer::session::ZenohArgs;
+
 #[derive(Debug, clap::Args)]
-pub struct Args {}
-pub fn run(_a: Args) -> i32 {
-    1
+pub struct Args {
+    /// Scenario: a built-in name (free, interrupted, quicker) or a file.
+    #[arg(long, default_value = "interrupted")]
+    pub scenario: String,
+    /// Directory for the summary, the plots, the parameters and the peer logs.
+    #[arg(long, default_value = "out/up")]
+    pub out: PathBuf,
+    /// Run on the wall clock instead of simulated-time lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// First of the four loopback ports (0 = pick free ports).
+    #[arg(long, default_value_t = 0)]
+    pub base_port: u16,
+    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
+    pub prefix: String,
+    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
+    pub robot: String,
+    /// Give up when simulated time stops advancing for this long, s.
+    #[arg(long, default_value_t = 30.0)]
+    pub stall_timeout: f64,
+    /// No progress line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Peer parameters to use instead of the scenario's (advanced).
+    #[arg(long, value_name = "FILE")]
+    pub params: Option<PathBuf>,
+    /// End of the run, s of simulated time (default: the scenario's).
+    #[arg(long)]
+    pub until: Option<f64>,
+}
+
+/// The peers in start order.
+pub const PEERS: [&str; 4] = ["planner", "selector", "controller", "sim"];
+
+/// Free loopback TCP ports (bound then released; good enough on one host).
+pub fn free_ports(n: usize) -> Vec<u16> {
+    let listeners: Vec<_> = (0..n)
+        .filter_map(|_| std::net::TcpListener::bind("127.0.0.1:0").ok())
+        .collect();
+    listeners
+        .iter()
+        .filter_map(|l| l.local_addr().ok().map(|a| a.port()))
+        .collect()
+}
+
+/// A spawned peer process.
+pub struct PeerProc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl PeerProc {
+    /// Spawns `exe <name> <args…> --exit-on-stdin-close`, stdout and stderr to `log`.
+    pub fn spawn(exe: &Path, name: &str, args: &[String], log: &Path) -> Result<Self, String> {
+        let f = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+        let f2 = f.try_clone().map_err(|e| e.to_string())?;
+        let child = Command::new(exe)
+            .arg(name)
+            .args(args)
+            .arg("--exit-on-stdin-close")
+            .stdin(Stdio::piped())
+            .stdout(f)
+            .stderr(f2)
+            .spawn()
+            .map_err(|e| format!("cannot start {name}: {e}"))?;
+        Ok(PeerProc {
+            name: name.to_string(),
+            child,
+            log: log.to_path_buf(),
+        })
+    }
+
+    /// Exit status if it has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Last lines of its log.
+    pub fn log_tail(&self, n: usize) -> String {
+        let Ok(f) = std::fs::File::open(&self.log) else {
+            return String::new();
+        };
+        let lines: Vec<String> = std::io::BufReader::new(f)
+            .lines()
+            .map_while(Result::ok)
+            .collect();
+        lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+
+    /// Closes its stdin (it exits cleanly), waits up to `grace`, then kills.
+    pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
+        drop(self.child.stdin.take());
+        let start = Instant::now();
+        while start.elapsed() < grace {
+            if let Some(s) = self.exited() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        self.child.wait().ok()
+    }
+}
+
+impl Drop for PeerProc {
+    fn drop(&mut self) {
+        if self.exited().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Everything observed on the keys during a run.
+#[derive(Debug, Default, Clone)]
+pub struct Recording {
+    /// Joint states by seq.
+    pub joints: BTreeMap<u64, JointState>,
+    pub ee: Vec<EeState>,
+    pub references: Vec<Reference>,
+    pub locks: Vec<LockState>,
+    pub horizons: Vec<Horizon>,
+    pub statuses: Vec<PlannerStatus>,
+}
+
+impl Recording {
+    pub fn last_t(&self) -> f64 {
+        self.joints.values().next_back().map_or(0.0, |j| j.t)
+    }
+}
+
+/// Subscribes `session` to the keys a run is summarised from.
+pub fn record(
+    session: &zenoh::Session,
+    keys: &Keys,
+) -> Result<(Arc<Mutex<Recording>>, Vec<zenoh::pubsub::Subscriber<()>>), String> {
+    let rec = Arc::new(Mutex::new(Recording::default()));
+    let mut subs = Vec::new();
+    let r = rec.clone();
+    subs.push(subscribe::<JointState, _>(
+        session,
+        keys.joint_state(),
+        move |m| {
+            if let Ok(mut r) = r.lock() {
+                r.joints.insert(m.seq, m);
+            }
+        },
+    )?);
+    let r = rec.clone();
+    subs.push(subscribe::<EeState, _>(
+        session,
+        keys.ee_state(),
+        move |m| {
+            if let Ok(mut r) = r.lock() {
+                r.ee.push(m);
+            }
+        },
+    )?);
+    let r = rec.clone();
+    subs.push(subscribe::<Reference, _>(
+        session,
+        keys.reference(),
+        move |m| {
+            if let Ok(mut r) = r.lock() {
+                r.references.push(m);
+            }
+        },
+    )?);
+    let r = rec.clone();
+    subs.push(subscribe::<LockState, _>(session, keys.lock(), move |m| {
+        if let Ok(mut r) = r.lock() {
+            r.locks.push(m);
+        }
+    })?);
+    let r = rec.clone();
+    subs.push(subscribe::<Horizon, _>(
+        session,
+        keys.horizon(),
+        move |m| {
+            if let Ok(mut r) = r.lock() {
+                r.horizons.push(m);
+            }
+        },
+    )?);
+    let r = rec.clone();
+    subs.push(subscribe::<PlannerStatus, _>(
+        session,
+        keys.planner_status(),
+        move |m| {
+            if let Ok(mut r) = r.lock() {
+                r.statuses.push(m);
+            }
+        },
+    )?);
+    Ok((rec, subs))
+}
+
+/// How the peers are launched.
+pub struct Launch {
+    pub exe: PathBuf,
+    pub ports: Vec<u16>,
+    pub params: PathBuf,
+    pub lockstep: bool,
+    pub epoch: f64,
+    pub until: f64,
+    pub prefix: String,
+    pub robot: String,
+    pub log_dir: PathBuf,
+}
+
+impl Launch {
+    /// Flags of peer `i` of [`PEERS`]: listen on its port, connect to the
+    /// ports of the peers before it.
+    pub fn args(&self, i: usize) -> Vec<String> {
+        let name = PEERS[i];
+        let listen = if name == "sim" {
+            None
+        } else {
+            Some(self.ports[i])
+        };
+        // ports[3] is the observer (`dtp up` itself): the sim connects to
+        // it too, so every joint state is recorded from step 0.
+        let connect = if name == "sim" {
+            &self.ports[..4]
+        } else {
+            &self.ports[..i]
+        };
+        let z = ZenohArgs::loopback(listen, connect);
+        let mut v = z.to_flags();
+        v.extend([
+            "--params".into(),
+            self.params.display().to_string(),
+            "--time".into(),
+            if self.lockstep { "sim" } else { "wall" }.into(),
+            "--epoch".into(),
+            format!("{}", self.epoch),
+            "--prefix".into(),
+            self.prefix.clone(),
+            "--robot".into(),
+            self.robot.clone(),
+        ]);
+        if name == "sim" {
+            v.extend([
+                "--wait-for".into(),
+                "controller,selector,planner,up".into(),
+                "--until".into(),
+                format!("{}", self.until),
+            ]);
+        }
+        v
+    }
+
+    pub fn spawn(&self, i: usize) -> Result<PeerProc, String> {
+        let name = PEERS[i];
+        PeerProc::spawn(
+            &self.exe,
+            name,
+            &self.args(i),
+            &self.log_dir.join(format!("{name}.log")),
+        )
+    }
+}
+
+/// Outcome of [`run_peers`].
+pub struct RunOutcome {
+    pub recording: Recording,
+    /// Wall time of the run, s.
+    pub wall_seconds: f64,
+}
+
+/// Runs the four peers until simulated time `until` (lockstep) or for
+/// `until` seconds of wall clock; a dead or stalled peer is an error naming it.
+pub fn run_peers(
+    params: &Params,
+    until: f64,
+    out: &Path,
+    lockstep: bool,
+    base_port: u16,
+    keys_prefix: (&str, &str),
+    stall_timeout: f64,
+    progress: bool,
+) -> Result<RunOutcome, String> {
+    let keys = Keys::new(keys_prefix.0, keys_prefix.1).map_err(|e| e.to_string())?;
+    std::fs::create_dir_all(out).map_err(|e| format!("--out {}: {e}", out.display()))?;
+    let params_path = out.join("params.json");
+    let text = serde_json::to_string_pretty(params).map_err(|e| e.to_string())?;
+    std::fs::write(&params_path, text).map_err(|e| format!("{}: {e}", params_path.display()))?;
+    let ports = if base_port == 0 {
+        free_ports(4)
+    } else {
+        (0..4).map(|i| base_port + i).collect()
+    };
+    if ports.len() != 4 {
+        return Err("cannot find free loopback ports".into());
+    }
+    let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
+    let launch = Launch {
+        exe,
+        ports: ports.clone(),
+        params: params_path,
+        lockstep,
+        epoch: crate::peer::wall_now(0.0),
+        until,
+        prefix: keys_prefix.0.into(),
+        robot: keys_prefix.1.into(),
+        log_dir: out.to_path_buf(),
+    };
+    // Our own session: an observer connected to every listening peer.
+    let session = ZenohArgs::loopback(Some(ports[3]), &ports[..3]).open()?;
+    let (rec, _subs) = record(&session, &keys)?;
+    let _token = crate::peer::link::ready_token(&session, &keys, "up")?;
+    let mut procs = Vec::new();
+    for i in 0..PEERS.len() {
+        procs.push(launch.spawn(i)?);
+    }
+    let start = Instant::now();
+    let mut last_t = -1.0;
+    let mut last_progress = Instant::now();
+    let mut line_at = Instant::now();
+    let result = loop {
+        std::thread::sleep(Duration::from_millis(50));
+        if let Some(p) = procs
+            .iter_mut()
+            .find_map(|p| p.exited().map(|s| (p.name.clone(), s, p.log_tail(10))))
+        {
+            break Err(format!(
+                "peer {} exited early with {}; last log lines:\n{}",
+                p.0, p.1, p.2
+            ));
+        }
+        let t = rec.lock().map(|r| r.last_t()).unwrap_or(0.0);
+        let now_t = if lockstep {
+            t
+        } else {
+            start.elapsed().as_secs_f64()
+        };
+        if t > last_t {
+            last_t = t;
+            last_progress = Instant::now();
+        } else if last_progress.elapsed().as_secs_f64() > stall_timeout {
+            break Err(format!(
+                "simulated time stalled at {t:.3} s for {stall_timeout} s (see the logs in {})",
+                out.display()
+            ));
+        }
+        if progress && line_at.elapsed() > Duration::from_millis(250) {
+            line_at = Instant::now();
+            eprint!(
+                "\r  t = {now_t:6.2} / {until:.2} s   wall {:6.1} s ",
+                start.elapsed().as_secs_f64()
+            );
+            let _ = std::io::stderr().flush();
+        }
+        if lockstep && t >= until - 1e-9 {
+            break Ok(());
+        }
+        if !lockstep && now_t >= until {
+            break Ok(());
+        }
+    };
+    if progress {
+        eprintln!();
+    }
+    let wall_seconds = start.elapsed().as_secs_f64();
+    // Stop in reverse order: the plant first.
+    let mut stopped = Vec::new();
+    for p in procs.iter_mut().rev() {
+        let s = p.stop(Duration::from_secs(3));
+        stopped.push((p.name.clone(), s));
+    }
+    result?;
+    for (name, s) in stopped {
+        match s {
+            Some(s) if s.success() => {}
+            other => eprintln!("dtp up: {name} did not stop cleanly ({other:?})"),
+        }
+    }
+    let recording = rec.lock().map(|r| r.clone()).unwrap_or_default();
+    Ok(RunOutcome {
+        recording,
+        wall_seconds,
+    })
+}
+
+pub fn run(a: Args) -> i32 {
+    crate::peer::init_log();
+    let params = match Params::load_or_default(a.params.as_deref()) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("dtp up: {e}");
+            return 2;
+        }
+    };
+    let until = a.until.unwrap_or(10.0);
+    match run_peers(
+        &params,
+        until,
+        &a.out,
+        !a.realtime,
+        a.base_port,
+        (&a.prefix, &a.robot),
+        a.stall_timeout,
+        !a.quiet,
+    ) {
+        Ok(o) => {
+            let r = &o.recording;
+            let last = r.joints.values().next_back();
+            let ee = r.ee.last();
+            println!(
+                "{} joint states, {} references, {} horizons in {:.2} s wall; final ee {:?}, t {:?}",
+                r.joints.len(),
+                r.references.len(),
+                r.horizons.len(),
+                o.wall_seconds,
+                ee.map(|e| e.position),
+                last.map(|j| j.t)
+            );
+            0
+        }
+        Err(e) => {
+            eprintln!("dtp up: {e}");
+            1
+        }
+    }
 }

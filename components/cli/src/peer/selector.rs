@@ -35,6 +35,8 @@ struct State {
     pending: Option<EeState>,
     /// First step seen: planner runs before it are not waited for.
     joined: Option<u64>,
+    /// Newest planner step whose outcome has been taken into account.
+    consumed: Option<u64>,
     last: Option<(u64, Reference, LockState)>,
     latest_ee: Option<EeState>,
     ref_out: Out<Reference>,
@@ -95,7 +97,8 @@ impl State {
         let n = self.sched.step(ee.t);
         if let Some(p) = self.sched.planner_needed_by(n) {
             let joined = self.joined.unwrap_or(0);
-            if p >= joined {
+            let done = self.consumed.is_some_and(|c| p <= c);
+            if p >= joined && !done {
                 match self.runs.get(&p) {
                     None => {
                         self.pending = Some(ee);
@@ -117,6 +120,7 @@ impl State {
                     }
                 }
             }
+            self.consumed = Some(self.consumed.map_or(p, |c| c.max(p)));
         }
         self.tick(n, ee.t, &ee);
     }
@@ -161,6 +165,7 @@ pub fn run(a: Args) -> i32 {
             horizons: HashMap::new(),
             pending: None,
             joined: None,
+            consumed: None,
             last: None,
             latest_ee: None,
             ref_out: Out::new(&session, keys.reference())?,
