@@ -180,6 +180,11 @@ fn state_json(m: &RobotModel, stdin: &str) -> Result<String, BadInput> {
     let q = &input.q;
     let mut d = m.new_data();
     let qdd = m.forward_dynamics(&mut d, q, &v, &tau)?.as_slice().to_vec();
+    if qdd.iter().any(|x| !x.is_finite()) {
+        return Err(BadInput(
+            "model: mass matrix is singular at this state (qdd not finite)".to_string(),
+        ));
+    }
     let mm = m.mass_matrix(&mut d, q)?;
     let mrows = (0..n)
         .map(|r| mm.row(r).iter().copied().collect())
