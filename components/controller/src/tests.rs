@@ -308,9 +308,14 @@ fn arm_stays_still_at_home_for_10_s() {
 fn step_response_overshoot_is_second_order_value() {
     // 1 mm step of the reference along each axis from rest at home; each
     // Cartesian mode is damped with ξ = 0.7, so the overshoot should be near
-    // exp(−πξ/√(1−ξ²)) = 4.6 %.
+    // exp(−πξ/√(1−ξ²)) = 4.6 %. The raw coordinate mixes modes of different
+    // frequencies (margin ±1.5 %); the modal coordinates z = Qᵀ x (Q from the
+    // direct generalised-eigen solution) must each show 4.6 % (see
+    // `orientation_step_decouples_into_second_order_modes`).
     let expected = (-std::f64::consts::PI * 0.7 / (1.0f64 - 0.49).sqrt()).exp();
     let model = arm();
+    let (_, _, qm, _) =
+        direct_double_diagonalisation(&model, &dtp_robot::arm6::HOME_Q, &PAPER_STIFFNESS, 0.7);
     for axis in 0..3 {
         let cfg = SimConfig {
             viscous_friction: vec![0.0; 6],
@@ -319,15 +324,37 @@ fn step_response_overshoot_is_second_order_value() {
         let mut sim = Sim::new(&cfg, model.clone()).expect("sim");
         let mut c = Controller::new(&ControllerConfig::default(), model.clone()).expect("ctl");
         let ee0 = c.measure(sim.state()).expect("measure");
+        let [x, y, z, w] = ee0.quaternion_xyzw;
+        let q0 = na::UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z));
         let mut r = reference_at(&ee0);
         let step = 0.001;
         r.position[axis] += step;
+        let err = |ee: &EeState| {
+            let [x, y, z, w] = ee.quaternion_xyzw;
+            let q = na::UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z));
+            let rot = (q * q0.inverse()).scaled_axis();
+            na::Vector6::new(
+                ee.position[0] - r.position[0],
+                ee.position[1] - r.position[1],
+                ee.position[2] - r.position[2],
+                rot.x,
+                rot.y,
+                rot.z,
+            )
+        };
+        let z0 = qm.transpose() * err(&ee0);
+        let mut zmin = na::Vector6::from_element(f64::INFINITY);
         let mut tau = [0.0; 6];
         let mut peak = f64::NEG_INFINITY;
         for _ in 0..3000 {
             c.step(sim.state(), &r, &mut tau).expect("ctl");
             sim.step(&tau).expect("sim");
             peak = peak.max(sim.tip_position()[axis] - ee0.position[axis]);
+            let ee = c.measure(sim.state()).expect("measure");
+            let zr = qm.transpose() * err(&ee);
+            for m in 0..6 {
+                zmin[m] = zmin[m].min(zr[m] / z0[m]);
+            }
         }
         let settled = sim.tip_position()[axis] - ee0.position[axis];
         let overshoot = peak / step - 1.0;
@@ -344,6 +371,21 @@ fn step_response_overshoot_is_second_order_value() {
             (overshoot - expected).abs() < 0.015,
             "axis {axis}: overshoot {overshoot}, expected {expected} ± 1.5 %"
         );
+        let zmax = z0.amax();
+        for m in 0..6 {
+            if z0[m].abs() < 0.2 * zmax {
+                continue;
+            }
+            let modal = -zmin[m];
+            eprintln!(
+                "axis {axis}, mode {m}: modal overshoot {:.2} %",
+                modal * 100.0
+            );
+            assert!(
+                (modal - expected).abs() < 0.015,
+                "axis {axis} mode {m}: overshoot {modal}, expected {expected} ± 1.5 %"
+            );
+        }
     }
 }
 
@@ -491,4 +533,80 @@ fn config_validation_names_the_field() {
     };
     assert_eq!(field_of(c), "acceleration_cutoff_hz");
     assert!(ControllerConfig::default().validate().is_ok());
+}
+
+#[test]
+fn orientation_step_decouples_into_second_order_modes() {
+    // 0.01 rad step of the orientation reference about each base axis. The
+    // Cartesian error x = [p − p_ref; θ u of q q_ref⁻¹] obeys Λ ẍ + D ẋ + K x = 0,
+    // so with Λ = Q Qᵀ, K = Q K₀ Qᵀ, D = Q D₀ Qᵀ the modal coordinates z = Qᵀ x
+    // decouple, and each must undershoot zero by the second-order value for
+    // ξ = 0.7 (4.6 %). Q comes from the direct generalised-eigen solution.
+    // A pure rotation step excites coupled translation/rotation modes, so the
+    // raw angle shows a smaller overshoot; the modes must not.
+    let expected = (-std::f64::consts::PI * 0.7 / (1.0f64 - 0.49).sqrt()).exp();
+    let model = arm();
+    let (_, _, qm, _) =
+        direct_double_diagonalisation(&model, &dtp_robot::arm6::HOME_Q, &PAPER_STIFFNESS, 0.7);
+    for axis in 0..3 {
+        let cfg = SimConfig {
+            viscous_friction: vec![0.0; 6],
+            ..SimConfig::with_q0(&dtp_robot::arm6::HOME_Q)
+        };
+        let mut sim = Sim::new(&cfg, model.clone()).expect("sim");
+        let mut c = Controller::new(&ControllerConfig::default(), model.clone()).expect("ctl");
+        let ee0 = c.measure(sim.state()).expect("measure");
+        let [x, y, z, w] = ee0.quaternion_xyzw;
+        let q0 = na::UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z));
+        let mut ax = na::Vector3::zeros();
+        ax[axis] = 1.0;
+        let step = 0.01;
+        let qr = na::UnitQuaternion::from_scaled_axis(ax * step) * q0;
+        let mut r = reference_at(&ee0);
+        r.quaternion_xyzw = [qr.i, qr.j, qr.k, qr.w];
+        let err = |ee: &EeState| {
+            let [x, y, z, w] = ee.quaternion_xyzw;
+            let q = na::UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z));
+            let rot = (q * qr.inverse()).scaled_axis();
+            na::Vector6::new(
+                ee.position[0] - r.position[0],
+                ee.position[1] - r.position[1],
+                ee.position[2] - r.position[2],
+                rot.x,
+                rot.y,
+                rot.z,
+            )
+        };
+        let z0 = qm.transpose() * err(&ee0);
+        let mut zmin = na::Vector6::from_element(f64::INFINITY);
+        let mut tau = [0.0; 6];
+        let mut last = na::Vector6::zeros();
+        for _ in 0..3000 {
+            c.step(sim.state(), &r, &mut tau).expect("ctl");
+            sim.step(&tau).expect("sim");
+            let ee = c.measure(sim.state()).expect("measure");
+            last = err(&ee);
+            let zr = qm.transpose() * last;
+            for m in 0..6 {
+                zmin[m] = zmin[m].min(zr[m] / z0[m]);
+            }
+        }
+        assert!(last.norm() < 1e-6, "axis {axis} did not settle: {last}");
+        let zmax = z0.amax();
+        for m in 0..6 {
+            if z0[m].abs() < 0.2 * zmax {
+                continue; // barely excited mode: its ratio is noise
+            }
+            let overshoot = -zmin[m];
+            eprintln!(
+                "rot axis {axis}, mode {m}: modal overshoot {:.2} % (2nd-order {:.2} %)",
+                overshoot * 100.0,
+                expected * 100.0
+            );
+            assert!(
+                (overshoot - expected).abs() < 0.015,
+                "axis {axis} mode {m}: overshoot {overshoot}, expected {expected} ± 1.5 %"
+            );
+        }
+    }
 }

@@ -3,8 +3,28 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use dtp_interfaces::{Disturbance, DisturbanceKind};
 use dtp_robot::{arm6, RobotModel};
-use dtp_sim::{Sim, SimConfig};
+use dtp_sim::{Integrator, Sim, SimConfig};
 use std::hint::black_box;
+use std::time::Instant;
+
+/// Per-call latency distribution (criterion reports means of batches; this
+/// gives the median and the tail of single calls, timer overhead included).
+fn latency_report(name: &str, mut f: impl FnMut()) {
+    let n = 200_000;
+    let mut ns = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t0 = Instant::now();
+        f();
+        ns.push(t0.elapsed().as_nanos() as u64);
+    }
+    ns.sort_unstable();
+    eprintln!(
+        "{name}: per-call median {:.2} µs, p99 {:.2} µs, max {:.2} µs ({n} calls)",
+        ns[n / 2] as f64 / 1e3,
+        ns[n * 99 / 100] as f64 / 1e3,
+        ns[n - 1] as f64 / 1e3
+    );
+}
 
 const ARM_URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../urdf/dtp_arm6.urdf");
 
@@ -51,6 +71,21 @@ fn bench(c: &mut Criterion) {
     c.bench_function("sim_step_free", |b| {
         b.iter(|| sim.step(black_box(&g)).map(|s| s.q[0]).ok())
     });
+    latency_report("sim_step_free (rk4)", || {
+        black_box(sim.step(black_box(&g)).map(|s| s.q[0]).ok());
+    });
+
+    let cfg = SimConfig {
+        integrator: Integrator::SemiImplicitEuler,
+        ..SimConfig::with_q0(&arm6::HOME_Q)
+    };
+    let mut sim = Sim::new(&cfg, model.clone()).expect("sim");
+    c.bench_function("sim_step_free_semi_implicit", |b| {
+        b.iter(|| sim.step(black_box(&g)).map(|s| s.q[0]).ok())
+    });
+    latency_report("sim_step_free (semi-implicit Euler)", || {
+        black_box(sim.step(black_box(&g)).map(|s| s.q[0]).ok());
+    });
 
     let mut sim = Sim::new(&SimConfig::with_q0(&arm6::HOME_Q), model).expect("sim");
     sim.set_disturbances(&[Disturbance {
@@ -64,6 +99,9 @@ fn bench(c: &mut Criterion) {
     .expect("script");
     c.bench_function("sim_step_hold", |b| {
         b.iter(|| sim.step(black_box(&g)).map(|s| s.q[0]).ok())
+    });
+    latency_report("sim_step_hold (rk4)", || {
+        black_box(sim.step(black_box(&g)).map(|s| s.q[0]).ok());
     });
 }
 
