@@ -1,0 +1,310 @@
+//! Scenario definitions: the paper's Sec. V motions built in, users' own as
+//! TOML or JSON5 files (same schema; see `deploy/scenarios/`).
+
+use std::path::Path;
+
+use dtp_interfaces::{Disturbance, DisturbanceKind};
+use dtp_planner::{PlannerConfig, Scheme};
+use dtp_selector::SelectorConfig;
+use serde::{Deserialize, Serialize};
+
+/// Which plant the in-process runner drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantKind {
+    /// 5 kg point mass under a Cartesian impedance force.
+    PointMass,
+    /// The URDF arm simulator under the Cartesian impedance controller.
+    Arm,
+}
+
+/// Loop rates, Hz. Defaults are the paper's (Sec. V) and the simulator's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Rates {
+    pub mpc_hz: f64,
+    pub selector_hz: f64,
+    /// Plant integration and controller rate.
+    pub sim_hz: f64,
+}
+
+impl Default for Rates {
+    fn default() -> Self {
+        Rates {
+            mpc_hz: 5.0,
+            selector_hz: 320.0,
+            sim_hz: 1000.0,
+        }
+    }
+}
+
+/// Point-mass plant of the planning issue.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PointMassConfig {
+    pub mass: f64,
+    /// Cartesian stiffness K per axis, N/m (Table I).
+    pub stiffness: f64,
+    pub damping_ratio: f64,
+}
+
+impl Default for PointMassConfig {
+    fn default() -> Self {
+        PointMassConfig {
+            mass: 5.0,
+            stiffness: 900.0,
+            damping_ratio: 0.7,
+        }
+    }
+}
+
+/// A scenario: one point-to-point goal, the planning parameters, and the
+/// disturbances applied to the end-effector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Target relative to the end-effector's start position, metres (base frame).
+    pub target_offset: [f64; 3],
+    /// Desired motion time t_f − t_in, seconds.
+    pub duration: f64,
+    /// When the goal is submitted, seconds.
+    #[serde(default)]
+    pub goal_time: f64,
+    /// Simulated time to run, seconds.
+    pub run_time: f64,
+    #[serde(default)]
+    pub scheme: Scheme,
+    #[serde(default)]
+    pub planner: PlannerConfig,
+    #[serde(default)]
+    pub selector: SelectorConfig,
+    #[serde(default)]
+    pub rates: Rates,
+    /// Modelled computation time of each MPC run in simulated time, seconds
+    /// (fixed, so runs are reproducible bit for bit).
+    #[serde(default = "default_delay")]
+    pub planner_delay: f64,
+    #[serde(default)]
+    pub point_mass: PointMassConfig,
+    #[serde(default)]
+    pub disturbances: Vec<Disturbance>,
+}
+
+fn default_delay() -> f64 {
+    0.015
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error(
+        "unknown scenario `{0}` (built in: free, interrupted, quicker; or a .toml/.json5 file)"
+    )]
+    Unknown(String),
+    #[error("cannot read {path}: {err}")]
+    Read { path: String, err: std::io::Error },
+    #[error("{path}: {msg}")]
+    Parse { path: String, msg: String },
+    #[error("scenario `{name}`: {field}: {msg}")]
+    Invalid {
+        name: String,
+        field: String,
+        msg: String,
+    },
+}
+
+/// Hold used by the built-in scenarios: a person's grip, stiff enough to keep
+/// the tip within millimetres against the impedance force.
+pub const HOLD: DisturbanceKind = DisturbanceKind::Hold {
+    stiffness: 20000.0,
+    damping: 400.0,
+};
+
+impl Scenario {
+    fn paper(name: &str, description: &str, duration: f64, hold: bool) -> Scenario {
+        Scenario {
+            name: name.into(),
+            description: description.into(),
+            target_offset: [0.2, -0.2, 0.05],
+            duration,
+            goal_time: 0.0,
+            run_time: if hold { 25.0 } else { 14.0 },
+            scheme: Scheme::Proposed,
+            planner: PlannerConfig::default(),
+            selector: SelectorConfig::default(),
+            rates: Rates::default(),
+            planner_delay: default_delay(),
+            point_mass: PointMassConfig::default(),
+            disturbances: if hold {
+                vec![Disturbance {
+                    t_start: 2.0,
+                    t_end: 10.5,
+                    kind: HOLD,
+                }]
+            } else {
+                vec![]
+            },
+        }
+    }
+
+    /// The built-in scenarios of the paper's Sec. V.
+    pub fn builtin(name: &str) -> Option<Scenario> {
+        match name {
+            "free" => Some(Self::paper(
+                "free",
+                "Free motion (Sec. V-B): +0.2, -0.2, +0.05 m in 10 s, no disturbance.",
+                10.0,
+                false,
+            )),
+            "interrupted" => Some(Self::paper(
+                "interrupted",
+                "Interrupted motion (Secs. V-A, V-C): held still from t = 2 s to 10.5 s.",
+                10.0,
+                true,
+            )),
+            "quicker" => Some(Self::paper(
+                "quicker",
+                "Quicker motion (Sec. V-D): as interrupted, with a 5 s target time.",
+                5.0,
+                true,
+            )),
+            _ => None,
+        }
+    }
+
+    pub const BUILTIN: [&'static str; 3] = ["free", "interrupted", "quicker"];
+
+    /// A built-in name, or a path to a `.toml` / `.json5` / `.json` file.
+    pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
+        if let Some(s) = Self::builtin(name_or_path) {
+            return Ok(s);
+        }
+        let path = Path::new(name_or_path);
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        if !matches!(ext, "toml" | "json5" | "json") {
+            return Err(ScenarioError::Unknown(name_or_path.into()));
+        }
+        let text = std::fs::read_to_string(path).map_err(|err| ScenarioError::Read {
+            path: name_or_path.into(),
+            err,
+        })?;
+        let sc = Self::parse(&text, ext).map_err(|msg| ScenarioError::Parse {
+            path: name_or_path.into(),
+            msg,
+        })?;
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    /// Parses scenario text; `format` is `toml`, `json5` or `json`.
+    pub fn parse(text: &str, format: &str) -> Result<Scenario, String> {
+        match format {
+            "toml" => toml::from_str(text).map_err(|e| e.to_string()),
+            _ => json5::from_str(text).map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Checks every field, naming the bad one.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let bad = |field: &str, msg: String| ScenarioError::Invalid {
+            name: self.name.clone(),
+            field: field.into(),
+            msg,
+        };
+        let pos = |field: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, format!("must be a finite number > 0 (got {v})")))
+            }
+        };
+        if self.target_offset.iter().any(|v| !v.is_finite()) {
+            return Err(bad("target_offset", "must be three finite numbers".into()));
+        }
+        pos("duration", self.duration)?;
+        pos("run_time", self.run_time)?;
+        pos("rates.mpc_hz", self.rates.mpc_hz)?;
+        pos("rates.selector_hz", self.rates.selector_hz)?;
+        pos("rates.sim_hz", self.rates.sim_hz)?;
+        pos("point_mass.mass", self.point_mass.mass)?;
+        pos("point_mass.stiffness", self.point_mass.stiffness)?;
+        pos("point_mass.damping_ratio", self.point_mass.damping_ratio)?;
+        if !(self.goal_time.is_finite() && self.goal_time >= 0.0) {
+            return Err(bad("goal_time", "must be ≥ 0".into()));
+        }
+        if !(self.planner_delay.is_finite() && self.planner_delay >= 0.0) {
+            return Err(bad("planner_delay", "must be ≥ 0".into()));
+        }
+        if self.planner_delay * self.rates.mpc_hz >= 1.0 {
+            return Err(bad(
+                "planner_delay",
+                "must be shorter than one MPC period".into(),
+            ));
+        }
+        for (name, hz) in [
+            ("rates.mpc_hz", self.rates.mpc_hz),
+            ("rates.selector_hz", self.rates.selector_hz),
+            ("rates.sim_hz", self.rates.sim_hz),
+        ] {
+            // The runner keeps time in whole microseconds.
+            let us = 1e6 / hz;
+            if (us - us.round()).abs() > 1e-6 || us < 1.0 {
+                return Err(bad(
+                    name,
+                    format!("the period 1/{hz} s must be a whole number of microseconds"),
+                ));
+            }
+        }
+        self.planner
+            .validate()
+            .map_err(|e| bad("planner", e.to_string()))?;
+        self.selector
+            .validate()
+            .map_err(|e| bad("selector", e.to_string()))?;
+        for (i, d) in self.disturbances.iter().enumerate() {
+            let field = format!("disturbances[{i}]");
+            if !(d.t_start.is_finite()
+                && d.t_end.is_finite()
+                && d.t_end > d.t_start
+                && d.t_start >= 0.0)
+            {
+                return Err(bad(&field, "needs 0 ≤ t_start < t_end".into()));
+            }
+            match d.kind {
+                DisturbanceKind::Hold { stiffness, damping } => {
+                    if !(stiffness.is_finite()
+                        && stiffness > 0.0
+                        && damping.is_finite()
+                        && damping >= 0.0)
+                    {
+                        return Err(bad(&field, "hold needs stiffness > 0, damping ≥ 0".into()));
+                    }
+                }
+                DisturbanceKind::Push { force, ramp } => {
+                    if force.iter().any(|f| !f.is_finite()) || !(ramp.is_finite() && ramp >= 0.0) {
+                        return Err(bad(&field, "push needs a finite force and ramp ≥ 0".into()));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The scenario as the runner uses it: the scheme's selector setting.
+    pub fn effective_selector(&self) -> SelectorConfig {
+        let mut s = self.selector;
+        if self.scheme == Scheme::Baseline {
+            s.locking = false;
+        }
+        s
+    }
+
+    pub fn effective_planner(&self) -> PlannerConfig {
+        PlannerConfig {
+            scheme: self.scheme,
+            ..self.planner
+        }
+    }
+}
