@@ -38,6 +38,9 @@
 //!
 //! Torques are saturated at the URDF effort limits. No allocation per step.
 
+// Index loops mirror the matrix formulas of the docs; keep them.
+#![allow(clippy::needless_range_loop)]
+
 use dtp_interfaces::{EeState, JointState, Reference};
 use dtp_robot::{na, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};

@@ -162,7 +162,7 @@ fn direct_double_diagonalisation(
     let l = lambda.cholesky().expect("Λ SPD").l();
     let linv_l = l.try_inverse().expect("L");
     let kk = na::Matrix6::from_diagonal(&na::Vector6::from_column_slice(k));
-    let a = &linv_l * kk * linv_l.transpose();
+    let a = linv_l * kk * linv_l.transpose();
     let eig = na::SymmetricEigen::new((a + a.transpose()) * 0.5);
     let qm = l * eig.eigenvectors;
     let d0 = eig.eigenvalues.map(|s| 2.0 * xi * s.sqrt());
@@ -202,7 +202,7 @@ fn arm_damping_matches_direct_generalised_eigen_solution() {
         // Q⁻¹ D Q⁻ᵀ diagonal with D₀ = 2 ξ K₀^{1/2}.
         let qinv = qm.try_inverse().expect("Q");
         assert!((qm * qm.transpose() - lambda).norm() < 1e-9 * lambda.norm());
-        let d_modal = &qinv * d * qinv.transpose();
+        let d_modal = qinv * d * qinv.transpose();
         for r in 0..6 {
             for col in 0..6 {
                 let want = if r == col { d0[r] } else { 0.0 };
@@ -495,7 +495,14 @@ fn torque_is_saturated_at_effort_limits() {
 fn near_singularity_damping_stays_finite() {
     // Stretched arm (shoulder lift / elbow / wrist aligned): Λ⁻¹ is close to singular.
     let mut c = Controller::new(&ControllerConfig::default(), arm()).expect("ctl");
-    for q in [[0.0; 6], [0.0, -1.5707963, 0.0, -1.5707963, 0.0, 0.0]] {
+    let model = arm();
+    let mut data = model.new_data();
+    let h = std::f64::consts::FRAC_PI_2;
+    for q in [[0.0; 6], [0.0, -h, 0.0, -h, 0.0, 0.0]] {
+        // The configuration is singular: J loses rank.
+        let jac = model.tip_jacobian(&mut data, &q).expect("J").clone();
+        let sv = jac.singular_values();
+        assert!(sv.min() < 1e-6, "not singular: {sv}");
         let state = js(&q, &[0.0; 6], 0.0);
         let ee = c.measure(&state).expect("measure");
         let mut r = reference_at(&ee);
@@ -607,6 +614,83 @@ fn orientation_step_decouples_into_second_order_modes() {
                 (overshoot - expected).abs() < 0.015,
                 "axis {axis} mode {m}: overshoot {overshoot}, expected {expected} ± 1.5 %"
             );
+        }
+    }
+}
+
+#[test]
+fn closed_loop_near_singularity_is_stable() {
+    // Arm almost stretched (elbow 0.05 rad, wrist 2 at 0.05 rad): Λ⁻¹ is
+    // nearly singular. A 1 cm reference offset must be approached without blow-up.
+    let model = arm();
+    let h = std::f64::consts::FRAC_PI_2;
+    let q0 = [0.0, -h, 0.05, -h, 0.05, 0.0];
+    let mut sim = Sim::new(&SimConfig::with_q0(&q0), model.clone()).expect("sim");
+    let mut c = Controller::new(&ControllerConfig::default(), model).expect("ctl");
+    let ee0 = c.measure(sim.state()).expect("measure");
+    let mut r = reference_at(&ee0);
+    r.position[0] += 0.01;
+    let mut tau = [0.0; 6];
+    for _ in 0..3000 {
+        c.step(sim.state(), &r, &mut tau).expect("ctl");
+        assert!(tau.iter().all(|t| t.is_finite()));
+        sim.step(&tau).expect("sim");
+    }
+    let p = sim.tip_position();
+    let err = ((0..3).map(|k| (p[k] - r.position[k]).powi(2)).sum::<f64>()).sqrt();
+    assert!(err < 2e-3, "tip {p:?} far from the reference: {err}");
+    assert!(
+        sim.state().qd.iter().all(|v| v.abs() < 1e-2),
+        "still moving: {:?}",
+        sim.state().qd
+    );
+}
+
+mod props {
+    use super::*;
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, RngSeed};
+
+    proptest! {
+        #![proptest_config(Config {
+            cases: 200,
+            rng_seed: RngSeed::Fixed(0x5eed_c0de),
+            failure_persistence: None,
+            ..Config::default()
+        })]
+        /// Any finite state and reference: finite torque within the limits,
+        /// D symmetric positive semi-definite, Λ symmetric.
+        #[test]
+        fn torque_finite_and_bounded(
+            q in proptest::array::uniform6(-3.0f64..3.0),
+            qd in proptest::array::uniform6(-3.0f64..3.0),
+            dp in proptest::array::uniform3(-0.5f64..0.5),
+            vr in proptest::array::uniform3(-1.0f64..1.0),
+            quat in proptest::array::uniform4(-1.0f64..1.0),
+        ) {
+            let model = arm();
+            let limits: Vec<f64> = model.joints().iter().map(|j| j.effort_limit).collect();
+            let mut c = Controller::new(&ControllerConfig::default(), model).expect("ctl");
+            let state = js(&q, &qd, 0.0);
+            let ee = c.measure(&state).expect("measure");
+            prop_assume!(quat.iter().map(|x| x * x).sum::<f64>() > 1e-3);
+            let mut r = reference_at(&ee);
+            for k in 0..3 {
+                r.position[k] += dp[k];
+                r.velocity[k] = vr[k];
+            }
+            r.quaternion_xyzw = quat;
+            let mut tau = [0.0; 6];
+            c.step(&state, &r, &mut tau).expect("step");
+            for i in 0..6 {
+                prop_assert!(tau[i].is_finite() && tau[i].abs() <= limits[i]);
+            }
+            let d = c.damping_matrix();
+            prop_assert!((d - d.transpose()).norm() <= 1e-9 * d.norm());
+            let ev = na::SymmetricEigen::new(d).eigenvalues;
+            prop_assert!(ev.min() > -1e-9 * ev.max(), "D eigenvalues {}", ev);
+            let l = c.cartesian_inertia();
+            prop_assert!((l - l.transpose()).norm() <= 1e-9 * l.norm());
         }
     }
 }

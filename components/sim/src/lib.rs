@@ -59,6 +59,9 @@
 //! * A non-finite or wrong-size command is an `Err` and leaves the state as it
 //!   was; so does a step whose result is not finite ([`SimError::Diverged`]).
 
+// Index loops mirror the matrix formulas of the docs; keep them.
+#![allow(clippy::needless_range_loop)]
+
 use dtp_interfaces::{Disturbance, DisturbanceKind, JointState};
 use dtp_robot::{na, JointKind, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};
@@ -686,7 +689,7 @@ pub(crate) fn cholesky_solve_in_place(a: &mut na::DMatrix<f64>, b: &mut na::DVec
         for k in 0..j {
             d -= a[(j, k)] * a[(j, k)];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();

@@ -1,6 +1,7 @@
 //! Simulator tests against independent truth: closed-form pendulum period,
 //! exact discrete solution of a pushed point mass, energy from the URDF masses
 //! (own forward kinematics, not the robot crate's), spring-damper law.
+#![allow(clippy::type_complexity)]
 
 use super::*;
 use dtp_controller::{Controller, ControllerConfig};
