@@ -200,10 +200,14 @@ pub(crate) fn build(
         let tree = acc.compose(&origin);
         acc = Tf::identity();
         on_path[j] = Some(bodies.len());
+        let axis = axis / an;
+        let k = hat(&axis);
         bodies.push(Body {
             rot_tree: tree.r,
             pos_tree: tree.p,
-            axis: axis / an,
+            rk: tree.r * k,
+            rkk: tree.r * k * k,
+            axis,
             prismatic: kind == JointKind::Prismatic,
             mass: 0.0,
             h: Vector3::zeros(),

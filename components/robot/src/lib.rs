@@ -97,6 +97,10 @@ pub(crate) struct Body {
     /// Unit joint axis in the joint frame.
     pub axis: Vector3<f64>,
     pub prismatic: bool,
+    /// `rot_tree·[axis]×` and `rot_tree·[axis]×²`: with Rodrigues' formula the
+    /// joint rotation is `rot_tree + sin q · rk + (1 − cos q) · rkk`.
+    pub rk: Matrix3<f64>,
+    pub rkk: Matrix3<f64>,
     /// Lumped inertia in the body frame: mass, first moment m·c, and
     /// rotational inertia about the body origin.
     pub mass: f64,
@@ -153,13 +157,6 @@ pub struct RobotData {
     nle: na::DVector<f64>,
     qdd: na::DVector<f64>,
     m: na::DMatrix<f64>,
-}
-
-#[inline]
-fn rodrigues(a: &Vector3<f64>, q: f64) -> Matrix3<f64> {
-    let (s, c) = q.sin_cos();
-    let k = chain::hat(a);
-    Matrix3::identity() + k * s + k * k * (1.0 - c)
 }
 
 impl RobotModel {
@@ -300,7 +297,8 @@ impl RobotModel {
                 d.rot[i] = b.rot_tree;
                 d.pos[i] = b.pos_tree + b.rot_tree * (b.axis * q[i]);
             } else {
-                d.rot[i] = b.rot_tree * rodrigues(&b.axis, q[i]);
+                let (sn, cs) = q[i].sin_cos();
+                d.rot[i] = b.rot_tree + b.rk * sn + b.rkk * (1.0 - cs);
                 d.pos[i] = b.pos_tree;
             }
         }
