@@ -1,0 +1,211 @@
+//! The paper's Sec. V scenarios, closed loop in simulated time, with the
+//! planner, selector and plant cores stepped in one process.
+
+use dtp::scenario::{run_scenario, summarize, PlantKind, Scenario, Summary};
+use dtp_planner::Scheme;
+
+/// Impedance stiffness (Table I) and the locking threshold of the scenarios.
+const K: f64 = 900.0;
+const D_MAX: f64 = 0.05;
+
+fn run(name: &str, scheme: Scheme, plant: PlantKind) -> Summary {
+    let mut sc = Scenario::builtin(name).expect("built-in scenario");
+    sc.scheme = scheme;
+    let trace = run_scenario(&sc, plant, |_| {}).expect("scenario runs");
+    summarize(&trace)
+}
+
+fn check_proposed(s: &Summary, held: bool, t_f: f64) {
+    let name = format!("{} on {:?}", s.scenario, s.plant);
+    assert!(
+        s.reached,
+        "{name}: final error {}",
+        s.final_position_error_m
+    );
+    assert_eq!(s.infeasible_runs, 0, "{name}");
+    // The reference respects the planner's limits (v_max 0.2, a_max 5).
+    assert!(s.max_reference_speed_mps <= 0.2 * (1.0 + 1e-6), "{name}");
+    assert!(
+        s.max_reference_acceleration_mps2 <= 5.0 * (1.0 + 1e-6),
+        "{name}"
+    );
+    if held {
+        // The arm pushes the holder with about K·d_max, never much more.
+        let f = s.max_interaction_force_n;
+        assert!(
+            f > 0.8 * K * D_MAX && f < 1.25 * K * D_MAX,
+            "{name}: peak force {f} N"
+        );
+        assert!(
+            s.locked_runs >= 1,
+            "{name}: locking must re-plan from the measured state"
+        );
+        // The final time was shifted by the interruption (8.5 s held).
+        let t_n = s.last_planned_tn_s.expect("a plan");
+        assert!(t_n > t_f + 5.0, "{name}: last t_N {t_n}");
+        let done = s.completion_time_s.expect("completes");
+        assert!(
+            done > 10.5 && done <= t_n + 0.5,
+            "{name}: completed at {done}"
+        );
+    } else {
+        assert_eq!(s.locked_runs, 0, "{name}: free motion never locks");
+        assert_eq!(s.max_interaction_force_n, 0.0);
+        let done = s.completion_time_s.expect("completes");
+        assert!(done <= t_f + 0.2, "{name}: completed at {done}");
+        // Inactive locking keeps the reference continuous (eq. 16).
+        assert!(
+            s.max_reference_step_m < 2e-3,
+            "{name}: step {}",
+            s.max_reference_step_m
+        );
+    }
+}
+
+#[test]
+fn proposed_scheme_completes_every_paper_scenario_on_the_point_mass() {
+    check_proposed(
+        &run("free", Scheme::Proposed, PlantKind::PointMass),
+        false,
+        10.0,
+    );
+    check_proposed(
+        &run("interrupted", Scheme::Proposed, PlantKind::PointMass),
+        true,
+        10.0,
+    );
+    check_proposed(
+        &run("quicker", Scheme::Proposed, PlantKind::PointMass),
+        true,
+        5.0,
+    );
+}
+
+#[test]
+fn proposed_scheme_completes_every_paper_scenario_on_the_arm() {
+    check_proposed(&run("free", Scheme::Proposed, PlantKind::Arm), false, 10.0);
+    check_proposed(
+        &run("interrupted", Scheme::Proposed, PlantKind::Arm),
+        true,
+        10.0,
+    );
+    check_proposed(&run("quicker", Scheme::Proposed, PlantKind::Arm), true, 5.0);
+}
+
+#[test]
+fn baseline_becomes_infeasible_when_interrupted_and_pushes_much_harder() {
+    for plant in [PlantKind::PointMass, PlantKind::Arm] {
+        for (name, t_f) in [("interrupted", 10.0), ("quicker", 5.0)] {
+            let b = run(name, Scheme::Baseline, plant);
+            let first = b
+                .first_infeasible_s
+                .unwrap_or_else(|| panic!("{name}: baseline stayed feasible"));
+            assert!(
+                first > 2.0 && first < t_f,
+                "{name}: first infeasible at {first}"
+            );
+            assert_eq!(b.locked_runs, 0);
+            let p = run(name, Scheme::Proposed, plant);
+            assert!(
+                b.max_interaction_force_n > 2.5 * p.max_interaction_force_n,
+                "{name} {plant:?}: baseline {} N vs proposed {} N",
+                b.max_interaction_force_n,
+                p.max_interaction_force_n
+            );
+        }
+        // Without disturbance the baseline works too (Sec. V-A).
+        let f = run("free", Scheme::Baseline, plant);
+        assert!(f.reached);
+        assert_eq!(f.infeasible_runs, 0);
+    }
+}
+
+#[test]
+fn runs_are_reproducible_bit_for_bit() {
+    let sc = Scenario::builtin("quicker").unwrap();
+    let a = run_scenario(&sc, PlantKind::Arm, |_| {}).unwrap();
+    let b = run_scenario(&sc, PlantKind::Arm, |_| {}).unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn shipped_scenario_files_load_and_the_full_interrupted_file_matches_the_builtin() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/scenarios");
+    let mut n = 0;
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        Scenario::load(p.to_str().unwrap()).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        n += 1;
+    }
+    assert!(n >= 2);
+    let file = Scenario::load(&format!("{dir}/interrupted.json5")).unwrap();
+    let builtin = Scenario::builtin("interrupted").unwrap();
+    assert_eq!(
+        Scenario {
+            name: builtin.name.clone(),
+            description: builtin.description.clone(),
+            ..file
+        },
+        builtin
+    );
+}
+
+#[test]
+fn bad_scenario_files_are_refused_naming_the_field() {
+    let base = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/scenarios/push.toml"
+    ))
+    .unwrap();
+    let parse = |text: &str| Scenario::parse(text, "toml");
+    // Unknown field.
+    let e = parse(&format!("{base}\nspeed = 3\n")).unwrap_err();
+    assert!(e.contains("speed"), "{e}");
+    // Wrong type.
+    let e = parse(&base.replace("duration = 10.0", "duration = \"long\"")).unwrap_err();
+    assert!(e.contains("duration"), "{e}");
+    // Parsed but invalid values.
+    let sc = parse(&base.replace("duration = 10.0", "duration = -1.0")).unwrap();
+    assert!(sc.validate().unwrap_err().to_string().contains("duration"));
+    let sc = parse(&base.replace("t_end = 5.0", "t_end = 1.0")).unwrap();
+    assert!(sc
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("disturbances[0]"));
+    let sc = parse(&base.replace("d_max = 0.05", "d_max = 0.0")).unwrap();
+    assert!(sc.validate().unwrap_err().to_string().contains("selector"));
+    assert!(Scenario::load("no-such-scenario").is_err());
+}
+
+#[test]
+fn a_short_hold_shifts_the_final_time_by_the_locked_time_without_a_locked_replan() {
+    // A 0.23 s hold with d_max = 5 mm: the selector locks (from ~2.21 s) and
+    // waits, but the end-effector has caught up again before the next MPC run
+    // at 2.4 s, so the planner sees inactive locking with t_cum > 0 and
+    // applies eqs. (16)-(17).
+    let mut sc = Scenario::builtin("free").unwrap();
+    sc.selector.d_max = 0.005;
+    sc.disturbances = vec![dtp_interfaces::Disturbance {
+        t_start: 2.07,
+        t_end: 2.30,
+        kind: dtp::scenario::spec::HOLD,
+    }];
+    let trace = run_scenario(&sc, PlantKind::PointMass, |_| {}).unwrap();
+    let s = summarize(&trace);
+    assert!(s.reached);
+    assert_eq!(s.locked_runs, 0, "no MPC run saw the lock");
+    assert!(
+        s.locked_time_s > 0.05,
+        "the reference waited {} s",
+        s.locked_time_s
+    );
+    assert!(trace.runs.iter().any(|r| r.t_cum_used > 0.0));
+    // Every second the reference waited was added to t_N.
+    let shift = s.last_planned_tn_s.unwrap() - 10.0;
+    assert!(
+        (shift - s.locked_time_s).abs() < 2.0 / 320.0,
+        "t_N shift {shift} vs locked {}",
+        s.locked_time_s
+    );
+}
