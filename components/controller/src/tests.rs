@@ -694,3 +694,15 @@ mod props {
         }
     }
 }
+
+#[test]
+fn config_parses_from_json_with_defaults_and_rejects_unknown_fields() {
+    let c: ControllerConfig =
+        serde_json::from_str(r#"{"coriolis_compensation": false}"#).expect("parse");
+    assert!(!c.coriolis_compensation);
+    assert_eq!(c.stiffness, PAPER_STIFFNESS);
+    assert_eq!(c.damping_ratio, [0.7; 6]);
+    assert!(serde_json::from_str::<ControllerConfig>(r#"{"stifness": [1,1,1,1,1,1]}"#).is_err());
+    let d: ControllerConfig = serde_json::from_str("{}").expect("parse");
+    assert_eq!(d, ControllerConfig::default());
+}

@@ -20,9 +20,11 @@
 //! dissipates energy (≈ 28 % of the kinetic energy lost over 60 s of free
 //! swinging of the shipped arm at 1 kHz), whereas RK4 keeps the energy error at
 //! the 1e-6 level (test `energy_drift_free_motion`, numbers in its output and
-//! in the crate README). Its stability limit (|λ h| ≲ 2.8) leaves a wide margin
-//! at 1 kHz for holder stiffnesses up to ~1e5 N/m and the default friction;
-//! for stiffer contacts raise `substeps` or choose
+//! in the crate README). Its stability limit (|λ h| ≲ 2.8) leaves a margin
+//! at 1 kHz for holder stiffnesses up to ~1e6 N/m on the shipped arm and the
+//! default friction (at 1e7 N/m it diverges, test
+//! `very_stiff_hold_is_stable_with_semi_implicit_euler`); for stiffer contacts
+//! raise `substeps` or choose
 //! [`Integrator::SemiImplicitEuler`], a linearly-implicit Euler per substep
 //! `h = dt / substeps`:
 //!
@@ -521,6 +523,14 @@ impl Sim {
         self.stage_q.copy_from_slice(&self.q_new);
         self.stage_v.copy_from_slice(&self.qd_new);
         for s in 0..4 {
+            if self
+                .stage_q
+                .iter()
+                .chain(self.stage_v.iter())
+                .any(|x| !x.is_finite())
+            {
+                return Err(SimError::Diverged { t });
+            }
             let (sq, sv) = (
                 std::mem::take(&mut self.stage_q),
                 std::mem::take(&mut self.stage_v),

@@ -361,6 +361,27 @@ fn hold_keeps_tip_near_anchor_with_spring_damper_force_then_releases() {
         (late_dev - expected).abs() < 0.15 * expected,
         "late deviation {late_dev} vs {expected}"
     );
+    // Release exactly at t_end: the last held state has a force, the next none.
+    let mut sim2 =
+        Sim::new(&SimConfig::with_q0(&dtp_robot::arm6::HOME_Q), model.clone()).expect("sim");
+    sim2.set_disturbances(&[Disturbance {
+        t_start: 0.0,
+        t_end: 0.5,
+        kind: DisturbanceKind::Hold {
+            stiffness: kh,
+            damping: dh,
+        },
+    }])
+    .expect("script");
+    for _ in 0..499 {
+        sim2.step(&[0.0; 6]).expect("step"); // gravity sags the arm onto the holder
+    }
+    assert!((sim2.state().t - 0.499).abs() < 1e-12);
+    let f = sim2.state().interaction_force;
+    assert!(f.iter().map(|x| x * x).sum::<f64>().sqrt() > 1.0, "{f:?}");
+    let s = sim2.step(&[0.0; 6]).expect("step");
+    assert!((s.t - 0.5).abs() < 1e-12);
+    assert_eq!(s.interaction_force, [0.0; 3]);
     // After the release the arm moves towards the reference.
     let x_end = sim.tip_position()[0];
     assert!(x_end - ee0.position[0] > 0.03, "released tip at {x_end}");
@@ -774,4 +795,136 @@ fn energy_drift_chaotic_free_fall_from_home() {
     eprintln!("free fall: E0 = {e0:.4} J, max KE {ke_max:.1} J, max |E - E0| = {max_dev:.3e} J");
     assert!(ke_max > 50.0, "not the violent motion intended: {ke_max}");
     assert!(max_dev < 1e-4 * ke_max, "energy deviation {max_dev} J");
+}
+
+#[test]
+fn seq_and_time_follow_the_steps() {
+    let mut sim = Sim::new(&SimConfig::with_q0(&dtp_robot::arm6::HOME_Q), arm()).expect("sim");
+    assert_eq!((sim.state().seq, sim.state().t), (0, 0.0));
+    for n in 1..=2500u64 {
+        let s = sim.step(&[0.0; 6]).expect("step");
+        assert_eq!(s.seq, n);
+        assert_eq!(s.t, n as f64 * 0.001);
+    }
+}
+
+#[test]
+fn config_parses_from_json_with_defaults_and_rejects_unknown_fields() {
+    let c: SimConfig =
+        serde_json::from_str(r#"{"dt": 0.0005, "integrator": "semi_implicit_euler"}"#)
+            .expect("parse");
+    assert_eq!(c.dt, 0.0005);
+    assert_eq!(c.integrator, Integrator::SemiImplicitEuler);
+    assert_eq!(c.substeps, 1);
+    assert!(c.enforce_joint_limits && c.q0.is_empty());
+    assert!(serde_json::from_str::<SimConfig>(r#"{"dtt": 0.001}"#).is_err());
+    let d: SimConfig = serde_json::from_str("{}").expect("parse");
+    assert_eq!(d, SimConfig::default());
+}
+
+/// Runs the controller pulling 5 cm along x against a hold of stiffness `kh`
+/// for 2 s; returns the largest tip deviation from the anchor, or the error.
+fn pull_against_hold(integrator: Integrator, substeps: u32, kh: f64) -> Result<f64, SimError> {
+    let model = arm();
+    let cfg = SimConfig {
+        integrator,
+        substeps,
+        ..SimConfig::with_q0(&dtp_robot::arm6::HOME_Q)
+    };
+    let mut sim = Sim::new(&cfg, model.clone()).expect("sim");
+    sim.set_disturbances(&[Disturbance {
+        t_start: 0.0,
+        t_end: 5.0,
+        kind: DisturbanceKind::Hold {
+            stiffness: kh,
+            damping: 0.0,
+        },
+    }])?;
+    let a = sim.hold_anchor(0).expect("anchor at t = 0");
+    let mut ctl = Controller::new(&ControllerConfig::default(), model).expect("ctl");
+    let ee0 = ctl.measure(sim.state()).expect("measure");
+    let mut r = Reference {
+        t: 0.0,
+        horizon_id: 0,
+        position: ee0.position,
+        velocity: [0.0; 3],
+        acceleration: [0.0; 3],
+        quaternion_xyzw: ee0.quaternion_xyzw,
+        locked: false,
+        t_cum: 0.0,
+    };
+    r.position[0] += 0.05;
+    let mut tau = vec![0.0; 6];
+    let mut max_dev: f64 = 0.0;
+    for _ in 0..2000 {
+        ctl.step(sim.state(), &r, &mut tau).expect("ctl");
+        sim.step(&tau)?;
+        let p = sim.tip_position();
+        let dev = ((0..3).map(|k| (p[k] - a[k]).powi(2)).sum::<f64>()).sqrt();
+        if !dev.is_finite() {
+            return Err(SimError::Diverged { t: sim.state().t });
+        }
+        max_dev = max_dev.max(dev);
+    }
+    Ok(max_dev)
+}
+
+#[test]
+fn very_stiff_hold_is_stable_with_semi_implicit_euler() {
+    // 1e7 N/m holder, no holder damping: the quasi-static deviation is
+    // K_c Δ / (K_c + K_h) = 4.5 µm. The linearly-implicit scheme holds it at
+    // 1 kHz; RK4 needs substeps for such a contact (documented limit).
+    let kh = 1e7;
+    let expected = 900.0 * 0.05 / (900.0 + kh);
+    let dev = pull_against_hold(Integrator::SemiImplicitEuler, 1, kh).expect("stable");
+    assert!(
+        dev < 2.0 * expected,
+        "semi-implicit: deviation {dev} (expected ~{expected})"
+    );
+    let dev = pull_against_hold(Integrator::Rk4, 4, kh).expect("stable with substeps");
+    assert!(
+        dev < 2.0 * expected,
+        "rk4 x10: deviation {dev} (expected ~{expected})"
+    );
+    let rk4_plain = pull_against_hold(Integrator::Rk4, 1, kh);
+    eprintln!("rk4, 1 substep, 1e7 N/m: {rk4_plain:?}");
+    assert!(
+        matches!(rk4_plain, Err(SimError::Diverged { .. })),
+        "explicit RK4 at h ω > 2.8 should diverge: {rk4_plain:?}"
+    );
+}
+
+mod props {
+    use super::*;
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, RngSeed};
+
+    proptest! {
+        #![proptest_config(Config {
+            cases: 64,
+            rng_seed: RngSeed::Fixed(0x51_6d_5eed),
+            failure_persistence: None,
+            ..Config::default()
+        })]
+        /// Random bounded torque sequences: the state stays finite, inside the
+        /// joint limits, and the applied torque inside the effort limits.
+        #[test]
+        fn state_stays_finite_and_within_limits(
+            taus in proptest::collection::vec(proptest::array::uniform6(-300.0f64..300.0), 1..40),
+        ) {
+            let model = arm();
+            let joints = model.joints().to_vec();
+            let mut sim = Sim::new(&SimConfig::with_q0(&dtp_robot::arm6::HOME_Q), model).expect("sim");
+            for tau in &taus {
+                for _ in 0..25 {
+                    let s = sim.step(tau).expect("step");
+                    for (i, j) in joints.iter().enumerate() {
+                        prop_assert!(s.q[i].is_finite() && s.qd[i].is_finite());
+                        prop_assert!(s.q[i] >= j.lower && s.q[i] <= j.upper);
+                        prop_assert!(s.tau[i].abs() <= j.effort_limit);
+                    }
+                }
+            }
+        }
+    }
 }
