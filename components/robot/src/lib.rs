@@ -615,9 +615,8 @@ impl RobotModel {
         let n = self.dof();
         for (i, b) in self.bodies.iter().enumerate() {
             let (w, v) = (d.w[i], d.v[i]);
-            // Velocity of the parent seen in this frame: v_i − S q̇_i; the
-            // bias c_i = v_i × S q̇_i equals the acceleration from pass 1 at
-            // zero parent acceleration, so recompute it locally.
+            // Bias acceleration c_i = v_i × S q̇_i (the velocity-product term;
+            // pass 1's accelerations also carry the parent's, so not reused).
             let (sw, sv) = if b.prismatic {
                 (Vector3::zeros(), b.axis * qd[i])
             } else {
