@@ -677,8 +677,8 @@ mod props {
             let mut r = reference_at(&ee);
             for k in 0..3 {
                 r.position[k] += dp[k];
-                r.velocity[k] = vr[k];
             }
+            r.velocity = vr;
             r.quaternion_xyzw = quat;
             let mut tau = [0.0; 6];
             c.step(&state, &r, &mut tau).expect("step");

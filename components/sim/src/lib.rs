@@ -18,13 +18,13 @@
 //! configuration-dependent `M(q)` and velocity-dependent Coriolis terms, so the
 //! cheap "symplectic" semi-implicit Euler is not symplectic here and measurably
 //! dissipates energy (≈ 28 % of the kinetic energy lost over 60 s of free
-//! swinging of the shipped arm at 1 kHz), whereas RK4 keeps the energy error at
-//! the 1e-6 level (test `energy_drift_free_motion`, numbers in its output and
-//! in the crate README). Its stability limit (|λ h| ≲ 2.8) leaves a margin
-//! at 1 kHz for holder stiffnesses up to ~1e6 N/m on the shipped arm and the
-//! default friction (at 1e7 N/m it diverges, test
-//! `very_stiff_hold_is_stable_with_semi_implicit_euler`); for stiffer contacts
-//! raise `substeps` or choose
+//! swinging of the shipped arm at 1 kHz), whereas RK4 keeps the error at
+//! 2e-8 J (test `energy_drift_free_motion`; numbers in the crate README).
+//!
+//! RK4's stability limit (|λ h| ≲ 2.8) leaves a margin at 1 kHz for holder
+//! stiffnesses up to ~1e6 N/m on the shipped arm with the default friction (at
+//! 1e7 N/m it diverges, test `very_stiff_hold_is_stable_with_semi_implicit_euler`).
+//! For stiffer contacts raise `substeps` or choose
 //! [`Integrator::SemiImplicitEuler`], a linearly-implicit Euler per substep
 //! `h = dt / substeps`:
 //!

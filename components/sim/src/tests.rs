@@ -902,7 +902,7 @@ mod props {
     proptest! {
         #![proptest_config(Config {
             cases: 64,
-            rng_seed: RngSeed::Fixed(0x51_6d_5eed),
+            rng_seed: RngSeed::Fixed(0x516d_5eed),
             failure_persistence: None,
             ..Config::default()
         })]
