@@ -565,12 +565,23 @@ impl Message for PlannerStatus {
             Ty::U64,
             "horizon published by the run, 0 if none",
         ),
-        f("status", Ty::Str, "outcome of the run"),
+        f(
+            "status",
+            Ty::Str,
+            "no_goal, idle, solved, infeasible_kept, infeasible_hold or finishing",
+        ),
+        f("locked", Ty::Bool, "locking condition seen by the run"),
+        f(
+            "estimated_ct",
+            Ty::F64,
+            "t_ct assumed by the run (eq. 15), s",
+        ),
         f(
             "computation_time",
             Ty::F64,
             "measured on the active clock, s",
         ),
+        f("t_cum_used", Ty::F64, "locked time used (eqs. 16-17), s"),
     ];
 }
 

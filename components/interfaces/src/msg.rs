@@ -181,8 +181,17 @@ pub struct PlannerStatus {
     pub goal_id: u64,
     /// Id of the horizon published by this run, 0 if none.
     pub horizon_id: u64,
-    /// Outcome of the run as the planner core names it (e.g. `solved`).
+    /// Outcome of the run as the planner core names it (`idle`, `solved`,
+    /// `infeasible_kept`, `infeasible_hold`, `finishing`), or `no_goal` when
+    /// the planner had nothing to plan for (lockstep: one status per MPC
+    /// instant, so the selector knows there is no horizon to wait for).
     pub status: String,
+    /// Whether the run saw the locking condition (case 2 of Sec. IV-B).
+    pub locked: bool,
+    /// Computation time the run assumed, t_ct of eq. (15), s.
+    pub estimated_ct: f64,
     /// Measured computation time of the run on the active clock, s.
     pub computation_time: f64,
+    /// Locked time t_cum the run used (eqs. 16-17), s.
+    pub t_cum_used: f64,
 }

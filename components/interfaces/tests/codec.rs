@@ -158,7 +158,8 @@ proptest! {
     #[test]
     fn clock_and_status_roundtrip(t in num(), ct in 0.0..1.0f64, s in "[a-z_]{1,12}") {
         roundtrip(&Clock { t });
-        roundtrip(&PlannerStatus { t, goal_id: 3, horizon_id: 4, status: s, computation_time: ct });
+        roundtrip(&PlannerStatus { t, goal_id: 3, horizon_id: 4, status: s, locked: true,
+                                   estimated_ct: ct, computation_time: ct, t_cum_used: t });
     }
 
     /// Replacing any one number of a valid horizon by NaN or infinity makes

@@ -1,11 +1,13 @@
 //! `dtp controller`: the Cartesian impedance controller as a zenoh peer.
 //!
 //! Subscribes to joint states and references; for every joint state it
-//! publishes the measured EE state and then the torque answering its `seq`.
-//! The work is done in the subscriber callbacks (the fastest path through
-//! zenoh); in lockstep a joint state at a selector step waits, without
-//! blocking, until the reference of that step arrives.
+//! publishes the torque answering its `seq`, then the measured EE state. The
+//! work is done in the subscriber callbacks (the fastest path through zenoh);
+//! in lockstep a joint state waits, without blocking, until the reference of
+//! the last selector tick at or before its time has arrived (see
+//! [`super::schedule`]).
 
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use dtp_controller::Controller;
@@ -13,7 +15,7 @@ use dtp_interfaces::{EeState, JointState, Reference, TorqueCommand};
 
 use super::link::{ready_token, subscribe, Out};
 use super::params::Params;
-use super::schedule::Schedule;
+use super::schedule::{us, Schedule};
 use super::{bad_input, failure, init_log, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
@@ -26,11 +28,15 @@ struct State {
     core: Controller,
     sched: Schedule,
     lockstep: bool,
+    /// Lockstep: references by tick (µs).
+    refs: BTreeMap<u64, Reference>,
+    /// Real time: the newest reference (or the initial hold).
     reference: Option<Reference>,
-    /// Lockstep: a joint state waiting for the reference of its step.
+    /// Lockstep: a joint state waiting for its reference.
     pending: Option<JointState>,
-    /// The last torque published, re-sent when the sim repeats a step.
+    /// The last answer, re-sent when the sim repeats a step.
     answered: Option<TorqueCommand>,
+    last_ee: Option<EeState>,
     tau: Vec<f64>,
     ee_out: Out<EeState>,
     torque_out: Out<TorqueCommand>,
@@ -51,37 +57,67 @@ fn hold(ee: &EeState) -> Reference {
 }
 
 impl State {
+    /// Tick whose reference step `k` uses.
+    fn needed(&self, k: u64) -> u64 {
+        self.sched.last_selector_tick(k * self.sched.sim_us)
+    }
+
     fn on_joint(&mut self, js: JointState) {
         if let Some(a) = &self.answered {
             if a.seq == js.seq {
                 // The sim repeated a step (it did not hear us): answer again.
                 self.torque_out.put(a);
+                if let Some(ee) = &self.last_ee {
+                    self.ee_out.put(ee);
+                }
                 return;
             }
         }
-        let ee = match self.core.measure(&js) {
-            Ok(ee) => ee,
-            Err(e) => {
-                tracing::warn!("joint state seq {} refused by the controller: {e}", js.seq);
-                return;
+        if !self.lockstep {
+            let r = match self.reference {
+                Some(r) => r,
+                None => match self.core.measure(&js) {
+                    Ok(ee) => *self.reference.insert(hold(&ee)),
+                    Err(e) => {
+                        tracing::warn!("joint state seq {} refused: {e}", js.seq);
+                        return;
+                    }
+                },
+            };
+            self.compute(&js, &r);
+            return;
+        }
+        if self.pending.as_ref().is_some_and(|p| p.seq == js.seq) {
+            // Repeated while we wait: a restarted selector may need our
+            // last EE state to produce the reference.
+            if let Some(ee) = &self.last_ee {
+                self.ee_out.put(ee);
             }
-        };
-        self.ee_out.put(&ee);
-        if self.lockstep && self.sched.selector_due(js.seq) {
-            let have = self.reference.as_ref().is_some_and(|r| r.t == js.t);
-            if !have {
-                self.pending = Some(js);
-                return;
+            return;
+        }
+        if js.seq == 0 {
+            // The selector's and planner's state at t = 0 (window 0).
+            match self.core.measure(&js) {
+                Ok(ee) => {
+                    self.ee_out.put(&ee);
+                    self.last_ee = Some(ee);
+                }
+                Err(e) => {
+                    tracing::warn!("joint state seq 0 refused: {e}");
+                    return;
+                }
             }
         }
-        self.compute(&js, &ee);
+        let need = self.needed(js.seq);
+        match self.refs.get(&need).copied() {
+            Some(r) => self.compute(&js, &r),
+            None => self.pending = Some(js),
+        }
     }
 
-    fn compute(&mut self, js: &JointState, ee: &EeState) {
-        // Before the selector speaks, hold the first measured pose.
-        let r = *self.reference.get_or_insert_with(|| hold(ee));
-        match self.core.step(js, &r, &mut self.tau) {
-            Ok(_) => {
+    fn compute(&mut self, js: &JointState, r: &Reference) {
+        match self.core.step(js, r, &mut self.tau) {
+            Ok(ee) => {
                 let cmd = TorqueCommand {
                     t: js.t,
                     seq: js.seq,
@@ -89,24 +125,36 @@ impl State {
                 };
                 self.torque_out.put(&cmd);
                 self.answered = Some(cmd);
+                // In lockstep EE state 0 went out before the step.
+                if !(self.lockstep && js.seq == 0) {
+                    self.ee_out.put(&ee);
+                    self.last_ee = Some(ee);
+                }
+                if self.lockstep {
+                    let need = self.needed(js.seq);
+                    self.refs = self.refs.split_off(&need);
+                }
             }
             Err(e) => tracing::warn!("controller step at seq {} failed: {e}", js.seq),
         }
     }
 
     fn on_reference(&mut self, r: Reference) {
-        if self.reference.is_some_and(|old| r.t < old.t) {
-            return; // stale
+        if !self.lockstep {
+            if self
+                .reference
+                .is_none_or(|old| r.t >= old.t || old.horizon_id == 0)
+            {
+                self.reference = Some(r);
+            }
+            return;
         }
-        self.reference = Some(r);
+        self.refs.insert(us(r.t), r);
         if let Some(js) = self.pending.take() {
-            if r.t == js.t {
-                match self.core.measure(&js) {
-                    Ok(ee) => self.compute(&js, &ee),
-                    Err(e) => tracing::warn!("joint state refused: {e}"),
-                }
-            } else {
-                self.pending = Some(js);
+            let need = self.needed(js.seq);
+            match self.refs.get(&need).copied() {
+                Some(r) => self.compute(&js, &r),
+                None => self.pending = Some(js),
             }
         }
     }
@@ -141,9 +189,11 @@ pub fn run(a: Args) -> i32 {
             core,
             sched: params.schedule(),
             lockstep: a.peer.time == TimeMode::Sim,
+            refs: BTreeMap::new(),
             reference: None,
             pending: None,
             answered: None,
+            last_ee: None,
             tau: vec![0.0; dof],
             ee_out: Out::new(&session, keys.ee_state())?,
             torque_out: Out::new(&session, keys.torque())?,

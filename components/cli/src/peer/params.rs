@@ -80,12 +80,23 @@ pub struct ScheduledGoal {
     pub t: f64,
     pub target: [f64; 3],
     pub duration: f64,
+    /// `target` is an offset from the first measured EE position (as a
+    /// scenario's `target_offset`). Default false.
+    #[serde(default)]
+    pub relative: bool,
 }
 
 impl ScheduledGoal {
-    pub fn goal(&self) -> Goal {
+    /// The goal, with a relative target resolved against `start`.
+    pub fn goal(&self, start: [f64; 3]) -> Goal {
+        let mut target = self.target;
+        if self.relative {
+            for (t, s) in target.iter_mut().zip(start) {
+                *t += s;
+            }
+        }
         Goal {
-            target: self.target,
+            target,
             duration: self.duration,
         }
     }

@@ -11,17 +11,17 @@
 //! during a solve, so the run takes `timing.planner_latency` by definition
 //! and the selector sees the horizon that much later.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{EeState, Goal, GoalReply, Horizon, LockState, PlannerStatus};
-use dtp_planner::Planner;
+use dtp_planner::{PlanStatus, Planner};
 
 use super::link::{ready_token, reply, subscribe, Out};
 use super::params::{Params, ScheduledGoal};
-use super::schedule::Schedule;
+use super::schedule::{secs, us, Schedule};
 use super::{bad_input, failure, init_log, wall_now, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
@@ -39,23 +39,43 @@ enum Ev {
     ActiveGoal(zenoh::query::Query),
 }
 
+/// One thing to do at an instant of a window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Job {
+    /// Adopt scripted goal `i` (before a run at the same instant).
+    Goal(usize),
+    Plan,
+}
+
+/// A window in progress (lockstep).
+struct Work {
+    k: u64,
+    ee: EeState,
+    jobs: VecDeque<(u64, Job)>,
+    out: Vec<(Option<Horizon>, PlannerStatus)>,
+}
+
 struct Shell {
     core: Planner,
     sched: Schedule,
     lockstep: bool,
     epoch: f64,
     goals: Vec<ScheduledGoal>,
-    next_goal: usize,
+    goal_done: Vec<bool>,
+    /// A goal has been adopted at least once (the runner plans from then on).
+    goal_sent: bool,
     active: Option<(u64, Goal)>,
+    /// First measured EE position (relative goals are offsets from it).
+    start: Option<[f64; 3]>,
     /// Goal queries waiting for a first EE state.
     waiting: Vec<(Goal, zenoh::query::Query)>,
     latest_ee: Option<EeState>,
     latest_lock: LockState,
-    /// Lockstep: lock states by selector step.
+    /// Lockstep: lock states by selector tick (µs).
     locks: BTreeMap<u64, LockState>,
     joined: Option<u64>,
-    last_run: Option<(u64, PlannerStatus)>,
-    pending_run: Option<EeState>,
+    work: Option<Work>,
+    done: Option<(u64, Vec<(Option<Horizon>, PlannerStatus)>)>,
     newest: Arc<Mutex<Option<Horizon>>>,
     horizon_out: Out<Horizon>,
     status_out: Out<PlannerStatus>,
@@ -67,6 +87,7 @@ impl Shell {
             Ok(id) => {
                 tracing::info!("goal {id} accepted at t = {t}: {g:?}");
                 self.active = Some((id, *g));
+                self.goal_sent = true;
                 GoalReply {
                     accepted: true,
                     goal_id: id,
@@ -86,17 +107,10 @@ impl Shell {
         }
     }
 
-    /// Scripted goals due by `ee.t`, then goals that waited for a state.
-    fn apply_goals(&mut self, ee: &EeState) {
-        while let Some(g) = self.goals.get(self.next_goal).copied() {
-            if g.t > ee.t + 1e-12 {
-                break;
-            }
-            self.next_goal += 1;
-            self.set_goal(ee.t, &g.goal(), ee);
-        }
+    /// Goal queries that waited for a first EE state.
+    fn answer_waiting(&mut self, t: f64, ee: &EeState) {
         for (g, q) in std::mem::take(&mut self.waiting) {
-            let r = self.set_goal(ee.t, &g, ee);
+            let r = self.set_goal(t, &g, ee);
             reply(&q, &r);
         }
     }
@@ -107,15 +121,12 @@ impl Shell {
             Ev::Lock(l) => {
                 self.latest_lock = l;
                 if self.lockstep {
-                    let m = self.sched.step(l.t);
-                    self.locks.insert(m, l);
-                    // Keep a few steps: the planner needs only the last one.
-                    while self.locks.len() > 64 {
+                    self.locks.insert(us(l.t), l);
+                    // The planner only needs recent ticks.
+                    while self.locks.len() > 256 {
                         self.locks.pop_first();
                     }
-                    if let Some(ee) = self.pending_run.take() {
-                        self.try_run(ee);
-                    }
+                    self.advance();
                 }
             }
             Ev::Goal(Err(e), q) => reply(
@@ -161,68 +172,145 @@ impl Shell {
         }
     }
 
+    /// Real time: scripted goals whose time has come.
+    fn wall_goals(&mut self, t: f64, ee: &EeState) {
+        let start = *self.start.get_or_insert(ee.position);
+        for i in 0..self.goals.len() {
+            if !self.goal_done[i] && self.goals[i].t <= t {
+                self.goal_done[i] = true;
+                let g = self.goals[i].goal(start);
+                self.set_goal(t, &g, ee);
+            }
+        }
+    }
+
     fn on_ee(&mut self, ee: EeState) {
         self.latest_ee = Some(ee);
         if !self.lockstep {
-            self.apply_goals(&ee);
+            let t = wall_now(self.epoch);
+            self.wall_goals(t, &ee);
+            self.answer_waiting(t, &ee);
             return;
         }
-        let n = self.sched.step(ee.t);
-        self.joined.get_or_insert(n);
-        self.apply_goals(&ee);
-        if let Some((m, st)) = &self.last_run {
-            if *m == n {
-                // The chain repeats this step: resend the outcome.
-                if let Ok(h) = self.newest.lock() {
-                    if let Some(h) = h.as_ref().filter(|h| h.id == st.horizon_id) {
-                        self.horizon_out.put(h);
+        self.start.get_or_insert(ee.position);
+        let k = self.sched.step_of(ee.t);
+        let lo = k * self.sched.sim_us;
+        let hi = lo + self.sched.sim_us;
+        self.joined.get_or_insert(lo);
+        if let Some((d, out)) = &self.done {
+            if k <= *d {
+                if k == *d {
+                    // The chain repeats this step: resend the outcomes.
+                    for (h, st) in out {
+                        if let Some(h) = h {
+                            self.horizon_out.put(h);
+                        }
+                        self.status_out.put(st);
                     }
                 }
-                self.status_out.put(st);
                 return;
             }
         }
-        if self.sched.planner_due(n) {
-            self.try_run(ee);
+        if self.work.is_some() {
+            return;
         }
+        self.answer_waiting(ee.t, &ee);
+        let mut jobs: Vec<(u64, Job)> = Vec::new();
+        for (i, g) in self.goals.iter().enumerate() {
+            let g_us = us(g.t);
+            if !self.goal_done[i] && g_us <= hi {
+                // At its instant; a goal from before we joined at once.
+                jobs.push((g_us.max(if k == 0 { 0 } else { lo + 1 }), Job::Goal(i)));
+            }
+        }
+        for p in self.sched.planner_instants(k) {
+            jobs.push((p, Job::Plan));
+        }
+        jobs.sort();
+        self.work = Some(Work {
+            k,
+            ee,
+            jobs: jobs.into(),
+            out: Vec::new(),
+        });
+        self.advance();
     }
 
-    /// Lockstep run at step n, once the lock state of the selector step
-    /// before n is here.
-    fn try_run(&mut self, ee: EeState) {
-        let n = self.sched.step(ee.t);
-        let lock = match self.sched.last_selector_before(n) {
-            None => LockState::default(),
-            Some(m) => match self.locks.get(&m) {
-                Some(l) => *l,
-                None if m < self.joined.unwrap_or(0) => self.latest_lock,
-                None => {
-                    self.pending_run = Some(ee);
-                    return;
-                }
-            },
+    /// Runs the jobs of the current window; a run waits for the lock state
+    /// of the last selector tick at or before it.
+    fn advance(&mut self) {
+        let Some(mut w) = self.work.take() else {
+            return;
         };
-        let st = self.run(ee.t, &ee, &lock, self.sched.planner_latency());
-        self.last_run = Some((n, st));
+        while let Some(&(t_us, job)) = w.jobs.front() {
+            let ee = w.ee;
+            match job {
+                Job::Goal(i) => {
+                    self.goal_done[i] = true;
+                    let start = self.start.unwrap_or(ee.position);
+                    let g = self.goals[i].goal(start);
+                    self.set_goal(secs(t_us), &g, &ee);
+                }
+                Job::Plan => {
+                    let tick = self.sched.last_selector_tick(t_us);
+                    let lock = match self.locks.get(&tick) {
+                        Some(l) => *l,
+                        None if tick < self.joined.unwrap_or(0) => self.latest_lock,
+                        None => {
+                            self.work = Some(w);
+                            return;
+                        }
+                    };
+                    let o = self.run(secs(t_us), &ee, &lock, self.sched.planner_latency());
+                    w.out.push(o);
+                }
+            }
+            w.jobs.pop_front();
+        }
+        self.done = Some((w.k, w.out));
     }
 
-    /// One MPC run; returns the status published.
-    fn run(&mut self, t: f64, ee: &EeState, lock: &LockState, ct: f64) -> PlannerStatus {
+    /// One MPC run (or a `no_goal` status before the first goal); publishes
+    /// the horizon, if any, then the status.
+    fn run(
+        &mut self,
+        t: f64,
+        ee: &EeState,
+        lock: &LockState,
+        latency: f64,
+    ) -> (Option<Horizon>, PlannerStatus) {
+        if !self.goal_sent {
+            let st = PlannerStatus {
+                t,
+                goal_id: 0,
+                horizon_id: 0,
+                status: "no_goal".into(),
+                locked: false,
+                estimated_ct: self.core.estimated_computation_time(),
+                computation_time: 0.0,
+                t_cum_used: 0.0,
+            };
+            self.status_out.put(&st);
+            return (None, st);
+        }
         let start = Instant::now();
         let step = self.core.plan(t, ee, lock);
-        let ct = if self.lockstep {
-            ct
+        let solved = !matches!(step.status, PlanStatus::Idle | PlanStatus::Finishing);
+        let ct = if !solved {
+            0.0
+        } else if self.lockstep {
+            latency
         } else {
             start.elapsed().as_secs_f64()
         };
-        if step.status != dtp_planner::PlanStatus::Idle {
+        if solved {
             self.core.record_computation_time(ct);
         }
         let horizon_id = step.horizon.as_ref().map_or(0, |h| h.id);
-        if let Some(h) = step.horizon {
-            self.horizon_out.put(&h);
+        if let Some(h) = &step.horizon {
+            self.horizon_out.put(h);
             if let Ok(mut n) = self.newest.lock() {
-                *n = Some(h);
+                *n = Some(h.clone());
             }
         }
         let status = serde_json::to_value(step.status)
@@ -234,10 +322,13 @@ impl Shell {
             goal_id: self.core.goal_id().unwrap_or(0),
             horizon_id,
             status,
+            locked: step.locked,
+            estimated_ct: step.estimated_ct,
             computation_time: ct,
+            t_cum_used: step.t_cum_used,
         };
         self.status_out.put(&st);
-        st
+        (step.horizon, st)
     }
 }
 
@@ -270,16 +361,18 @@ pub fn run(a: Args) -> i32 {
             sched: params.schedule(),
             lockstep,
             epoch: a.peer.epoch,
+            goal_done: vec![false; goals.len()],
             goals,
-            next_goal: 0,
+            goal_sent: false,
             active: None,
+            start: None,
             waiting: Vec::new(),
             latest_ee: None,
             latest_lock: LockState::default(),
             locks: BTreeMap::new(),
             joined: None,
-            last_run: None,
-            pending_run: None,
+            work: None,
+            done: None,
             newest: newest.clone(),
             horizon_out: Out::new(&session, keys.horizon())?,
             status_out: Out::new(&session, keys.planner_status())?,

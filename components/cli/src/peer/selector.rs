@@ -6,7 +6,7 @@
 //! newest horizon at once. In lockstep it steps on the EE state of its due
 //! steps, after the planner outcomes the schedule says it must have seen.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -15,7 +15,7 @@ use dtp_selector::Selector;
 
 use super::link::{query, ready_token, subscribe, Out};
 use super::params::Params;
-use super::schedule::Schedule;
+use super::schedule::{secs, us, Schedule};
 use super::{bad_input, failure, init_log, pace, wall_now, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
@@ -24,20 +24,30 @@ pub struct Args {
     pub peer: PeerArgs,
 }
 
+/// A window in progress.
+struct Work {
+    k: u64,
+    ee: EeState,
+    ticks: VecDeque<u64>,
+    out: Vec<(Reference, LockState)>,
+}
+
 struct State {
     core: Selector,
     sched: Schedule,
     lockstep: bool,
-    /// Planner outcomes by planner step: horizon id (0 = none).
+    /// Planner outcomes by planner instant (µs): horizon id (0 = none).
     runs: BTreeMap<u64, u64>,
     horizons: HashMap<u64, Horizon>,
-    /// Lockstep: EE state of a due step waiting for planner outcomes.
-    pending: Option<EeState>,
-    /// First step seen: planner runs before it are not waited for.
-    joined: Option<u64>,
-    /// Newest planner step whose outcome has been taken into account.
+    /// Newest planner instant whose outcome has been taken into account.
     consumed: Option<u64>,
-    last: Option<(u64, Reference, LockState)>,
+    /// Start (µs) of the first window seen: planner outcomes published
+    /// before we joined are not waited for.
+    joined: Option<u64>,
+    /// Lockstep: the window being processed, its EE state and the ticks left.
+    work: Option<Work>,
+    /// Newest window done, and what it published (re-sent on repeats).
+    done: Option<(u64, Vec<(Reference, LockState)>)>,
     latest_ee: Option<EeState>,
     ref_out: Out<Reference>,
     lock_out: Out<LockState>,
@@ -53,7 +63,7 @@ impl State {
     fn on_horizon(&mut self, h: Horizon) {
         if self.lockstep {
             self.horizons.insert(h.id, h);
-            self.retry();
+            self.advance();
         } else {
             self.adopt(&h);
         }
@@ -61,14 +71,8 @@ impl State {
 
     fn on_status(&mut self, st: PlannerStatus) {
         if self.lockstep {
-            self.runs.insert(self.sched.step(st.t), st.horizon_id);
-            self.retry();
-        }
-    }
-
-    fn retry(&mut self) {
-        if let Some(ee) = self.pending.take() {
-            self.try_step(ee);
+            self.runs.insert(us(st.t), st.horizon_id);
+            self.advance();
         }
     }
 
@@ -77,62 +81,79 @@ impl State {
         if !self.lockstep {
             return;
         }
-        let n = self.sched.step(ee.t);
-        self.joined.get_or_insert(n);
-        if let Some((m, r, l)) = &self.last {
-            if *m == n {
-                // The chain is repeating this step: answer again.
-                self.lock_out.put(l);
-                self.ref_out.put(r);
+        let k = self.sched.step_of(ee.t);
+        self.joined.get_or_insert(k * self.sched.sim_us);
+        if let Some((d, out)) = &self.done {
+            if k <= *d {
+                if k == *d {
+                    // The chain is repeating this step: answer again.
+                    for (r, l) in out {
+                        self.lock_out.put(l);
+                        self.ref_out.put(r);
+                    }
+                }
                 return;
             }
         }
-        if self.sched.selector_due(n) {
-            self.try_step(ee);
+        if self.work.is_some() {
+            return; // still waiting on a planner outcome for an earlier window
         }
+        self.work = Some(Work {
+            k,
+            ee,
+            ticks: self.sched.selector_ticks(k).into(),
+            out: Vec::new(),
+        });
+        self.advance();
     }
 
-    /// Lockstep step `n`, once every planner run due by `n` is known.
-    fn try_step(&mut self, ee: EeState) {
-        let n = self.sched.step(ee.t);
-        if let Some(p) = self.sched.planner_needed_by(n) {
-            let joined = self.joined.unwrap_or(0);
-            let done = self.consumed.is_some_and(|c| p <= c);
-            if p >= joined && !done {
-                match self.runs.get(&p) {
-                    None => {
-                        self.pending = Some(ee);
+    /// Runs the ticks of the current window, each once the planner outcomes
+    /// it must see are here.
+    fn advance(&mut self) {
+        let Some(mut w) = self.work.take() else {
+            return;
+        };
+        while let Some(&s) = w.ticks.front() {
+            if let Some(p) = self.sched.planner_needed_by(s) {
+                let fresh = self.consumed.is_none_or(|c| p > c);
+                if fresh && p >= self.joined.unwrap_or(0) {
+                    let ready = match self.runs.get(&p) {
+                        None => false,
+                        Some(&h) => h == 0 || self.horizons.contains_key(&h),
+                    };
+                    if !ready {
+                        self.work = Some(w);
                         return;
                     }
-                    Some(&h) if h != 0 && !self.horizons.contains_key(&h) => {
-                        self.pending = Some(ee);
-                        return;
+                }
+                if fresh {
+                    // Adopt, in order, the horizons of every run up to p.
+                    let due: Vec<u64> = self.runs.range(..=p).map(|(&t, _)| t).collect();
+                    for t in due {
+                        if let Some(h) = self.runs.remove(&t) {
+                            if let Some(hz) = self.horizons.remove(&h) {
+                                self.adopt(&hz);
+                            }
+                        }
                     }
-                    _ => {}
+                    self.consumed = Some(p);
                 }
             }
-            // Adopt, in order, every horizon of the runs due by n.
-            let due: Vec<u64> = self.runs.range(..=p).map(|(&k, _)| k).collect();
-            for k in due {
-                if let Some(h) = self.runs.remove(&k) {
-                    if let Some(hz) = self.horizons.remove(&h) {
-                        self.adopt(&hz);
-                    }
-                }
-            }
-            self.consumed = Some(self.consumed.map_or(p, |c| c.max(p)));
+            w.ticks.pop_front();
+            let ee = w.ee;
+            w.out.push(self.tick(secs(s), &ee));
         }
-        self.tick(n, ee.t, &ee);
+        self.done = Some((w.k, w.out));
     }
 
-    fn tick(&mut self, n: u64, t: f64, ee: &EeState) {
+    fn tick(&mut self, t: f64, ee: &EeState) -> (Reference, LockState) {
         let r = self.core.step(t, ee);
         let l = self.core.lock_state();
-        // Lock first: the planner of a later step needs it, and the
-        // reference releases the chain.
+        // Lock first: the planner needs it; the reference releases the
+        // controller.
         self.lock_out.put(&l);
         self.ref_out.put(&r);
-        self.last = Some((n, r, l));
+        (r, l)
     }
 }
 
@@ -163,10 +184,10 @@ pub fn run(a: Args) -> i32 {
             lockstep,
             runs: BTreeMap::new(),
             horizons: HashMap::new(),
-            pending: None,
-            joined: None,
             consumed: None,
-            last: None,
+            joined: None,
+            work: None,
+            done: None,
             latest_ee: None,
             ref_out: Out::new(&session, keys.reference())?,
             lock_out: Out::new(&session, keys.lock())?,
@@ -209,9 +230,7 @@ pub fn run(a: Args) -> i32 {
             pace(period, &stop, || {
                 if let Ok(mut s) = state.lock() {
                     if let Some(ee) = s.latest_ee {
-                        let t = wall_now(epoch);
-                        let n = s.sched.step(t);
-                        s.tick(n, t, &ee);
+                        s.tick(wall_now(epoch), &ee);
                     }
                 }
             });
