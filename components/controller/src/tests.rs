@@ -706,3 +706,47 @@ fn config_parses_from_json_with_defaults_and_rejects_unknown_fields() {
     let d: ControllerConfig = serde_json::from_str("{}").expect("parse");
     assert_eq!(d, ControllerConfig::default());
 }
+
+#[test]
+fn antipodal_reference_quaternion_gives_the_same_torque() {
+    let mut c = Controller::new(&ControllerConfig::default(), arm()).expect("ctl");
+    let state = js(
+        &dtp_robot::arm6::HOME_Q,
+        &[0.1, 0.0, -0.2, 0.3, 0.0, 0.1],
+        0.0,
+    );
+    let ee = c.measure(&state).expect("measure");
+    let mut r = reference_at(&ee);
+    let rx = na::UnitQuaternion::from_axis_angle(&na::Vector3::x_axis(), 0.3);
+    let [x, y, z, w] = ee.quaternion_xyzw;
+    let qr = rx * na::UnitQuaternion::from_quaternion(na::Quaternion::new(w, x, y, z));
+    r.quaternion_xyzw = [qr.i, qr.j, qr.k, qr.w];
+    let mut t1 = [0.0; 6];
+    c.step(&state, &r, &mut t1).expect("step");
+    r.quaternion_xyzw = [-qr.i, -qr.j, -qr.k, -qr.w];
+    let mut t2 = [0.0; 6];
+    c.step(&state, &r, &mut t2).expect("step");
+    for i in 0..6 {
+        assert!((t1[i] - t2[i]).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn measured_velocity_matches_finite_difference_of_positions() {
+    let mut c = Controller::new(&ControllerConfig::default(), arm()).expect("ctl");
+    let q = [0.3, -1.2, 1.4, -0.9, -1.2, 0.5];
+    let qd = [0.4, -0.3, 0.5, 0.2, -0.6, 0.9];
+    let v = c.measure(&js(&q, &qd, 0.0)).expect("measure").velocity;
+    let eps = 1e-6;
+    let shifted = |s: f64| {
+        let qs: Vec<f64> = q.iter().zip(&qd).map(|(a, b)| a + s * b).collect();
+        js(&qs, &[0.0; 6], 1.0)
+    };
+    let mut c2 = Controller::new(&ControllerConfig::default(), arm()).expect("ctl");
+    let pp = c2.measure(&shifted(eps)).expect("measure").position;
+    let pm = c2.measure(&shifted(-eps)).expect("measure").position;
+    for k in 0..3 {
+        let fd = (pp[k] - pm[k]) / (2.0 * eps);
+        assert!((v[k] - fd).abs() < 1e-7, "axis {k}: {} vs {fd}", v[k]);
+    }
+}
