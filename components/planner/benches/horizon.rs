@@ -1,11 +1,13 @@
 //! One horizon solve (N = 11, three axes) with the paper's limits.
 //! `cold`: build the QP structure and solve; `warm`: reuse the solver, update
-//! data in place and solve. Both on a long (10 s) and a short (0.3 s) horizon.
+//! data in place and solve. On a long (10 s) and a short (0.3 s) horizon with
+//! no bound active (equality-KKT fast path, and forced through Clarabel), and
+//! on a velocity-limited one (1.3 s for 0.2 m: Clarabel).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dtp_planner::{HorizonProblem, HorizonSolver, Limits, Weights};
 
-fn problems() -> [(&'static str, HorizonProblem); 2] {
+fn problems() -> [(&'static str, HorizonProblem); 3] {
     let long = HorizonProblem {
         x0: [0.0; 9],
         t0: 0.03,
@@ -24,7 +26,13 @@ fn problems() -> [(&'static str, HorizonProblem); 2] {
         t_n: 10.0,
         target: [0.2, -0.2, 0.05],
     };
-    [("10s", long), ("0.3s", short)]
+    let limited = HorizonProblem {
+        x0: [0.0; 9],
+        t0: 0.0,
+        t_n: 1.3,
+        target: [0.2, -0.2, 0.05],
+    };
+    [("10s", long), ("0.3s", short), ("1.3s_vlimited", limited)]
 }
 
 fn bench(c: &mut Criterion) {
@@ -38,6 +46,11 @@ fn bench(c: &mut Criterion) {
         });
         let mut s = HorizonSolver::new(11, Weights::default(), Limits::default()).unwrap();
         g.bench_function(format!("warm_{name}"), |b| {
+            b.iter(|| black_box(s.solve(black_box(&pb)).unwrap()))
+        });
+        let mut s = HorizonSolver::new(11, Weights::default(), Limits::default()).unwrap();
+        s.set_fast_path(false);
+        g.bench_function(format!("warm_clarabel_only_{name}"), |b| {
             b.iter(|| black_box(s.solve(black_box(&pb)).unwrap()))
         });
     }

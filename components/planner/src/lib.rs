@@ -2,16 +2,20 @@
 //!
 //! - [`model`]: the first-order-hold triple integrator (eqs. 1–4);
 //! - [`qp`]: the fixed-final-time horizon QP (eqs. 5–10), solved with Clarabel;
+//! - [`kkt`]: its exact fast path when no bound is active;
 //! - [`strategy`]: the planning strategy (eqs. 15–20), the computation-time
 //!   estimator and the paper's baseline scheme.
 //!
 //! Time is always passed in; nothing here reads a clock or touches a network.
 
+pub mod kkt;
 pub mod model;
 pub mod qp;
 pub mod strategy;
 
-pub use qp::{HorizonProblem, HorizonSolver, Limits, QpError, SolveReport, SolveStatus, Weights};
+pub use qp::{
+    HorizonProblem, HorizonSolver, Limits, QpError, SolveMethod, SolveReport, SolveStatus, Weights,
+};
 pub use strategy::{
     ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep, Planner, PlannerConfig,
     PlannerError, Scheme,

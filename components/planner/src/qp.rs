@@ -28,6 +28,7 @@ use clarabel::solver::{
 use dtp_interfaces::{CartState, STATE_DIM};
 use serde::{Deserialize, Serialize};
 
+use crate::kkt::Condensed;
 use crate::model::{propagate_axis, Foh};
 
 /// Relative tolerance on v/a/j/s bounds of a returned horizon.
@@ -146,9 +147,21 @@ pub struct SolveReport {
     pub status: SolveStatus,
     /// Value of eq. (9) in physical units (NaN unless solved).
     pub cost: f64,
+    /// Clarabel iterations (0 on the equality-KKT fast path).
     pub iterations: u32,
     /// Largest bound violation relative to the bound (≤ BOUND_TOL_REL when solved).
     pub max_violation: f64,
+    pub method: SolveMethod,
+}
+
+/// How the last horizon was solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveMethod {
+    /// No bound active: the equality-constrained optimum (see [`crate::kkt`]).
+    EqualityKkt,
+    /// Clarabel's interior-point method on the full QP.
+    Clarabel,
 }
 
 /// Components of a per-axis state a constraint or cost row refers to.
@@ -281,6 +294,11 @@ pub struct HorizonSolver {
     p_vals: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
+    /// Equality-constrained fast path, and whether it is tried.
+    condensed: Condensed,
+    fast_path: bool,
+    /// Scaled jerks of the last solve, `3 × (N+1)`.
+    scaled_u: Vec<f64>,
     // Per-solve scratch.
     axis_x: Vec<[f64; 3]>,
     axis_u: Vec<f64>,
@@ -412,6 +430,9 @@ impl HorizonSolver {
             nu,
             weights,
             limits,
+            condensed: Condensed::new(n, &foh),
+            fast_path: true,
+            scaled_u: vec![0.0; 3 * nu],
             foh,
             layout: lay,
             solver,
@@ -428,6 +449,7 @@ impl HorizonSolver {
                 cost: f64::NAN,
                 iterations: 0,
                 max_violation: f64::NAN,
+                method: SolveMethod::Clarabel,
             },
         })
     }
@@ -443,6 +465,12 @@ impl HorizonSolver {
 
     pub fn n(&self) -> usize {
         self.n
+    }
+
+    /// Enables or disables the exact equality-KKT fast path (default on);
+    /// off, every horizon goes through Clarabel.
+    pub fn set_fast_path(&mut self, on: bool) {
+        self.fast_path = on;
     }
 
     pub fn limits(&self) -> &Limits {
@@ -470,11 +498,11 @@ impl HorizonSolver {
         let lay = self.layout;
         let nv = lay.nv;
         let big_t = pb.t_n - pb.t0;
-        let h = big_t / n as f64;
         let lim = self.limits;
         let w = self.weights;
 
         let mut lscale = [0.0; 3];
+        let mut fast_ok = self.fast_path;
         for ax in 0..3 {
             let p0 = pb.x0[3 * ax];
             let v0 = pb.x0[3 * ax + 1];
@@ -568,8 +596,43 @@ impl HorizonSolver {
                 self.b[row + 1] = jb;
                 row += 2;
             }
+
+            if fast_ok {
+                let wcn = [wc[0] / norm, wc[1] / norm, wc[2] / norm];
+                let u = &mut self.scaled_u[ax * nu..(ax + 1) * nu];
+                fast_ok = self.condensed.solve_axis(
+                    xt0,
+                    xt_target,
+                    wcn,
+                    wu / norm,
+                    [p0 / l, 0.0, 0.0],
+                    u,
+                );
+                // Accept only if every bound of the full QP holds.
+                let cd = &self.condensed;
+                let vb = lim.v_max[ax] * big_t / l;
+                let ab = lim.a_max[ax] * big_t * big_t / l;
+                fast_ok = fast_ok
+                    && u.iter().all(|x| x.abs() <= jb)
+                    && (1..n).all(|i| {
+                        let pos_ok = lim.s_max.is_none_or(|sm| {
+                            let p = cd.state(i, POS, u);
+                            p <= (sm[ax] - p0) / l && -p <= (sm[ax] + p0) / l
+                        });
+                        pos_ok && cd.state(i, VEL, u).abs() <= vb && cd.state(i, ACC, u).abs() <= ab
+                    });
+            }
         }
 
+        if fast_ok {
+            return Ok(self.finish(
+                pb,
+                &lscale,
+                SolveStatus::Solved,
+                0,
+                SolveMethod::EqualityKkt,
+            ));
+        }
         self.solver
             .update_P(&self.p_vals)
             .and_then(|_| self.solver.update_q(&self.q))
@@ -585,6 +648,30 @@ impl HorizonSolver {
             }
             _ => SolveStatus::NumericalFailure,
         };
+        for ax in 0..3 {
+            for j in 0..nu {
+                self.scaled_u[ax * nu + j] = sol.x[ax * nv + j];
+            }
+        }
+        Ok(self.finish(pb, &lscale, status, iterations, SolveMethod::Clarabel))
+    }
+
+    /// Re-propagates the scaled jerks in physical units, checks bounds and
+    /// terminal state, computes the cost of eq. (9) and records the report.
+    fn finish(
+        &mut self,
+        pb: &HorizonProblem,
+        lscale: &[f64; 3],
+        status: SolveStatus,
+        iterations: u32,
+        method: SolveMethod,
+    ) -> SolveReport {
+        let n = self.n;
+        let nu = self.nu;
+        let big_t = pb.t_n - pb.t0;
+        let h = big_t / n as f64;
+        let lim = self.limits;
+        let w = self.weights;
 
         // Physical trajectory from the jerks, and the checks.
         for i in 0..nu {
@@ -598,7 +685,7 @@ impl HorizonSolver {
             let uscale = lscale[ax] / (big_t * big_t * big_t);
             for j in 0..nu {
                 let uj = if status == SolveStatus::Solved {
-                    sol.x[ax * nv + j] * uscale
+                    self.scaled_u[ax * nu + j] * uscale
                 } else {
                     0.0
                 };
@@ -653,8 +740,9 @@ impl HorizonSolver {
             },
             iterations,
             max_violation,
+            method,
         };
-        Ok(self.report)
+        self.report
     }
 
     /// Sample times `t_0 … t_N` of the last solve.

@@ -3,7 +3,7 @@
 //! jerk (no scaling, no Clarabel), an active-set KKT certificate when bounds
 //! are active, and fixed-seed property tests of the constraints.
 
-use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveStatus, Weights};
+use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, SolveStatus, Weights};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 
@@ -424,4 +424,63 @@ proptest! {
             prop_assert!(xs[N][2].abs() < 1e-5);
         }
     }
+}
+
+#[test]
+fn the_equality_kkt_fast_path_and_clarabel_agree_and_clarabel_takes_active_bounds() {
+    let free = [
+        HorizonProblem {
+            x0: [0.0; 9],
+            t0: 0.03,
+            t_n: 10.0,
+            target: [0.2, -0.2, 0.05],
+        },
+        HorizonProblem {
+            x0: [0.19, 0.01, 0.02, -0.19, -0.01, 0.0, 0.049, 0.001, 0.0],
+            t0: 9.5,
+            t_n: 10.0,
+            target: [0.2, -0.2, 0.05],
+        },
+    ];
+    for pb in free {
+        let mut fast = HorizonSolver::new(N, Weights::default(), Limits::default()).unwrap();
+        let mut ipm = HorizonSolver::new(N, Weights::default(), Limits::default()).unwrap();
+        ipm.set_fast_path(false);
+        let rf = fast.solve(&pb).unwrap();
+        let ri = ipm.solve(&pb).unwrap();
+        assert_eq!(rf.method, SolveMethod::EqualityKkt);
+        assert_eq!(ri.method, SolveMethod::Clarabel);
+        assert!(ri.iterations > 0);
+        assert_eq!(
+            (rf.status, ri.status),
+            (SolveStatus::Solved, SolveStatus::Solved)
+        );
+        let scale = fast
+            .inputs()
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in fast
+            .inputs()
+            .iter()
+            .flatten()
+            .zip(ipm.inputs().iter().flatten())
+        {
+            assert!((a - b).abs() <= 1e-6 * scale, "{a} vs {b}");
+        }
+        assert!((rf.cost - ri.cost).abs() <= 1e-6 * rf.cost);
+    }
+    // A velocity-limited horizon cannot take the fast path.
+    let pb = HorizonProblem {
+        x0: [0.0; 9],
+        t0: 0.0,
+        t_n: 1.3,
+        target: [0.2, -0.2, 0.05],
+    };
+    let mut s = HorizonSolver::new(N, Weights::default(), Limits::default()).unwrap();
+    let r = s.solve(&pb).unwrap();
+    assert_eq!(
+        (r.status, r.method),
+        (SolveStatus::Solved, SolveMethod::Clarabel)
+    );
 }
