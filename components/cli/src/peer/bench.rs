@@ -1,6 +1,231 @@
-//! `dtp bench-loop`: placeholder.
+//! `dtp bench-loop`: latency of the 1 kHz loop over zenoh, with the peers
+//! running. This process plays the simulator (the `dtp-sim` core, paced on
+//! the wall clock every `dt`); the controller, selector and planner run as
+//! separate `dtp` processes in real-time mode on loopback, with a goal so the
+//! arm moves and the planner solves at 5 Hz. For each step it measures the
+//! round trip joint state → controller → torque, and counts a deadline miss
+//! when the torque is not back before the next step is due.
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use dtp_interfaces::{JointState, Keys, TorqueCommand};
+use dtp_sim::Sim;
+
+use super::link::{peers_alive, subscribe, Out};
+use super::params::{Params, ScheduledGoal};
+use super::session::ZenohArgs;
+use crate::up::{free_ports, PeerProc};
+
 #[derive(Debug, clap::Args)]
-pub struct Args {}
-pub fn run(_a: Args) -> i32 {
-    1
+pub struct Args {
+    /// Measured duration, s (after a 0.5 s warm-up).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Only the controller (no selector and planner processes).
+    #[arg(long)]
+    pub controller_only: bool,
+    /// Write the result as JSON to this file too.
+    #[arg(long)]
+    pub json: Option<std::path::PathBuf>,
+    /// Directory for the peers' parameters and logs.
+    #[arg(long, default_value = "out/bench-loop")]
+    pub out: std::path::PathBuf,
+}
+
+/// Result of a run, µs.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LoopStats {
+    pub steps: usize,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+    pub missed: usize,
+    pub missed_share: f64,
+    pub peers: Vec<String>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+pub fn run(a: Args) -> i32 {
+    super::init_log();
+    if !(a.seconds.is_finite() && a.seconds > 0.0) {
+        eprintln!("dtp bench-loop: --seconds: must be a finite number > 0");
+        return 2;
+    }
+    match bench(&a) {
+        Ok(s) => {
+            println!(
+                "loop sim -> controller -> sim over zenoh, {} steps at 1 kHz with {}:\n  round trip p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us\n  deadlines missed {} ({:.3} %)",
+                s.steps,
+                s.peers.join(", "),
+                s.p50_us,
+                s.p99_us,
+                s.p999_us,
+                s.max_us,
+                s.missed,
+                100.0 * s.missed_share
+            );
+            if let Some(p) = &a.json {
+                let _ = std::fs::write(p, serde_json::to_string_pretty(&s).unwrap_or_default());
+            }
+            0
+        }
+        Err(e) => {
+            eprintln!("dtp bench-loop: {e}");
+            1
+        }
+    }
+}
+
+fn bench(a: &Args) -> Result<LoopStats, String> {
+    let keys = Keys::default();
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let mut params = Params::default();
+    params.goals.push(ScheduledGoal {
+        t: 0.0,
+        target: [0.2, -0.2, 0.05],
+        duration: (a.seconds * 0.8).max(2.0),
+        relative: true,
+    });
+    let params_path = a.out.join("params.json");
+    std::fs::write(
+        &params_path,
+        serde_json::to_string_pretty(&params).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
+    let peers: Vec<&str> = if a.controller_only {
+        vec!["controller"]
+    } else {
+        vec!["planner", "selector", "controller"]
+    };
+    let ports = free_ports(peers.len() + 1);
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let epoch = super::wall_now(0.0);
+    let mut procs = Vec::new();
+    for (i, name) in peers.iter().enumerate() {
+        let mut args = ZenohArgs::loopback(Some(ports[i]), &ports[..i]).to_flags();
+        args.extend([
+            "--params".into(),
+            params_path.display().to_string(),
+            "--time".into(),
+            "wall".into(),
+            "--epoch".into(),
+            format!("{epoch}"),
+        ]);
+        procs.push(PeerProc::spawn(
+            &exe,
+            name,
+            &args,
+            &a.out.join(format!("{name}.log")),
+        )?);
+    }
+    let me = peers.len();
+    let session = ZenohArgs::loopback(Some(ports[me]), &ports[..me]).open()?;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let alive = peers_alive(&session, &keys, Duration::from_millis(300));
+        if peers.iter().all(|p| alive.iter().any(|a| a == p)) {
+            break;
+        }
+        if let Some(p) = procs
+            .iter_mut()
+            .find_map(|p| p.exited().map(|s| (p.name.clone(), s)))
+        {
+            return Err(format!("peer {} exited with {}", p.0, p.1));
+        }
+        if Instant::now() > deadline {
+            return Err(format!("peers not ready after 20 s (alive: {alive:?})"));
+        }
+    }
+    let model = params.robot.load()?;
+    let mut cfg = params.sim.clone();
+    cfg.q0 = dtp_robot::arm6::HOME_Q.to_vec();
+    let dof = model.dof();
+    let mut sim = Sim::new(&cfg, model).map_err(|e| e.to_string())?;
+    let js_out: Out<JointState> = Out::new(&session, keys.joint_state())?;
+    let (tx, rx) = mpsc::channel::<(TorqueCommand, Instant)>();
+    let _sub = subscribe::<TorqueCommand, _>(&session, keys.torque(), move |m| {
+        let _ = tx.send((m, Instant::now()));
+    })?;
+
+    let dt = Duration::from_secs_f64(params.timing.dt);
+    let warmup = (0.5 / params.timing.dt) as u64;
+    let total = warmup + (a.seconds / params.timing.dt) as u64;
+    let mut rtts = Vec::with_capacity(total as usize);
+    let mut missed = 0usize;
+    let mut tau = vec![0.0; dof];
+    let offset = super::wall_now(epoch) - sim.state().t;
+    let start = Instant::now();
+    for k in 0..total {
+        let due = start + dt * k as u32;
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        let mut js = sim.state().clone();
+        js.t += offset;
+        let sent = Instant::now();
+        js_out.put(&js);
+        let next_due = due + dt;
+        let mut answered = false;
+        loop {
+            let now = Instant::now();
+            // Wait for the answer until the next step is due (a miss), and
+            // then a little longer so a late answer is still measured.
+            let limit = next_due + Duration::from_millis(20);
+            if now >= limit {
+                break;
+            }
+            match rx.recv_timeout(limit - now) {
+                Ok((cmd, at)) if cmd.seq == js.seq => {
+                    if k >= warmup {
+                        rtts.push((at - sent).as_secs_f64() * 1e6);
+                        if at > next_due {
+                            missed += 1;
+                        }
+                    }
+                    tau.copy_from_slice(&cmd.tau);
+                    answered = true;
+                    break;
+                }
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        if !answered && k >= warmup {
+            missed += 1;
+        }
+        if let Err(e) = sim.step(&tau) {
+            return Err(format!("sim step: {e}"));
+        }
+        if let Some(p) = procs
+            .iter_mut()
+            .find_map(|p| p.exited().map(|s| (p.name.clone(), s)))
+        {
+            return Err(format!("peer {} exited with {}", p.0, p.1));
+        }
+    }
+    for p in procs.iter_mut() {
+        p.stop(Duration::from_secs(2));
+    }
+    let steps = (total - warmup) as usize;
+    rtts.sort_by(f64::total_cmp);
+    Ok(LoopStats {
+        steps,
+        p50_us: percentile(&rtts, 0.5),
+        p99_us: percentile(&rtts, 0.99),
+        p999_us: percentile(&rtts, 0.999),
+        max_us: rtts.last().copied().unwrap_or(f64::NAN),
+        missed,
+        missed_share: missed as f64 / steps.max(1) as f64,
+        peers: peers.iter().map(|s| s.to_string()).collect(),
+    })
 }
