@@ -39,6 +39,9 @@ pub struct Args {
     /// Output folder (default runs/<scenario>-<scheme>-<plant>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Simulated time to run, s (default: the scenario's).
+    #[arg(long)]
+    pub run_time: Option<f64>,
     /// Do not write PNG plots.
     #[arg(long)]
     pub no_plots: bool,
@@ -83,6 +86,13 @@ pub fn run(a: Args) -> i32 {
             SchemeArg::Proposed => Scheme::Proposed,
             SchemeArg::Baseline => Scheme::Baseline,
         };
+    }
+    if let Some(rt) = a.run_time {
+        sc.run_time = rt;
+        if let Err(e) = sc.validate() {
+            eprintln!("dtp scenario: --run-time: {e}");
+            return 2;
+        }
     }
     let out = a.out.clone().unwrap_or_else(|| default_out(&sc, a.plant));
     let quiet = a.quiet;
