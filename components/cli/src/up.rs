@@ -19,9 +19,13 @@ use std::time::{Duration, Instant};
 
 use dtp_interfaces::{EeState, Horizon, JointState, Keys, LockState, PlannerStatus, Reference};
 
+use dtp_planner::PlanStatus;
+
 use crate::peer::link::subscribe;
-use crate::peer::params::Params;
+use crate::peer::params::{Params, RobotSpec, ScheduledGoal, Timing};
+use crate::peer::schedule::{secs, us};
 use crate::peer::session::ZenohArgs;
+use crate::scenario::{HorizonRecord, PlanRun, PlantKind, Scenario, Trace, TraceRow};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -50,9 +54,12 @@ pub struct Args {
     /// Peer parameters to use instead of the scenario's (advanced).
     #[arg(long, value_name = "FILE")]
     pub params: Option<PathBuf>,
-    /// End of the run, s of simulated time (default: the scenario's).
+    /// End of the run, s of simulated time (default: the scenario's `run_time`).
     #[arg(long)]
     pub until: Option<f64>,
+    /// Do not write PNG plots.
+    #[arg(long)]
+    pub no_plots: bool,
 }
 
 /// The peers in start order.
@@ -389,6 +396,11 @@ pub fn run_peers(
         eprintln!();
     }
     let wall_seconds = start.elapsed().as_secs_f64();
+    if result.is_ok() {
+        // Messages of the last instants travel on other links than the
+        // joint state that ended the run: let them arrive.
+        std::thread::sleep(Duration::from_millis(300));
+    }
     // Stop in reverse order: the plant first.
     let mut stopped = Vec::new();
     for p in procs.iter_mut().rev() {
@@ -409,19 +421,159 @@ pub fn run_peers(
     })
 }
 
+/// Peer parameters reproducing the in-process runner on the arm plant:
+/// same configs, rates, planner delay, goal (relative to the first measured
+/// position) and disturbances.
+pub fn params_from_scenario(sc: &Scenario) -> Params {
+    let dt = 1.0 / sc.rates.sim_hz;
+    Params {
+        timing: Timing {
+            dt,
+            selector_hz: sc.rates.selector_hz,
+            planner_hz: sc.rates.mpc_hz,
+            planner_latency: sc.planner_delay,
+        },
+        planner: sc.effective_planner(),
+        selector: sc.effective_selector(),
+        controller: dtp_controller::ControllerConfig::default(),
+        sim: dtp_sim::SimConfig {
+            dt,
+            ..dtp_sim::SimConfig::with_q0(&dtp_robot::arm6::HOME_Q)
+        },
+        robot: RobotSpec::default(),
+        goals: vec![ScheduledGoal {
+            t: sc.goal_time,
+            target: sc.target_offset,
+            duration: sc.duration,
+            relative: true,
+        }],
+        disturbances: sc.disturbances.clone(),
+    }
+}
+
+/// The runner's [`Trace`] rebuilt from the traffic of a lockstep run: one
+/// row per selector tick up to `run_time` with the EE state the selector saw
+/// and the interaction force of the sim state at that instant, every MPC run
+/// after the goal, every horizon with its release time.
+pub fn trace_from_recording(
+    sc: &Scenario,
+    params: &Params,
+    rec: &Recording,
+) -> Result<Trace, String> {
+    let sched = params.schedule();
+    let end_us = us(sc.run_time);
+    let mut ee_by_k: BTreeMap<u64, EeState> = BTreeMap::new();
+    for e in &rec.ee {
+        ee_by_k.entry(sched.step_of(e.t)).or_insert(*e);
+    }
+    let start = ee_by_k
+        .get(&0)
+        .map(|e| e.position)
+        .ok_or("no EE state at t = 0 was recorded")?;
+    let target = [
+        start[0] + sc.target_offset[0],
+        start[1] + sc.target_offset[1],
+        start[2] + sc.target_offset[2],
+    ];
+    let mut tr = Trace::new(sc, PlantKind::Arm, start, target);
+    let mut refs: BTreeMap<u64, Reference> = BTreeMap::new();
+    for r in &rec.references {
+        refs.entry(us(r.t)).or_insert(*r);
+    }
+    for (&s, r) in refs.range(..=end_us) {
+        let k = sched.window_of(s);
+        let ee = ee_by_k
+            .get(&k)
+            .ok_or_else(|| format!("EE state {k} (for the tick at {s} us) was not recorded"))?;
+        let j = if s == 0 { 0 } else { s.div_ceil(sched.sim_us) };
+        let force = rec
+            .joints
+            .get(&j)
+            .map(|js| js.interaction_force)
+            .ok_or_else(|| format!("joint state {j} was not recorded"))?;
+        tr.rows.push(TraceRow::new(r, ee, force));
+    }
+    let mut statuses: BTreeMap<u64, &PlannerStatus> = BTreeMap::new();
+    for st in &rec.statuses {
+        statuses.entry(us(st.t)).or_insert(st);
+    }
+    let horizons: BTreeMap<u64, &Horizon> = rec.horizons.iter().map(|h| (h.id, h)).collect();
+    for (&p, st) in statuses.range(..=end_us) {
+        if st.status == "no_goal" {
+            continue;
+        }
+        let status: PlanStatus = serde_json::from_value(serde_json::Value::from(st.status.clone()))
+            .map_err(|e| format!("planner status {:?}: {e}", st.status))?;
+        let solved = !matches!(status, PlanStatus::Idle | PlanStatus::Finishing);
+        tr.runs.push(PlanRun {
+            t: st.t,
+            status,
+            locked: st.locked,
+            estimated_ct: st.estimated_ct,
+            measured_ct: solved.then_some(st.computation_time),
+            t_cum_used: st.t_cum_used,
+        });
+        if st.horizon_id != 0 {
+            let release = sched.release_us(p);
+            if release <= end_us {
+                let h = horizons
+                    .get(&st.horizon_id)
+                    .ok_or_else(|| format!("horizon {} was not recorded", st.horizon_id))?;
+                tr.horizons.push(HorizonRecord {
+                    t_release: secs(release),
+                    horizon: (*h).clone(),
+                });
+            }
+        }
+    }
+    Ok(tr)
+}
+
 pub fn run(a: Args) -> i32 {
     crate::peer::init_log();
-    let params = match Params::load_or_default(a.params.as_deref()) {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("dtp up: {e}");
-            return 2;
-        }
+    let bad = |m: String| {
+        eprintln!("dtp up: {m}");
+        2
     };
-    let until = a.until.unwrap_or(10.0);
-    match run_peers(
+    let mut sc = match Scenario::load(&a.scenario) {
+        Ok(s) => s,
+        Err(e) => return bad(format!("--scenario: {e}")),
+    };
+    if let Some(u) = a.until {
+        sc.run_time = u;
+        if let Err(e) = sc.validate() {
+            return bad(format!("--until: {e}"));
+        }
+    }
+    let params = match &a.params {
+        Some(p) => match Params::load(p) {
+            Ok(p) => p,
+            Err(e) => return bad(e),
+        },
+        None => params_from_scenario(&sc),
+    };
+    if let Err(e) = params.validate() {
+        return bad(format!("scenario parameters: {e}"));
+    }
+    if let Err(e) = Keys::new(&a.prefix, &a.robot) {
+        return bad(e.to_string());
+    }
+    if !a.quiet {
+        eprintln!(
+            "dtp up: scenario {} ({:?} scheme), 4 peers on tcp/127.0.0.1, {} s {}",
+            sc.name,
+            sc.scheme,
+            sc.run_time,
+            if a.realtime {
+                "on the wall clock"
+            } else {
+                "simulated, lockstep"
+            }
+        );
+    }
+    let outcome = match run_peers(
         &params,
-        until,
+        sc.run_time,
         &a.out,
         !a.realtime,
         a.base_port,
@@ -429,19 +581,43 @@ pub fn run(a: Args) -> i32 {
         a.stall_timeout,
         !a.quiet,
     ) {
-        Ok(o) => {
-            let r = &o.recording;
-            let last = r.joints.values().next_back();
-            let ee = r.ee.last();
-            println!(
-                "{} joint states, {} references, {} horizons in {:.2} s wall; final ee {:?}, t {:?}",
-                r.joints.len(),
-                r.references.len(),
-                r.horizons.len(),
-                o.wall_seconds,
-                ee.map(|e| e.position),
-                last.map(|j| j.t)
-            );
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("dtp up: {e}");
+            return 1;
+        }
+    };
+    if !a.quiet {
+        eprintln!(
+            "  done: {} s in {:.2} s wall; {} joint states, {} references, {} horizons observed",
+            sc.run_time,
+            outcome.wall_seconds,
+            outcome.recording.joints.len(),
+            outcome.recording.references.len(),
+            outcome.recording.horizons.len()
+        );
+    }
+    if a.realtime {
+        eprintln!(
+            "dtp up: --realtime: summary from the traffic is approximate (wall-clock instants)"
+        );
+    }
+    let trace = match trace_from_recording(&sc, &params, &outcome.recording) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("dtp up: {e}");
+            return 1;
+        }
+    };
+    match crate::scenario::report(&a.out, &trace, !a.no_plots) {
+        Ok(summary) => {
+            match serde_json::to_string_pretty(&summary) {
+                Ok(s) => println!("{s}"),
+                Err(e) => eprintln!("dtp up: {e}"),
+            }
+            if !a.quiet {
+                eprintln!("  wrote {}", a.out.display());
+            }
             0
         }
         Err(e) => {

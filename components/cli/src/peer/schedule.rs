@@ -51,6 +51,9 @@ pub struct Schedule {
     pub delay_us: u64,
     /// Granularity of the runner's loop (gcd of every period).
     pub tick_us: u64,
+    /// The configured latency, s, as given (recorded as the computation
+    /// time bit for bit, as the runner does).
+    pub latency_s: f64,
 }
 
 fn multiples_in(period: u64, lo_excl: u64, hi_incl: u64, with_zero: bool) -> Vec<u64> {
@@ -82,6 +85,7 @@ impl Schedule {
             mpc_us,
             delay_us,
             tick_us,
+            latency_s: t.planner_latency,
         }
     }
 
@@ -145,7 +149,7 @@ impl Schedule {
 
     /// Simulated computation time of one planner run, s.
     pub fn planner_latency(&self) -> f64 {
-        secs(self.delay_us)
+        self.latency_s
     }
 }
 
