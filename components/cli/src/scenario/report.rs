@@ -122,6 +122,7 @@ pub struct Summary {
     /// Time after which the position stays within 1 mm of the target.
     pub completion_time_s: Option<f64>,
     /// t_N of the last planned (non-hold) horizon.
+    #[serde(rename = "last_planned_tN_s")]
     pub last_planned_tn_s: Option<f64>,
     /// MPC executions that solved a QP.
     pub mpc_runs: usize,
