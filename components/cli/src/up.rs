@@ -229,6 +229,38 @@ pub fn record(
     Ok((rec, subs))
 }
 
+/// Waits until the four peers are alive and directly linked to `session`,
+/// then declares the observer's liveliness token `…/ready/up`.
+pub fn observer_ready(
+    session: &zenoh::Session,
+    keys: &Keys,
+    procs: &mut [PeerProc],
+    timeout: Duration,
+) -> Result<zenoh::liveliness::LivelinessToken, String> {
+    use zenoh::Wait;
+    let start = Instant::now();
+    loop {
+        if let Some((n, s, log)) = procs
+            .iter_mut()
+            .find_map(|p| p.exited().map(|s| (p.name.clone(), s, p.log_tail(10))))
+        {
+            return Err(format!("peer {n} exited early with {s}:\n{log}"));
+        }
+        let alive = crate::peer::link::peers_alive(session, keys, Duration::from_millis(300));
+        let linked = session.info().peers_zid().wait().count();
+        if PEERS.iter().all(|p| alive.iter().any(|a| a == p)) && linked >= PEERS.len() {
+            break;
+        }
+        if start.elapsed() > timeout {
+            return Err(format!(
+                "peers not ready after {timeout:?} (alive: {alive:?}, linked: {linked})"
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    crate::peer::link::ready_token(session, keys, "up")
+}
+
 /// How the peers are launched.
 pub struct Launch {
     pub exe: PathBuf,
@@ -243,22 +275,26 @@ pub struct Launch {
 }
 
 impl Launch {
-    /// Flags of peer `i` of [`PEERS`]: listen on its port, connect to the
-    /// ports of the peers before it.
+    /// Port of each participant: `ports[0..3]` the planner, selector and
+    /// controller, `ports[3]` the observer (`dtp up` or a test), `ports[4]`
+    /// the sim.
+    fn port_of(&self, i: usize) -> u16 {
+        if PEERS[i] == "sim" {
+            self.ports[4]
+        } else {
+            self.ports[i]
+        }
+    }
+
+    /// Flags of peer `i` of [`PEERS`]: listen on its own port and connect to
+    /// every other participant's (a full mesh that forms whatever the start
+    /// order: unreachable endpoints are retried in the background).
     pub fn args(&self, i: usize) -> Vec<String> {
         let name = PEERS[i];
-        let listen = if name == "sim" {
-            None
-        } else {
-            Some(self.ports[i])
-        };
-        // ports[3] is the observer (`dtp up` itself): the sim connects to
-        // it too, so every joint state is recorded from step 0.
-        let connect = if name == "sim" {
-            &self.ports[..4]
-        } else {
-            &self.ports[..i]
-        };
+        let own = self.port_of(i);
+        let listen = Some(own);
+        let others: Vec<u16> = self.ports.iter().copied().filter(|p| *p != own).collect();
+        let connect = &others[..];
         let z = ZenohArgs::loopback(listen, connect);
         let mut v = z.to_flags();
         v.extend([
@@ -320,11 +356,11 @@ pub fn run_peers(
     let text = serde_json::to_string_pretty(params).map_err(|e| e.to_string())?;
     std::fs::write(&params_path, text).map_err(|e| format!("{}: {e}", params_path.display()))?;
     let ports = if base_port == 0 {
-        free_ports(4)
+        free_ports(5)
     } else {
-        (0..4).map(|i| base_port + i).collect()
+        (0..5).map(|i| base_port + i).collect()
     };
-    if ports.len() != 4 {
+    if ports.len() != 5 {
         return Err("cannot find free loopback ports".into());
     }
     let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
@@ -340,13 +376,16 @@ pub fn run_peers(
         log_dir: out.to_path_buf(),
     };
     // Our own session: an observer connected to every listening peer.
-    let session = ZenohArgs::loopback(Some(ports[3]), &ports[..3]).open()?;
+    let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
+    let session = ZenohArgs::loopback(Some(ports[3]), &others).open()?;
     let (rec, _subs) = record(&session, &keys)?;
-    let _token = crate::peer::link::ready_token(&session, &keys, "up")?;
     let mut procs = Vec::new();
     for i in 0..PEERS.len() {
         procs.push(launch.spawn(i)?);
     }
+    // The sim starts once our token is up: declare it when every peer is
+    // up and linked to us, so the observation starts at step 0.
+    let _token = observer_ready(&session, &keys, &mut procs, Duration::from_secs(60))?;
     let start = Instant::now();
     let mut last_t = -1.0;
     let mut last_progress = Instant::now();

@@ -28,6 +28,10 @@ pub mod selector;
 pub mod session;
 pub mod sim;
 
+/// The zenoh crate these peers are built with, for tests and tools that
+/// hold sessions of their own.
+pub use zenoh;
+
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -196,6 +196,25 @@ impl Shell {
         let k = self.sched.step_of(ee.t);
         let lo = k * self.sched.sim_us;
         let hi = lo + self.sched.sim_us;
+        if self.joined.is_none() && k > 0 {
+            // We missed the first windows (started late, restarted, or lost
+            // EE state 0): say so for every MPC instant before us, so the
+            // selector does not wait for their outcomes.
+            let mut p = 0;
+            while p < lo {
+                self.status_out.put(&PlannerStatus {
+                    t: secs(p),
+                    goal_id: 0,
+                    horizon_id: 0,
+                    status: "missed".into(),
+                    locked: false,
+                    estimated_ct: self.core.estimated_computation_time(),
+                    computation_time: 0.0,
+                    t_cum_used: 0.0,
+                });
+                p += self.sched.mpc_us;
+            }
+        }
         self.joined.get_or_insert(lo);
         if let Some((d, out)) = &self.done {
             if k <= *d {

@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use dtp_interfaces::{Clock, Disturbance, JointState, TorqueCommand};
 use dtp_sim::Sim;
+use zenoh::Wait;
 
 use super::link::{peers_alive, ready_token, subscribe, Out};
 use super::params::Params;
@@ -37,6 +38,10 @@ pub struct Args {
     /// Stop stepping at this simulated time, s (the peer keeps running).
     #[arg(long)]
     pub until: Option<f64>,
+    /// With `--until`: once there, print the final joint state (JSON, one
+    /// line) on stdout and exit 0.
+    #[arg(long)]
+    pub exit_at_until: bool,
 }
 
 struct State {
@@ -189,7 +194,10 @@ pub fn run(a: Args) -> i32 {
             }
             let alive = peers_alive(&session, &keys, Duration::from_millis(500));
             let missing: Vec<&String> = wait_for.iter().filter(|p| !alive.contains(p)).collect();
-            if missing.is_empty() {
+            // Direct links too, so the first joint state finds every
+            // subscriber (a lost one is re-sent anyway).
+            let linked = session.info().peers_zid().wait().count();
+            if missing.is_empty() && linked >= wait_for.len() {
                 break;
             }
             if last_log.elapsed() > Duration::from_secs(2) {
@@ -207,6 +215,11 @@ pub fn run(a: Args) -> i32 {
             while !stop.is_set() {
                 std::thread::sleep(resend / 4);
                 if let Ok(mut s) = state.lock() {
+                    if a.exit_at_until && s.current.t >= s.until - 1e-12 {
+                        println!("{}", serde_json::to_string(&s.current).unwrap_or_default());
+                        stop.set();
+                        break;
+                    }
                     if s.current.t < s.until - 1e-12 && s.last_progress.elapsed() >= resend {
                         tracing::info!("no torque for seq {}: publishing it again", s.current.seq);
                         s.last_progress = Instant::now();

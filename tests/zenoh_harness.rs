@@ -1,0 +1,165 @@
+//! Shared by the zenoh test targets (`#[path = "zenoh_harness.rs"] mod harness;`):
+//! spawns real `dtp` peer processes on loopback, observes their traffic with
+//! a zenoh session of its own, and bounds every wait with a timeout.
+#![allow(dead_code)]
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use dtp::peer::params::Params;
+use dtp::peer::session::ZenohArgs;
+use dtp::scenario::Scenario;
+use dtp::up::{
+    free_ports, observer_ready, params_from_scenario, record, Launch, PeerProc, Recording, PEERS,
+};
+use dtp_interfaces::Keys;
+
+/// The `dtp` executable built by `cargo build --release --workspace --bins`
+/// (next to this test's `deps/` directory).
+pub fn dtp_exe() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    let p = dir.join("dtp");
+    assert!(
+        p.exists(),
+        "{} not found: build the binaries first (cargo build --release --workspace --bins)",
+        p.display()
+    );
+    p
+}
+
+/// A scratch directory under the target dir, fresh for each test.
+pub fn scratch(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .join("zenoh-tests")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// A lockstep run of the four peers, started one by one.
+pub struct Run {
+    pub launch: Launch,
+    pub params: Params,
+    pub procs: HashMap<String, PeerProc>,
+    pub rec: Arc<Mutex<Recording>>,
+    _subs: Vec<Box<dyn std::any::Any>>,
+    pub session: dtp::peer::zenoh::Session,
+    token: Option<dtp::peer::zenoh::liveliness::LivelinessToken>,
+}
+
+impl Run {
+    /// Writes the scenario's parameters and opens the observer session
+    /// (listening on the observer port, as `dtp up` does).
+    pub fn new(sc: &Scenario, dir: &Path) -> Run {
+        let params = params_from_scenario(sc);
+        let path = dir.join("params.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&params).unwrap()).unwrap();
+        let ports = free_ports(5);
+        assert_eq!(ports.len(), 5, "free ports");
+        let launch = Launch {
+            exe: dtp_exe(),
+            ports: ports.clone(),
+            params: path,
+            lockstep: true,
+            epoch: 0.0,
+            until: sc.run_time,
+            prefix: "dtp".into(),
+            robot: "arm6".into(),
+            log_dir: dir.to_path_buf(),
+        };
+        let keys = Keys::default();
+        let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
+        let session = ZenohArgs::loopback(Some(ports[3]), &others)
+            .open()
+            .expect("observer session");
+        let (rec, subs) = record(&session, &keys).expect("subscribers");
+        let keep: Vec<Box<dyn std::any::Any>> = subs
+            .into_iter()
+            .map(|s| Box::new(s) as Box<dyn std::any::Any>)
+            .collect();
+        Run {
+            launch,
+            params,
+            procs: HashMap::new(),
+            rec,
+            _subs: keep,
+            session,
+            token: None,
+        }
+    }
+
+    /// Once every peer is started: waits until they are up and linked to
+    /// the observer, then lets the sim start (the observer's token).
+    pub fn observe(&mut self) {
+        let mut procs: Vec<PeerProc> = self.procs.drain().map(|(_, p)| p).collect();
+        let t = observer_ready(
+            &self.session,
+            &Keys::default(),
+            &mut procs,
+            Duration::from_secs(60),
+        );
+        for p in procs {
+            self.procs.insert(p.name.clone(), p);
+        }
+        self.token = Some(t.expect("peers ready"));
+    }
+
+    pub fn start(&mut self, name: &str) {
+        let i = PEERS.iter().position(|p| *p == name).expect("peer name");
+        let p = self.launch.spawn(i).expect("spawn");
+        self.procs.insert(name.to_string(), p);
+    }
+
+    /// Kills a peer abruptly (a crash, not a clean stop).
+    pub fn kill(&mut self, name: &str) {
+        if let Some(mut p) = self.procs.remove(name) {
+            let _ = p.child.kill();
+            let _ = p.child.wait();
+        }
+    }
+
+    pub fn last_t(&self) -> f64 {
+        self.rec.lock().map(|r| r.last_t()).unwrap_or(0.0)
+    }
+
+    /// Waits until the simulated time reaches `t`; panics on timeout or if
+    /// a peer exits, with its last log lines.
+    pub fn wait_until(&mut self, t: f64, timeout: Duration) {
+        let start = Instant::now();
+        loop {
+            if self.last_t() >= t - 1e-9 {
+                return;
+            }
+            for p in self.procs.values_mut() {
+                if let Some(s) = p.exited() {
+                    panic!("peer {} exited with {s}:\n{}", p.name, p.log_tail(20));
+                }
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "simulated time stuck at {} s (waiting for {t} s) after {timeout:?}; logs in {}",
+                self.last_t(),
+                self.launch.log_dir.display()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Lets the last messages arrive, stops every peer, returns the traffic.
+    pub fn finish(mut self) -> Recording {
+        std::thread::sleep(Duration::from_millis(400));
+        for p in self.procs.values_mut() {
+            p.stop(Duration::from_secs(3));
+        }
+        let r = self.rec.lock().map(|r| r.clone()).unwrap_or_default();
+        r
+    }
+}

@@ -1,0 +1,132 @@
+//! `dtp up` (four peer processes, real zenoh sessions on tcp/127.0.0.1,
+//! scouting off) runs the interrupted scenario with the outcome of the
+//! in-process runner (`dtp scenario interrupted --plant arm`).
+//!
+//! Tolerance: completion time within one selector period (3.125 ms), final
+//! position error within 1 µm, peak interaction force within 1e-6 relative.
+//! Lockstep makes the run deterministic, so in fact the whole summary and
+//! every trace row must be identical; that is checked too.
+
+#[path = "zenoh_harness.rs"]
+mod harness;
+
+use std::process::Command;
+use std::time::Duration;
+
+use dtp::scenario::{run_scenario, summarize, PlantKind, Scenario, Summary};
+
+fn in_process(sc: &Scenario) -> (Summary, dtp::scenario::Trace) {
+    let tr = run_scenario(sc, PlantKind::Arm, |_| {}).expect("in-process run");
+    (summarize(&tr), tr)
+}
+
+#[test]
+fn up_matches_in_process_interrupted() {
+    let dir = harness::scratch("up-interrupted");
+    let out = Command::new(harness::dtp_exe())
+        .args([
+            "up",
+            "--scenario",
+            "interrupted",
+            "--quiet",
+            "--no-plots",
+            "--stall-timeout",
+            "60",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("run dtp up");
+    assert!(
+        out.status.success(),
+        "dtp up failed ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let up: Summary = serde_json::from_slice(&out.stdout).expect("summary on stdout");
+    let file: Summary =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(up, file);
+
+    let sc = Scenario::builtin("interrupted").unwrap();
+    let (ip, _) = in_process(&sc);
+    assert!(ip.reached && up.reached, "in-process {ip:?}\nup {up:?}");
+    let (a, b) = (ip.completion_time_s.unwrap(), up.completion_time_s.unwrap());
+    assert!((a - b).abs() <= 0.003125, "completion {a} vs {b}");
+    assert!((ip.final_position_error_m - up.final_position_error_m).abs() <= 1e-6);
+    let (fa, fb) = (ip.max_interaction_force_n, up.max_interaction_force_n);
+    assert!(fa > 1.0, "the hold must push back: {fa} N");
+    assert!((fa - fb).abs() <= 1e-6 * fa, "peak force {fa} vs {fb}");
+    // Deterministic lockstep: identical outcome.
+    assert_eq!(ip, up);
+}
+
+#[test]
+fn peers_report_bad_input_with_exit_code_2() {
+    let exe = harness::dtp_exe();
+    for (args, field) in [
+        (vec!["planner", "--robot", "a/*"], "robot"),
+        (vec!["sim", "--prefix", ""], "prefix"),
+        (vec!["up", "--scenario", "nope"], "--scenario"),
+        (vec!["goal", "0.1", "0.2", "0.3"], "--duration"),
+    ] {
+        let out = Command::new(&exe).args(&args).output().expect("run");
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(field), "{args:?}: {err}");
+    }
+}
+
+/// A goal sent by query is answered accepted or rejected with a reason; a
+/// malformed payload is answered, not fatal.
+#[test]
+fn goal_queries_are_answered() {
+    let dir = harness::scratch("goal-query");
+    let mut sc = Scenario::builtin("free").unwrap();
+    sc.run_time = 0.5;
+    let mut run = harness::Run::new(&sc, &dir);
+    for p in ["planner", "selector", "controller", "sim"] {
+        run.start(p);
+    }
+    run.observe();
+    run.wait_until(0.5, Duration::from_secs(60));
+    let port = run.launch.ports[0];
+    let z = dtp::peer::session::ZenohArgs::loopback(None, &[port]);
+    let session = z.open().expect("session");
+    let keys = dtp_interfaces::Keys::default();
+    let t = Duration::from_secs(5);
+    // Active goal (the scenario's).
+    let r = dtp::goal::send(&session, &keys, None, t).expect("reply");
+    assert!(r.accepted && r.goal_id == 1, "{r:?}");
+    // Too far for 0.3 s.
+    let far = dtp_interfaces::Goal {
+        target: [0.0, 0.3, 0.6],
+        duration: 0.3,
+    };
+    let r = dtp::goal::send(&session, &keys, Some(&far), t).expect("reply");
+    assert!(!r.accepted && r.reason.contains("unreachable"), "{r:?}");
+    // A reachable one.
+    let ok = dtp_interfaces::Goal {
+        target: [-0.45, -0.15, 0.3],
+        duration: 5.0,
+    };
+    let r = dtp::goal::send(&session, &keys, Some(&ok), t).expect("reply");
+    assert!(r.accepted && r.goal_id == 2, "{r:?}");
+    // Garbage on the goal key: answered as malformed, the planner lives on.
+    let replies = dtp::peer::link::query::<dtp_interfaces::Clock, dtp_interfaces::GoalReply>(
+        &session,
+        &keys.goal(),
+        Some(&dtp_interfaces::Clock { t: 1.0 }),
+        t,
+    )
+    .expect("reply");
+    assert!(
+        replies
+            .iter()
+            .any(|r| !r.accepted && r.reason.starts_with("malformed")),
+        "{replies:?}"
+    );
+    let r = dtp::goal::send(&session, &keys, None, t).expect("reply");
+    assert!(r.accepted && r.goal_id == 2, "{r:?}");
+    run.finish();
+}
