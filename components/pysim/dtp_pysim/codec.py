@@ -322,6 +322,13 @@ def _reject_constant(token):
     raise _NanToken(token)
 
 
+def _parse_float(text):
+    v = float(text)
+    if not math.isfinite(v):  # 1e400: serde_json refuses it as out of range
+        raise ValueError(f"number out of range: {text}")
+    return v
+
+
 class _NanToken(Exception):
     pass
 
@@ -336,7 +343,7 @@ def decode(name: str, payload) -> dict:
     else:
         text = payload
     try:
-        v = json.loads(text, parse_constant=_reject_constant)
+        v = json.loads(text, parse_constant=_reject_constant, parse_float=_parse_float)
     except _NanToken as e:
         raise CodecError(
             f"payload contains a NaN/Infinity token, which JSON does not allow ({e}); send finite numbers"

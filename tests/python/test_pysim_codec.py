@@ -1,0 +1,363 @@
+"""The Python codec and keys (dtp_pysim.codec, dtp_pysim.keys) against the Rust definitions.
+
+* No drift: ``target/release/dtp interfaces --json`` (the Rust description of
+  every key and message) is compared with the Python key builders and the
+  JSON Schema that the Python field tables translate to (names, kinds,
+  payloads, field names, types, array sizes, required fields, schema version).
+* A second method: a small JSON-Schema checker run on the Rust schemas
+  agrees with the Python decoder on many mutated payloads.
+* Each rejection of the decoder, with the field it names.
+"""
+
+import copy
+import json
+import math
+import random
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from dtp_pysim import codec
+from dtp_pysim.keys import KeyError_, Keys
+
+ROOT = Path(__file__).resolve().parents[2]
+DTP = ROOT / "target" / "release" / "dtp"
+
+
+def rust_describe(*args):
+    assert DTP.is_file(), f"{DTP} missing: run `cargo build --release -p dtp`"
+    r = subprocess.run([str(DTP), "interfaces", "--json", *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.fixture(scope="module")
+def described():
+    return rust_describe()
+
+
+# ------------------------------------------------ tables -> JSON Schema
+
+
+def ty_schema(ty):
+    num = {"type": "number"}
+    k = ty[0]
+    if k == "f64":
+        return num
+    if k == "u64":
+        return {"type": "integer", "minimum": 0}
+    if k == "bool":
+        return {"type": "boolean"}
+    if k == "str":
+        return {"type": "string"}
+    if k == "f64array":
+        return {"type": "array", "items": num, "minItems": ty[1], "maxItems": ty[1]}
+    if k == "f64vec":
+        return {"type": "array", "items": num}
+    if k == "f64arrayvec":
+        return {"type": "array", "items": {"type": "array", "items": num, "minItems": ty[1], "maxItems": ty[1]}}
+    if k == "enum":
+        return {"type": "string", "enum": list(ty[1])}
+    if k == "struct":
+        return object_schema(ty[1])
+    if k == "tagged":
+        return {
+            "oneOf": [
+                {"type": "object", "properties": {n: object_schema(fs)}, "required": [n], "additionalProperties": False}
+                for n, fs in ty[1]
+            ]
+        }
+    if k == "optional":
+        return {"anyOf": [ty_schema(ty[1]), {"type": "null"}]}
+    raise AssertionError(k)
+
+
+def object_schema(fields, with_schema=False, title=None):
+    props, required = {}, []
+    if with_schema:
+        props[codec.SCHEMA_FIELD] = {"const": codec.SCHEMA_VERSION}
+        required.append(codec.SCHEMA_FIELD)
+    for name, ty in fields:
+        props[name] = ty_schema(ty)
+        if ty[0] != "optional":
+            required.append(name)
+    s = {"type": "object", "properties": props, "required": required, "additionalProperties": False}
+    if title:
+        s["title"] = title
+    return s
+
+
+def strip_descriptions(v):
+    if isinstance(v, dict):
+        return {k: strip_descriptions(x) for k, x in v.items() if k != "description"}
+    if isinstance(v, list):
+        return [strip_descriptions(x) for x in v]
+    return v
+
+
+def test_schema_version_encoding_and_message_set(described):
+    assert described["schema_version"] == codec.SCHEMA_VERSION
+    assert described["schema_field"] == codec.SCHEMA_FIELD
+    assert described["encoding"] == codec.ENCODING
+    assert sorted(described["messages"]) == sorted(codec.MESSAGES)
+
+
+@pytest.mark.parametrize("name", sorted(codec.MESSAGES))
+def test_message_tables_match_rust(described, name):
+    rust = strip_descriptions(described["messages"][name])
+    ours = object_schema(codec.MESSAGES[name], with_schema=True, title=name)
+    assert ours == rust
+
+
+@pytest.mark.parametrize("prefix,robot", [("dtp", "arm6"), ("lab/dtp", "left_arm")])
+def test_keys_match_rust(prefix, robot):
+    d = rust_describe("--prefix", prefix, "--robot", robot)
+    keys = Keys(prefix, robot)
+    assert d["key_base"] == str(keys)
+    rust = [{k: e[k] for k in ("name", "key", "kind", "payload", "reply") if k in e} for e in d["keys"]]
+    assert keys.describe() == rust
+    by_name = {e["name"]: e["key"] for e in d["keys"]}
+    for name, key in by_name.items():
+        if name != "ready":
+            assert getattr(keys, name)() == key
+    assert keys.ready("<peer>") == by_name["ready"]
+
+
+@pytest.mark.parametrize(
+    "prefix,robot,needle",
+    [
+        ("", "a", "prefix: must not be empty"),
+        ("dtp", "a//b", "robot: chunk 1"),
+        ("dtp/", "a", "prefix: chunk 1"),
+        ("dtp", "a*", "robot: \"a*\" contains '*'"),
+        ("dtp", "$*", "contains '$'"),
+        ("dtp", "a?b", "contains '?'"),
+        ("dtp", "a b", "contains ' '"),
+        ("dtp", "é", "contains 'é'"),
+    ],
+)
+def test_bad_key_names(prefix, robot, needle):
+    with pytest.raises(KeyError_) as e:
+        Keys(prefix, robot)
+    assert needle in str(e.value)
+
+
+# ------------------------------------- second method: a JSON-Schema checker
+
+
+def schema_accepts(s, v):
+    """A small JSON-Schema (draft 2020-12 subset) checker. Numbers as the
+    Rust codec reads JSON: "integer" means an integer literal (2.0 is not)."""
+    if "const" in s:
+        return type(v) is type(s["const"]) and v == s["const"]
+    if "oneOf" in s:
+        return sum(schema_accepts(x, v) for x in s["oneOf"]) == 1
+    if "anyOf" in s:
+        return any(schema_accepts(x, v) for x in s["anyOf"])
+    t = s["type"]
+    if t == "number":
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if t == "integer":
+        return isinstance(v, int) and not isinstance(v, bool) and v >= s.get("minimum", -math.inf) and v < 2**64
+    if t == "boolean":
+        return isinstance(v, bool)
+    if t == "string":
+        return isinstance(v, str) and ("enum" not in s or v in s["enum"])
+    if t == "null":
+        return v is None
+    if t == "array":
+        if not isinstance(v, list):
+            return False
+        if not s.get("minItems", 0) <= len(v) <= s.get("maxItems", math.inf):
+            return False
+        return all(schema_accepts(s["items"], x) for x in v)
+    if t == "object":
+        if not isinstance(v, dict):
+            return False
+        if s.get("additionalProperties") is False and any(k not in s["properties"] for k in v):
+            return False
+        if any(k not in v for k in s["required"]):
+            return False
+        return all(schema_accepts(s["properties"][k], x) for k, x in v.items())
+    raise AssertionError(t)
+
+
+VALID = {
+    "Reference": dict(
+        t=0.5,
+        horizon_id=3,
+        position=[0.1, 0.2, 0.3],
+        velocity=[0, 0, 0],
+        acceleration=[0, 0, 0.1],
+        quaternion_xyzw=[0, 0, 0, 1],
+        locked=False,
+        t_cum=0.0,
+    ),
+    "EeState": dict(t=1, position=[0.1, 0.2, 0.3], velocity=[0, 0, 0], acceleration=[0, 0, 0], quaternion_xyzw=[0, 0, 0, 1]),
+    "Clock": dict(t=0.001),
+    "PlannerStatus": dict(
+        t=0.2, goal_id=1, horizon_id=2, status="solved", locked=True, estimated_ct=0.015, computation_time=0.015, t_cum_used=0.0
+    ),
+    "JointState": dict(t=0.001, seq=1, q=[0.0] * 6, qd=[0.0] * 6, tau=[], interaction_force=[0, 0, 0]),
+    "TorqueCommand": dict(t=0.001, seq=1, tau=[1.0] * 6),
+    "Disturbance": dict(t_start=2.0, t_end=10.5, kind={"hold": {"stiffness": 2e4, "damping": 400.0}}),
+    "Horizon": dict(id=1, goal_id=1, kind="plan", t=[0.0, 0.1], x=[[0.0] * 9, [1.0] * 9]),
+    "Goal": dict(target=[0.1, 0.2, 0.3], duration=2.0),
+    "GoalReply": dict(accepted=True, goal_id=1, reason="", goal=dict(target=[0.1, 0.2, 0.3], duration=2.0)),
+    "LockState": dict(t=0.0, horizon_id=0, locked=False, t_cum=0.0),
+}
+# Messages without cross-field rules: the schema is their whole contract.
+SHAPE_ONLY = ["Reference", "EeState", "Clock", "PlannerStatus"]
+ODD_VALUES = [None, True, "x", 1.5, -1, 2**64, 0, [], [1.0], [1.0, 2.0, 3.0], {}, {"a": 1}, 3.0]
+
+
+def mutations(msg, rng, n):
+    paths = []
+
+    def walk(v, path):
+        paths.append(path)
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(x, path + [k])
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                walk(x, path + [i])
+
+    walk(msg, [])
+    for _ in range(n):
+        m = copy.deepcopy(msg)
+        path = rng.choice(paths[1:])
+        parent = m
+        for p in path[:-1]:
+            parent = parent[p]
+        op = rng.randrange(4)
+        if op == 0 and isinstance(parent, dict):
+            del parent[path[-1]]
+        elif op == 1 and isinstance(parent, dict):
+            parent["extra_" + str(rng.randrange(3))] = 1
+        elif op == 2 and isinstance(parent, list):
+            parent.append(0.0)
+        else:
+            parent[path[-1]] = rng.choice(ODD_VALUES)
+        yield m
+
+
+@pytest.mark.parametrize("name", SHAPE_ONLY)
+def test_decoder_agrees_with_the_rust_json_schema(described, name):
+    schema = described["messages"][name]
+    rng = random.Random(20240613)
+    base = dict(VALID[name], schema=1)
+    assert schema_accepts(schema, base) and codec.decode(name, json.dumps(base)) is not None
+    seen = {True: 0, False: 0}
+    for m in mutations(base, rng, 400):
+        want = schema_accepts(schema, m)
+        try:
+            codec.decode(name, json.dumps(m))
+            got = True
+        except codec.CodecError:
+            got = False
+        assert got == want, m
+        seen[want] += 1
+    assert seen[False] > 100 and seen[True] > 5, seen
+    for bad_schema in [2, 1.0, "1", True, None]:
+        m = dict(base, schema=bad_schema)
+        assert not schema_accepts(schema, m)
+        with pytest.raises(codec.CodecError):
+            codec.decode(name, json.dumps(m))
+
+
+# ------------------------------------------------------------ rejections
+
+
+def enc(msg, **over):
+    m = dict(msg, schema=1)
+    m.update(over)
+    return json.dumps(m)
+
+
+TC = VALID["TorqueCommand"]
+JS = VALID["JointState"]
+DI = VALID["Disturbance"]
+
+
+@pytest.mark.parametrize(
+    "name,payload,field,needle",
+    [
+        ("TorqueCommand", b"{", None, "payload is not valid JSON"),
+        ("TorqueCommand", b"\xff\xfe", None, "payload is not valid JSON"),
+        ("TorqueCommand", '{"schema":1,"t":0,"seq":0,"tau":[NaN,0,0,0,0,0]}', None, "NaN/Infinity token"),
+        ("TorqueCommand", '{"schema":1,"t":Infinity,"seq":0,"tau":[0]}', None, "NaN/Infinity token"),
+        ("TorqueCommand", "[1, 2]", None, "not a JSON object"),
+        ("TorqueCommand", json.dumps(TC), "schema", "schema: missing"),
+        ("TorqueCommand", enc(TC, schema=2), "schema", "version 2 is not supported"),
+        ("TorqueCommand", enc(TC, schema="1"), "schema", "is not supported"),
+        ("TorqueCommand", enc(TC, schema=1.0), "schema", "is not supported"),
+        ("TorqueCommand", enc({"t": 0, "seq": 0}), "tau", "tau: missing"),
+        ("TorqueCommand", enc(TC, force=1), "force", "force: unknown field"),
+        ("TorqueCommand", enc(TC, tau=[0, None, 0, 0, 0, 0]), "tau[1]", "not a finite number"),
+        ("TorqueCommand", enc(TC, tau=[0, "1", 0, 0, 0, 0]), "tau[1]", "expected a number"),
+        ("TorqueCommand", enc(TC, tau=[0, True, 0, 0, 0, 0]), "tau[1]", "expected a number"),
+        ("TorqueCommand", enc(TC, tau=0.0), "tau", "expected an array"),
+        ("TorqueCommand", enc(TC, tau=[]), "tau", "must not be empty"),
+        ("TorqueCommand", enc(TC, seq=-1), "seq", "a non-negative integer"),
+        ("TorqueCommand", enc(TC, seq=1.0), "seq", "a non-negative integer"),
+        ("TorqueCommand", enc(TC, seq=2**64), "seq", "a non-negative integer"),
+        ("TorqueCommand", enc(TC, t="0"), "t", "expected a number"),
+        ("TorqueCommand", '{"schema":1,"t":1e400,"seq":0,"tau":[0]}', None, "number out of range"),
+        ("JointState", enc(JS, qd=[0.0] * 5), "qd", "expected 6 elements, found 5"),
+        ("JointState", enc(JS, tau=[0.0] * 5), "tau", "expected 6 elements, found 5"),
+        ("JointState", enc(JS, interaction_force=[0, 0]), "interaction_force", "expected 3 elements, found 2"),
+        ("Disturbance", enc(DI, t_end=1.0), "t_end", "must be >= t_start"),
+        ("Disturbance", enc(DI, kind={"hold": {"stiffness": -1.0, "damping": 0.0}}), "kind.hold.stiffness", "must be >= 0"),
+        ("Disturbance", enc(DI, kind={"hold": {"stiffness": 1.0}}), "kind.hold.damping", "missing"),
+        ("Disturbance", enc(DI, kind={"push": {"force": [0, 0, 0], "ramp": -1}}), "kind.push.ramp", "must be >= 0"),
+        ("Disturbance", enc(DI, kind={"push": {"force": [0, 0], "ramp": 0}}), "kind.push.force", "expected 3 elements"),
+        ("Disturbance", enc(DI, kind={"pull": {}}), "kind", '"pull" is not one of ["hold", "push"]'),
+        ("Disturbance", enc(DI, kind={"hold": {}, "push": {}}), "kind", "expected exactly one of"),
+        ("Disturbance", enc(DI, kind="hold"), "kind", "an object with one variant key"),
+        ("Horizon", enc(VALID["Horizon"], t=[0.0, 0.0]), "t[1]", "strictly increasing"),
+        ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9]), "x", "expected 2 elements, found 1"),
+        ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9, [0.0] * 8]), "x[1]", "expected 9 elements, found 8"),
+        ("Horizon", enc(VALID["Horizon"], kind="maybe"), "kind", "is not one of"),
+        ("Goal", enc(VALID["Goal"], duration=0.0), "duration", "must be > 0"),
+        ("GoalReply", enc(VALID["GoalReply"], goal={"target": [0, 0, 0], "duration": -1}), "goal", "duration: must be > 0"),
+        ("LockState", enc(VALID["LockState"], t_cum=-0.5), "t_cum", "must be >= 0"),
+    ],
+)
+def test_each_rejection_names_the_field(name, payload, field, needle):
+    with pytest.raises(codec.CodecError) as e:
+        codec.decode(name, payload.encode() if isinstance(payload, str) else payload)
+    assert e.value.field == field
+    assert needle in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("name", sorted(VALID))
+def test_round_trip(name):
+    m = VALID[name]
+    b = codec.encode(name, m)
+    back = codec.decode(name, b)
+    assert back == m
+    assert json.loads(b)["schema"] == 1
+
+
+def test_optional_goal_may_be_missing_or_null():
+    m = dict(VALID["GoalReply"])
+    del m["goal"]
+    assert codec.decode("GoalReply", enc(m)) == m
+    assert codec.decode("GoalReply", enc(m, goal=None))["goal"] is None
+
+
+@pytest.mark.parametrize(
+    "name,msg,field",
+    [
+        ("JointState", dict(JS, q=[0.0] * 5 + [math.nan]), "q[5]"),
+        ("JointState", dict(JS, qd=[0.0]), "qd"),
+        ("Clock", {"t": math.inf}, "t"),
+        ("TorqueCommand", dict(TC, tau=[]), "tau"),
+    ],
+)
+def test_encode_refuses_what_decode_refuses(name, msg, field):
+    with pytest.raises(codec.CodecError) as e:
+        codec.encode(name, msg)
+    assert e.value.field == field
