@@ -89,6 +89,31 @@ fn goal_queries_are_answered() {
         run.start(p);
     }
     run.observe();
+    // Garbage on every key the peers subscribe to: dropped, nobody dies.
+    {
+        use dtp::peer::zenoh::Wait;
+        let k = dtp_interfaces::Keys::default();
+        for key in [
+            k.joint_state(),
+            k.torque(),
+            k.ee_state(),
+            k.reference(),
+            k.lock(),
+            k.horizon(),
+            k.planner_status(),
+            k.disturbance(),
+        ] {
+            for bad in [
+                &b"garbage"[..],
+                b"{\"schema\": 1, \"t\": NaN}",
+                b"{\"schema\": 2}",
+                b"[]",
+                b"{\"schema\": 1, \"t\": null, \"seq\": 0}",
+            ] {
+                run.session.put(key.clone(), bad).wait().expect("put");
+            }
+        }
+    }
     run.wait_until(0.5, Duration::from_secs(60));
     let port = run.launch.ports[0];
     let z = dtp::peer::session::ZenohArgs::loopback(None, &[port]);

@@ -379,6 +379,12 @@ pub fn run_peers(
     let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
     let session = ZenohArgs::loopback(Some(ports[3]), &others).open()?;
     let (rec, _subs) = record(&session, &keys)?;
+    if progress {
+        eprintln!(
+            "  endpoints: planner tcp/127.0.0.1:{}, selector :{}, controller :{}, sim :{}, dtp up :{}",
+            ports[0], ports[1], ports[2], ports[4], ports[3]
+        );
+    }
     let mut procs = Vec::new();
     for i in 0..PEERS.len() {
         procs.push(launch.spawn(i)?);

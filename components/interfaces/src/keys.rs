@@ -161,21 +161,24 @@ impl Keys {
         self.k("goal")
     }
 
-    /// `…/disturbance`: a scripted disturbance to add ([`crate::Disturbance`]).
-    /// Publisher: `dtp up`, tests, people. Subscriber: simulator. On demand.
+    /// `…/disturbance`: a disturbance to add at runtime ([`crate::Disturbance`],
+    /// times on the active clock). Publishers: people, tests (`zenoh put`).
+    /// Subscriber: simulator. On demand.
     pub fn disturbance(&self) -> String {
         self.k("disturbance")
     }
 
     /// `…/clock`: the active clock ([`crate::Clock`]) in simulated-time mode.
     /// Publisher: simulator, once per step (1 kHz of simulated time).
-    /// Subscribers: planner, selector, controller, `dtp up`.
+    /// Subscribers: observers. (The peers take the simulated time from the
+    /// joint and EE states they step on, which carry it.)
     pub fn clock(&self) -> String {
         self.k("clock")
     }
 
     /// `…/planner_status`: one report per MPC run ([`crate::PlannerStatus`]).
-    /// Publisher: planner, 5 Hz. Subscribers: `dtp up`, observers.
+    /// Publisher: planner, 5 Hz. Subscribers: selector (in lockstep it waits
+    /// for the outcome of each run it must see), `dtp up`, observers.
     pub fn planner_status(&self) -> String {
         self.k("planner_status")
     }
@@ -271,7 +274,7 @@ impl Keys {
             put(
                 "disturbance",
                 self.disturbance(),
-                "dtp up, tests, people",
+                "people, tests (e.g. zenoh-cli put)",
                 "sim",
                 "on demand",
                 "Disturbance",
@@ -280,7 +283,7 @@ impl Keys {
                 "clock",
                 self.clock(),
                 "sim (simulated-time mode)",
-                "planner, selector, controller, dtp up",
+                "observers",
                 "1 kHz simulated",
                 "Clock",
             ),
@@ -288,7 +291,7 @@ impl Keys {
                 "planner_status",
                 self.planner_status(),
                 "planner",
-                "dtp up",
+                "selector (lockstep), dtp up",
                 "5 Hz",
                 "PlannerStatus",
             ),
