@@ -67,15 +67,20 @@ def sim_command(which: str):
     return [sys.executable, "-m", "dtp_pysim"]
 
 
+def port_of(name, ports):
+    """``ports[0..3]`` planner, selector, controller; ``ports[3]`` the observer; ``ports[4]`` the sim."""
+    return ports[4] if name == "sim" else ports[PEERS.index(name)]
+
+
 def peer_args(name, ports, params_path, lockstep, epoch, until, prefix="dtp", robot="arm6"):
-    """Flags of one peer, exactly as ``up.rs``'s ``Launch::args``."""
-    i = PEERS.index(name)
+    """Flags of one peer, exactly as ``up.rs``'s ``Launch::args``: listen on
+    its own port, connect to every other participant's (a full mesh)."""
+    own = port_of(name, ports)
     v = ["--mode", "peer"]
-    connect = ports[:4] if name == "sim" else ports[:i]
-    for p in connect:
-        v += ["--connect", f"tcp/127.0.0.1:{p}"]
-    if name != "sim":
-        v += ["--listen", f"tcp/127.0.0.1:{ports[i]}"]
+    for p in ports:
+        if p != own:
+            v += ["--connect", f"tcp/127.0.0.1:{p}"]
+    v += ["--listen", f"tcp/127.0.0.1:{own}"]
     v += ["--no-multicast-scouting"]
     v += ["--params", str(params_path), "--time", "sim" if lockstep else "wall"]
     v += ["--epoch", repr(epoch), "--prefix", prefix, "--robot", robot]
@@ -174,17 +179,17 @@ def run_peers(
     params_path.write_text(json.dumps(params, indent=2))
     dt = params.get("timing", {}).get("dt", 0.001)
     keys = Keys()
-    ports = free_ports(4)
+    ports = free_ports(5)
     epoch = time.time()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{ports[3]}"]))
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{p}" for p in ports[:3]]))
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{p}" for p in ports if p != ports[3]]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
     rec = Recording()
     subs = _observe(session, keys, rec, dt)
-    token = session.liveliness().declare_token(keys.ready("up"))
+    token = None
     procs = {}
     logs = {}
     env = dict(os.environ)
@@ -198,6 +203,23 @@ def run_peers(
             f = open(logs[name], "wb")
             procs[name] = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=f, stderr=subprocess.STDOUT, env=env)
             f.close()
+        # The sim starts once our token is up: declare it when every peer is
+        # alive and linked to us, so the observation starts at step 0 (as up.rs).
+        ready_by = time.monotonic() + 60.0
+        while True:
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise RunError(f"peer {name} exited early with {p.returncode}: {_tail(logs[name])}")
+            alive = set()
+            for r in session.liveliness().get(keys.ready_all(), timeout=0.3):
+                if r.ok is not None:
+                    alive.add(str(r.ok.key_expr).rsplit("/", 1)[-1])
+            if set(PEERS) <= alive and len(session.info.peers_zid()) >= len(PEERS):
+                break
+            if time.monotonic() > ready_by:
+                raise RunError(f"peers not ready after 60 s (alive: {sorted(alive)})")
+            time.sleep(0.05)
+        token = session.liveliness().declare_token(keys.ready("up"))
         start = time.monotonic()
         last_t, last_progress = -1.0, time.monotonic()
         called = False
@@ -240,7 +262,9 @@ def run_peers(
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=5)
-        del subs, token
+        del subs
+        if token is not None:
+            token.undeclare()
         session.close()
     with rec.lock:
         t_first = min(rec.joint_arrival.values())

@@ -67,6 +67,11 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--resend-ms", type=int, default=500)
     p.add_argument("--until", type=float)
+    p.add_argument(
+        "--exit-at-until",
+        action="store_true",
+        help="with --until: once there, print the final joint state (JSON, one line) on stdout and exit 0",
+    )
     return p
 
 
@@ -227,6 +232,16 @@ class State:
     def on_torque(self, cmd: dict):
         with self.lock:
             if not self.lockstep:
+                # Checked before adopting it: a wrong-size command would make
+                # every later step fail until a good one arrives.
+                if len(cmd["tau"]) != self.core.model.dof:
+                    self.refused += 1
+                    log.warning(
+                        "sim step refused the torque: tau_cmd: got %d values, expected %d",
+                        len(cmd["tau"]),
+                        self.core.model.dof,
+                    )
+                    return
                 self.latest_tau = cmd["tau"]
                 return
             if cmd["seq"] != self.current.seq:
@@ -359,7 +374,13 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
             return
         alive = peers_alive(session, keys, 0.5)
         missing = [p for p in wait_for if p not in alive]
-        if not missing:
+        # Direct links too, so the first joint state finds every subscriber
+        # (a lost one is re-sent anyway).
+        try:
+            linked = len(session.info.peers_zid())
+        except Exception:
+            linked = len(wait_for)
+        if not missing and linked >= len(wait_for):
             break
         if time.monotonic() - last_log > 2.0:
             log.warning("waiting for %s", missing)
@@ -373,6 +394,11 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
         resend = max(a.resend_ms, 1) / 1000.0
         while not stop.wait(resend / 4):
             with state.lock:
+                if a.exit_at_until and state.current.t >= state.until - 1e-12:
+                    sys.stdout.write(json.dumps(state.current.to_msg(), separators=(",", ":")) + "\n")
+                    sys.stdout.flush()
+                    stop.set()
+                    break
                 if state.current.t < state.until - 1e-12 and time.monotonic() - state.last_progress >= resend:
                     log.info("no torque for seq %d: publishing it again", state.current.seq)
                     state.last_progress = time.monotonic()

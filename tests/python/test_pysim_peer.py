@@ -1,0 +1,345 @@
+"""The Python simulator as a zenoh peer (`python -m dtp_pysim`).
+
+* Swap-in: the paper's `interrupted` scenario with the planner, selector and
+  controller as `dtp` processes (the flags `dtp up` gives them) and the Python
+  simulator in place of `dtp sim`, compared with the in-process runner
+  `dtp scenario interrupted --plant arm` (the Rust simulator core): same
+  reference trace, completion time, final error, peak interaction force and
+  MPC run counts, within the tolerances stated below. The same harness with
+  `dtp sim` reproduces the in-process run exactly, so it measures what it says.
+* Malformed torque commands (and disturbances) sent over zenoh are dropped
+  while the simulator keeps publishing joint states, in both clock modes.
+* A disturbance sent over zenoh acts with the push law; flags are those of
+  `dtp sim`; bad flags exit 2 with one line.
+
+Every wait has a timeout; nothing asserts on speed.
+"""
+
+import json
+import queue
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from dtp_pysim import codec, harness
+from dtp_pysim.harness import free_ports
+from dtp_pysim.keys import Keys
+from dtp_pysim.peer import parser
+
+ROOT = Path(__file__).resolve().parents[2]
+DTP = ROOT / "target" / "release" / "dtp"
+KEYS = Keys()
+
+# Tolerances of the swap-in (Python sim vs the Rust core). Pinocchio and
+# dtp-robot agree to ~1e-12 relative, so the runs differ by round-off only
+# (measured: reference trace 1e-14 m, EE position 5e-16 m over 4 s).
+TOL_TRACE_M = 1e-9  # reference and EE positions, every selector tick
+TOL_FINAL_ERR_M = 1e-9
+TOL_FORCE_N = 1e-6  # peak interaction force (~48 N)
+TOL_COMPLETION_S = 0.0032  # one selector tick (3.125 ms)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def dtp_binary():
+    assert DTP.is_file(), f"{DTP} missing: run `cargo build --release -p dtp` (tests/run_all.sh does)"
+
+
+# ------------------------------------------------------------------ flags
+
+
+def test_accepts_every_flag_of_dtp_sim():
+    r = subprocess.run([str(DTP), "sim", "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    flags = set(re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*|-[a-z])\b", r.stdout)) - {"--help", "-h"}
+    assert {"--params", "--time", "--until", "--wait-for", "--connect", "-e"} <= flags
+    ours = set(parser()._option_string_actions)
+    assert flags <= ours, flags - ours
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--time", "bogus"], "--time"),
+        (["--until", "nan"], "--until"),
+        (["--until", "x"], "--until"),
+        (["--prefix", "a*"], "prefix"),
+        (["--robot", ""], "robot"),
+        (["--params", "/nonexistent.json"], "/nonexistent.json"),
+        (["--cfg", "novalue"], "--cfg"),
+        (["--mode", "boss"], "--mode"),
+    ],
+)
+def test_bad_flags_exit_2_with_one_line(args, needle):
+    r = subprocess.run([sys.executable, "-m", "dtp_pysim", *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize(
+    "params,needle",
+    [
+        ({"timing": {"dt": 0.002}}, "timing.dt"),
+        ({"sim": {"substep": 2}}, "substep"),
+        ({"sim": {"q0": [0, 0, 9, 0, 0, 0]}}, "q0[2]"),
+        ({"simulator": {}}, "simulator"),
+        ({"disturbances": [{"t_start": 1, "t_end": 0, "kind": {"hold": {"stiffness": 1, "damping": 1}}}]}, "disturbances[0].t_end"),
+        ({"robot": {"tip": "nope"}}, "nope"),
+    ],
+)
+def test_bad_params_exit_2_naming_the_field(tmp_path, params, needle):
+    p = tmp_path / "params.json"
+    p.write_text(json.dumps(params))
+    r = subprocess.run(
+        [sys.executable, "-m", "dtp_pysim", "--params", str(p)], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+
+
+def test_toml_and_json5_params_are_read(tmp_path):
+    from dtp_pysim import params
+
+    t = tmp_path / "p.toml"
+    t.write_text('[timing]\ndt = 0.002\n[sim]\ndt = 0.002\nintegrator = "semi_implicit_euler"\n')
+    p = params.load(t)
+    assert p.sim.dt == 0.002 and p.sim.integrator == "semi_implicit_euler"
+    j = tmp_path / "p.json5"
+    j.write_text("{ // comment\n disturbances: [{t_start: 1, t_end: 2, kind: {push: {force: [1, 0, 0], ramp: 0}}}],}\n")
+    assert params.load(j).disturbances[0].force == (1.0, 0.0, 0.0)
+
+
+# ------------------------------------------------------ one sim, test drives
+
+
+class SimProc:
+    """The Python sim alone (``--wait-for none``), listening on a loopback
+    port; the test's session connects to it."""
+
+    def __init__(self, tmp_path, time_mode, extra=()):
+        self.port = free_ports(1)[0]
+        self.log = tmp_path / "pysim.log"
+        f = open(self.log, "wb")
+        cmd = [sys.executable, "-m", "dtp_pysim", "--mode", "peer", "--listen", f"tcp/127.0.0.1:{self.port}"]
+        cmd += ["--no-multicast-scouting", "--time", time_mode, "--wait-for", "none", "--exit-on-stdin-close", *extra]
+        self.p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=f, stderr=subprocess.STDOUT)
+        f.close()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{self.port}"]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        self.session = zenoh.open(conf)
+        self.states = queue.Queue()
+        self.sub = self.session.declare_subscriber(KEYS.joint_state(), self._on_js)
+        self.on_js = None
+
+    def _on_js(self, sample):
+        m = codec.decode("JointState", sample.payload.to_bytes())
+        self.states.put(m)
+        if self.on_js is not None:
+            self.on_js(m)
+
+    def put(self, key, payload):
+        self.session.put(key, payload)
+
+    def torque(self, seq, tau, t=0.0):
+        self.put(KEYS.torque(), codec.encode("TorqueCommand", {"t": t, "seq": seq, "tau": tau}))
+
+    def next_state(self, timeout=20.0, pred=lambda m: True):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            assert self.p.poll() is None, f"sim exited with {self.p.returncode}: {self.log.read_text()}"
+            try:
+                m = self.states.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if pred(m):
+                return m
+        raise AssertionError(f"no matching joint state within {timeout} s; log:\n{self.log.read_text()}")
+
+    def drain(self):
+        while True:
+            try:
+                self.states.get_nowait()
+            except queue.Empty:
+                return
+
+    def close(self):
+        try:
+            self.sub.undeclare()
+            self.session.close()
+        finally:
+            self.p.stdin.close()
+            try:
+                rc = self.p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                rc = self.p.wait(timeout=10)
+        return rc
+
+
+MALFORMED = [
+    b"{",
+    b"\xff",
+    b'{"schema":1,"t":0,"seq":0,"tau":[NaN,0,0,0,0,0]}',
+    b'{"schema":1,"t":0,"seq":0,"tau":[null,0,0,0,0,0]}',
+    b'{"schema":2,"t":0,"seq":0,"tau":[0,0,0,0,0,0]}',
+    b'{"t":0,"seq":0,"tau":[0,0,0,0,0,0]}',
+    b'{"schema":1,"t":0,"seq":-1,"tau":[0,0,0,0,0,0]}',
+    b'{"schema":1,"t":0,"seq":0,"tau":[]}',
+    b'{"schema":1,"t":0,"seq":0,"tau":"zero"}',
+    b'{"schema":1,"t":0,"seq":0,"tau":[0,0,0,0,0,0],"extra":1}',
+    b"[]",
+    b"",
+]
+
+
+def test_malformed_torque_is_dropped_in_lockstep(tmp_path):
+    s = SimProc(tmp_path, "sim", ["--resend-ms", "100"])
+    try:
+        js0 = s.next_state(pred=lambda m: m["seq"] == 0)
+        for b in MALFORMED:
+            s.put(KEYS.torque(), b)
+        # Decodes, but the wrong length is refused by the core (6 joints).
+        s.torque(0, [0.0] * 5)
+        s.torque(0, [1e3] * 7)
+        s.drain()
+        # Still alive and still offering step 0 (re-published every 100 ms), not stepped.
+        again = s.next_state(pred=lambda m: True)
+        assert again["seq"] == 0 and again == js0
+        # A good answer steps it.
+        s.torque(0, [0.0] * 6)
+        js1 = s.next_state(pred=lambda m: m["seq"] >= 1)
+        assert js1["seq"] == 1 and js1["t"] == 0.001
+        # An answer to an older step is ignored; the current one steps.
+        s.torque(0, [0.0] * 6)
+        s.torque(1, [0.0] * 6)
+        assert s.next_state(pred=lambda m: m["seq"] >= 2)["seq"] == 2
+    finally:
+        assert s.close() == 0
+    log = s.log.read_text()
+    assert log.count("dropped a malformed TorqueCommand") == len(MALFORMED), log
+    assert log.count("sim step refused the torque") == 2, log
+    assert "Traceback" not in log
+
+
+def test_malformed_torque_is_dropped_in_real_time(tmp_path):
+    s = SimProc(tmp_path, "wall", ["--epoch", "0"])
+    try:
+        first = s.next_state()
+        # Real time: stamped with the wall clock (unix time - epoch).
+        assert abs(first["t"] - time.time()) < 30.0
+        for b in MALFORMED:
+            s.put(KEYS.torque(), b)
+        s.torque(0, [0.0] * 5)
+        mark = s.next_state()["seq"]
+        later = s.next_state(pred=lambda m: m["seq"] >= mark + 50)
+        assert later["t"] > first["t"]
+    finally:
+        assert s.close() == 0
+    log = s.log.read_text()
+    assert log.count("dropped a malformed TorqueCommand") == len(MALFORMED), log
+    assert "Traceback" not in log
+
+
+def test_disturbance_over_zenoh_pushes_with_its_ramp(tmp_path):
+    s = SimProc(tmp_path, "sim", ["--resend-ms", "200", "--until", "0.05"])
+    force = [3.0, -2.0, 6.0]
+    try:
+        s.next_state(pred=lambda m: m["seq"] == 0)
+        bad = [
+            b'{"schema":1,"t_start":0,"t_end":1,"kind":{"push":{"force":[1,0,0],"ramp":-1}}}',
+            b'{"schema":1,"t_start":0,"t_end":1,"kind":{"pull":{}}}',
+        ]
+        for b in bad:
+            s.put(KEYS.disturbance(), b)
+        # Decodes (t_end >= t_start) but the core wants t_end > t_start: refused.
+        s.put(KEYS.disturbance(), codec.encode("Disturbance", {"t_start": 0.0, "t_end": 0.0, "kind": {"push": {"force": [9.0, 9.0, 9.0], "ramp": 0.0}}}))
+        push = {"t_start": 0.010, "t_end": 0.030, "kind": {"push": {"force": force, "ramp": 0.010}}}
+        s.put(KEYS.disturbance(), codec.encode("Disturbance", push))
+        time.sleep(0.3)  # let it arrive before the steps (no reply exists to wait for)
+        s.on_js = lambda m: m["seq"] < 50 and s.torque(m["seq"], [0.0] * 6, m["t"])
+        s.torque(0, [0.0] * 6)
+        seen = {}
+        while 50 not in seen:
+            m = s.next_state()
+            seen[m["seq"]] = m
+    finally:
+        s.on_js = None
+        assert s.close() == 0
+    for k in range(1, 51):
+        t = k * 0.001
+        f = seen[k]["interaction_force"]
+        if 0.010 - 1e-9 <= t < 0.030 - 1e-9:
+            factor = min(1.0, (t - 0.010) / 0.010)
+            assert f == pytest.approx([factor * x for x in force], abs=1e-12), (k, f)
+        else:
+            assert f == [0.0, 0.0, 0.0], (k, f)
+    log = s.log.read_text()
+    assert log.count("dropped a malformed Disturbance") == 2, log
+    assert log.count("disturbance refused") == 1, log
+
+
+# ---------------------------------------------------------------- swap-in
+
+
+@pytest.fixture(scope="module")
+def in_process(tmp_path_factory):
+    out = tmp_path_factory.mktemp("inproc")
+    r = subprocess.run(
+        [str(DTP), "scenario", "interrupted", "--plant", "arm", "--out", str(out), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "summary.json").read_text()), harness.read_trace_csv(out / "trace.csv")
+
+
+def test_harness_summary_reproduces_the_runner_summary(in_process):
+    summary, rows = in_process
+    ours = harness.summarize(rows, summary["target"])
+    for k in ("reached", "completion_time_s", "selector_ticks"):
+        assert ours[k] == summary[k], k
+    for k in ("final_position_error_m", "max_interaction_force_n", "max_tracking_error_m"):
+        assert ours[k] == pytest.approx(summary[k], rel=1e-12, abs=1e-15), k
+
+
+@pytest.mark.parametrize("which", ["python", "rust"])
+def test_swap_in_interrupted_matches_the_rust_simulator(in_process, tmp_path, which):
+    summary, ref_rows = in_process
+    res = harness.run_peers(which, until=25.0, lockstep=True, out=tmp_path, total_timeout=240.0)
+    rec = res.recording
+    rows = harness.rows(rec)
+    ref = {round(r["t"] * 1e6): r for r in ref_rows}
+    assert len(rows) >= len(ref_rows) - 1  # the t = 0 tick may precede the observer's subscription
+    d_ref = d_p = d_f = 0.0
+    for r in rows:
+        b = ref[round(r["t"] * 1e6)]
+        assert r["locked"] == b["locked"], r["t"]
+        d_ref = max(d_ref, max(abs(x - y) for x, y in zip(r["ref_p"], b["ref_p"])))
+        d_p = max(d_p, max(abs(x - y) for x, y in zip(r["p"], b["p"])))
+        d_f = max(d_f, max(abs(x - y) for x, y in zip(r["force"], b["force"])))
+    ours = harness.summarize(rows, summary["target"])
+    print(f"\n{which} sim vs in-process: reference {d_ref:.2e} m, EE {d_p:.2e} m, force {d_f:.2e} N; "
+          f"completion {ours['completion_time_s']} vs {summary['completion_time_s']} s; "
+          f"wall {res.wall_s:.1f} s; loop {harness.loop_stats(res)}")
+    assert d_ref <= TOL_TRACE_M and d_p <= TOL_TRACE_M
+    assert ours["reached"] and summary["reached"]
+    assert abs(ours["completion_time_s"] - summary["completion_time_s"]) <= TOL_COMPLETION_S
+    assert abs(ours["final_position_error_m"] - summary["final_position_error_m"]) <= TOL_FINAL_ERR_M
+    assert abs(ours["max_interaction_force_n"] - summary["max_interaction_force_n"]) <= TOL_FORCE_N
+    assert summary["max_interaction_force_n"] > 10.0  # the hold did push back
+    # The MPC saw the same run: as many solved and locked runs.
+    runs = [s for s in rec.statuses if s["status"] in ("solved", "infeasible_kept", "infeasible_hold")]
+    assert len(runs) == summary["mpc_runs"]
+    assert sum(1 for s in runs if s["locked"]) == summary["locked_runs"]
+    if which == "rust":  # the harness itself is faithful: bit for bit
+        assert d_ref == 0.0 and d_p == 0.0
