@@ -196,8 +196,10 @@ pub fn run(a: Args) -> i32 {
             let missing: Vec<&String> = wait_for.iter().filter(|p| !alive.contains(p)).collect();
             // Direct links too, so the first joint state finds every
             // subscriber (a lost one is re-sent anyway).
+            // (Behind a router, the router is the one link that matters.)
             let linked = session.info().peers_zid().wait().count();
-            if missing.is_empty() && linked >= wait_for.len() {
+            let routed = session.info().routers_zid().wait().count() > 0;
+            if missing.is_empty() && (routed || linked >= wait_for.len()) {
                 break;
             }
             if last_log.elapsed() > Duration::from_secs(2) {
