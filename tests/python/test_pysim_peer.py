@@ -72,6 +72,7 @@ def test_accepts_every_flag_of_dtp_sim():
         (["--params", "/nonexistent.json"], "/nonexistent.json"),
         (["--cfg", "novalue"], "--cfg"),
         (["--mode", "boss"], "--mode"),
+        (["sim", "--time", "bogus"], "--time"),  # `<exe> sim <flags>` as `dtp sim <flags>`
     ],
 )
 def test_bad_flags_exit_2_with_one_line(args, needle):
@@ -102,6 +103,23 @@ def test_bad_params_exit_2_naming_the_field(tmp_path, params, needle):
     assert r.returncode == 2, (r.returncode, r.stderr)
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], r.stderr
+
+
+def test_console_script_and_exit_at_until(tmp_path):
+    """`dtp-pysim sim ...` runs like `dtp sim ...`; `--exit-at-until` prints the
+    final joint state and exits 0 (here at once: until = 0)."""
+    exe = Path(sys.executable).parent / "dtp-pysim"
+    assert exe.is_file(), exe
+    port = free_ports(1)[0]
+    r = subprocess.run(
+        [str(exe), "sim", "--mode", "peer", "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
+         "--time", "sim", "--wait-for", "none", "--until", "0", "--exit-at-until", "--resend-ms", "50"],
+        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
+    )
+    assert r.returncode == 0, r.stderr
+    js = json.loads(r.stdout.strip().splitlines()[-1])
+    assert js["seq"] == 0 and js["t"] == 0.0
+    assert js["q"] == pytest.approx([0.0, -1.4, 2.0, -2.1707963267948966, -1.5707963267948966, 0.0])
 
 
 def test_toml_and_json5_params_are_read(tmp_path):

@@ -396,11 +396,12 @@ def main(argv=None):
     p.add_argument("--out")
     a = p.parse_args(argv)
     res = run_peers(a.sim, until=a.until, lockstep=a.time == "sim", out=a.out)
-    rws = rows(res.recording)
-    start = res.recording.ee[0]["position"]
-    target = [s + o for s, o in zip(start, (0.2, -0.2, 0.05))]
-    print(json.dumps(dict(sim=a.sim, time=a.time, wall_s=res.wall_s, summary=summarize(rws, target),
-                          loop=loop_stats(res)), indent=2))
+    report = dict(sim=a.sim, time=a.time, wall_s=res.wall_s, loop=loop_stats(res))
+    if a.time == "sim" and 0 in res.recording.ee:
+        start = res.recording.ee[0]["position"]
+        target = [s + o for s, o in zip(start, (0.2, -0.2, 0.05))]
+        report["summary"] = summarize(rows(res.recording), target)
+    print(json.dumps(report, indent=2))
     return 0
 
 

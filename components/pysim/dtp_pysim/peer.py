@@ -274,21 +274,35 @@ def _wait_for(a, lockstep):
     return [] if "none" in names else names
 
 
-def pace(period: float, stop: Stop, f):
+def pace(period: float, stop: Stop, f, stats=None):
     """Calls ``f`` every ``period`` s (absolute deadlines); a late tick runs at
-    once, ticks more than one period late are skipped (as the Rust `pace`)."""
+    once, ticks more than one period late are skipped (as the Rust `pace`).
+    ``stats`` (a dict) counts ``ticks``, ``late`` (ran after their deadline)
+    and ``skipped`` (deadlines dropped)."""
+    if stats is None:
+        stats = {}
+    stats.update(ticks=0, late=0, skipped=0)
     nxt = time.monotonic()
     while not stop.is_set():
         f()
+        stats["ticks"] += 1
         nxt += period
         now = time.monotonic()
         if nxt > now:
             time.sleep(nxt - now)
-        elif now - nxt > period:
-            nxt = now
+        else:
+            stats["late"] += 1
+            if now - nxt > period:
+                stats["skipped"] += int((now - nxt) / period)
+                nxt = now
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # `dtp-pysim sim <flags>` reads like `dtp sim <flags>`: a launcher that
+    # spawns `<exe> sim <flags>` only has to swap the executable.
+    if argv[:1] == ["sim"]:
+        argv = argv[1:]
     a = parser().parse_args(argv)
     level = os.environ.get("DTP_PYSIM_LOG", "WARNING").upper()
     logging.basicConfig(
@@ -387,6 +401,7 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
             last_log = time.monotonic()
         stop.wait(0.05)
     t_start = time.monotonic()
+    stats = {}
     if lockstep:
         with state.lock:
             state.last_progress = time.monotonic()
@@ -420,13 +435,14 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
                 if state.step(list(state.latest_tau)):
                     state.publish()
 
-        pace(prm.timing["dt"], stop, tick)
+        pace(prm.timing["dt"], stop, tick, stats)
     wall = time.monotonic() - t_start
     log.info(
-        "stopped after %d steps in %.3f s wall (%.0f steps/s), %d refused",
+        "stopped after %d steps in %.3f s wall (%.0f steps/s), %d refused, pace %s",
         state.steps,
         wall,
         state.steps / wall if wall > 0 else 0.0,
         state.refused,
+        json.dumps(stats),
     )
     del subs, token
