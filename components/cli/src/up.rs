@@ -574,6 +574,60 @@ pub fn trace_from_recording(
     Ok(tr)
 }
 
+/// The trace of a real-time run: one row per reference received, with the
+/// newest EE state and joint state at or before it; horizons released when
+/// their run's computation ended.
+pub fn trace_from_realtime(sc: &Scenario, rec: &Recording) -> Result<Trace, String> {
+    let mut ee: Vec<EeState> = rec.ee.clone();
+    ee.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let first = ee.first().ok_or("no EE state was recorded")?;
+    let start = first.position;
+    let target = [
+        start[0] + sc.target_offset[0],
+        start[1] + sc.target_offset[1],
+        start[2] + sc.target_offset[2],
+    ];
+    let mut tr = Trace::new(sc, PlantKind::Arm, start, target);
+    let joints: Vec<&JointState> = rec.joints.values().collect();
+    let mut refs: Vec<Reference> = rec.references.clone();
+    refs.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let (mut i, mut j) = (0, 0);
+    for r in &refs {
+        while i + 1 < ee.len() && ee[i + 1].t <= r.t {
+            i += 1;
+        }
+        while j + 1 < joints.len() && joints[j + 1].t <= r.t {
+            j += 1;
+        }
+        let force = joints.get(j).map_or([0.0; 3], |js| js.interaction_force);
+        tr.rows.push(TraceRow::new(r, &ee[i], force));
+    }
+    let horizons: BTreeMap<u64, &Horizon> = rec.horizons.iter().map(|h| (h.id, h)).collect();
+    for st in &rec.statuses {
+        let Ok(status) =
+            serde_json::from_value::<PlanStatus>(serde_json::Value::from(st.status.clone()))
+        else {
+            continue; // no_goal
+        };
+        let solved = !matches!(status, PlanStatus::Idle | PlanStatus::Finishing);
+        tr.runs.push(PlanRun {
+            t: st.t,
+            status,
+            locked: st.locked,
+            estimated_ct: st.estimated_ct,
+            measured_ct: solved.then_some(st.computation_time),
+            t_cum_used: st.t_cum_used,
+        });
+        if let Some(h) = horizons.get(&st.horizon_id) {
+            tr.horizons.push(HorizonRecord {
+                t_release: st.t + st.computation_time,
+                horizon: (*h).clone(),
+            });
+        }
+    }
+    Ok(tr)
+}
+
 pub fn run(a: Args) -> i32 {
     crate::peer::init_log();
     let bad = |m: String| {
@@ -642,12 +696,12 @@ pub fn run(a: Args) -> i32 {
             outcome.recording.horizons.len()
         );
     }
-    if a.realtime {
-        eprintln!(
-            "dtp up: --realtime: summary from the traffic is approximate (wall-clock instants)"
-        );
-    }
-    let trace = match trace_from_recording(&sc, &params, &outcome.recording) {
+    let trace = if a.realtime {
+        trace_from_realtime(&sc, &outcome.recording)
+    } else {
+        trace_from_recording(&sc, &params, &outcome.recording)
+    };
+    let trace = match trace {
         Ok(t) => t,
         Err(e) => {
             eprintln!("dtp up: {e}");
