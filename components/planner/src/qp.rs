@@ -276,7 +276,9 @@ impl Layout {
 /// A reusable solver for horizons of a fixed N, weights and limit structure.
 /// All buffers are allocated in [`HorizonSolver::new`].
 ///
-/// QP layout, per axis (the axes are independent blocks), see [`Layout`]:
+/// The axes are independent, so each is its own QP: the exact fast path is
+/// tried per axis and Clarabel, built once for one axis, solves the axes whose
+/// fast path would violate a bound. QP layout of one axis, see [`Layout`]:
 /// equality rows are the model `x̃_{i+1} − Φ̃x̃_i − b̃₀ũ_i − b̃₁ũ_{i+1} = 0` and
 /// the terminal state; inequality rows are `±v, ±a (±p)` at i = 1…N−1 and `±u`
 /// at i = 0…N, one non-zero each. Keeping the states as variables keeps the
@@ -344,7 +346,8 @@ impl HorizonSolver {
         let nu = n + 1;
         let lay = Layout::new(n, &limits, &weights);
         let nv = lay.nv;
-        let nvar = 3 * nv;
+        // Clarabel gets one axis at a time (the axes are independent).
+        let nvar = nv;
         let foh = Foh::new(1.0 / n as f64);
 
         // P: diagonal (values set per solve).
@@ -353,7 +356,7 @@ impl HorizonSolver {
         let p_vals = vec![1.0; nvar];
         let p = CscMatrix::new(nvar, nvar, colptr, rowval, p_vals.clone());
 
-        let m = 3 * (lay.n_eq_axis + lay.n_ineq_axis);
+        let m = lay.n_eq_axis + lay.n_ineq_axis;
         let mut ti = Vec::new();
         let mut tj = Vec::new();
         let mut tv = Vec::new();
@@ -362,9 +365,9 @@ impl HorizonSolver {
             tj.push(c);
             tv.push(v);
         };
-        for ax in 0..3 {
-            let base = ax * nv;
-            let mut row = ax * lay.n_eq_axis;
+        {
+            let base = 0;
+            let mut row = 0;
             // Model rows: x_{i+1} − Φ x_i − b0 u_i − b1 u_{i+1} = (Φ x_0 for i = 0).
             for i in 0..n {
                 for c in lay.comps() {
@@ -397,9 +400,9 @@ impl HorizonSolver {
                 }
             }
         }
-        for ax in 0..3 {
-            let base = ax * nv;
-            let mut row = 3 * lay.n_eq_axis + ax * lay.n_ineq_axis;
+        {
+            let base = 0;
+            let mut row = lay.n_eq_axis;
             for i in 1..n {
                 for c in Self::limited(&limits) {
                     for sign in [1.0, -1.0] {
@@ -419,8 +422,8 @@ impl HorizonSolver {
         let q = vec![0.0; nvar];
         let b = vec![1.0; m];
         let cones = [
-            SupportedConeT::ZeroConeT(3 * lay.n_eq_axis),
-            SupportedConeT::NonnegativeConeT(3 * lay.n_ineq_axis),
+            SupportedConeT::ZeroConeT(lay.n_eq_axis),
+            SupportedConeT::NonnegativeConeT(lay.n_ineq_axis),
         ];
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings())
             .map_err(|e| QpError::Setup(e.to_string()))?;
@@ -496,13 +499,14 @@ impl HorizonSolver {
         let n = self.n;
         let nu = self.nu;
         let lay = self.layout;
-        let nv = lay.nv;
         let big_t = pb.t_n - pb.t0;
         let lim = self.limits;
         let w = self.weights;
 
         let mut lscale = [0.0; 3];
-        let mut fast_ok = self.fast_path;
+        let mut status = SolveStatus::Solved;
+        let mut iterations = 0;
+        let mut method = SolveMethod::EqualityKkt;
         for ax in 0..3 {
             let p0 = pb.x0[3 * ax];
             let v0 = pb.x0[3 * ax + 1];
@@ -530,7 +534,7 @@ impl HorizonSolver {
             let uscale = l / (big_t * big_t * big_t);
             let wu = w.r * uscale * uscale;
             let norm = wc.iter().copied().fold(wu, f64::max);
-            let base = ax * nv;
+            let base = 0;
             for j in 0..nu {
                 self.p_vals[base + j] = 2.0 * wu / norm;
                 self.q[base + j] = 0.0;
@@ -548,7 +552,7 @@ impl HorizonSolver {
 
             // b: model rows (x̃_0 enters the first), terminal, inequalities.
             let phi = &self.foh.phi;
-            let mut row = ax * lay.n_eq_axis;
+            let mut row = 0;
             for i in 0..n {
                 for c in lay.comps() {
                     self.b[row] = if i == 0 {
@@ -568,7 +572,7 @@ impl HorizonSolver {
                 // The i = 0 terms of the position row are data.
                 self.b[row] = xt_target[POS] - phi[POS][VEL] * xt0[VEL] - phi[POS][ACC] * xt0[ACC];
             }
-            let mut row = 3 * lay.n_eq_axis + ax * lay.n_ineq_axis;
+            let mut row = lay.n_eq_axis;
             for _ in 1..n {
                 for c in Self::limited(&lim) {
                     let (hi, lo) = match c {
@@ -597,6 +601,7 @@ impl HorizonSolver {
                 row += 2;
             }
 
+            let mut fast_ok = self.fast_path;
             if fast_ok {
                 let wcn = [wc[0] / norm, wc[1] / norm, wc[2] / norm];
                 let u = &mut self.scaled_u[ax * nu..(ax + 1) * nu];
@@ -622,38 +627,30 @@ impl HorizonSolver {
                         pos_ok && cd.state(i, VEL, u).abs() <= vb && cd.state(i, ACC, u).abs() <= ab
                     });
             }
-        }
-
-        if fast_ok {
-            return Ok(self.finish(
-                pb,
-                &lscale,
-                SolveStatus::Solved,
-                0,
-                SolveMethod::EqualityKkt,
-            ));
-        }
-        self.solver
-            .update_P(&self.p_vals)
-            .and_then(|_| self.solver.update_q(&self.q))
-            .and_then(|_| self.solver.update_b(&self.b))
-            .map_err(|e| QpError::Setup(e.to_string()))?;
-        self.solver.solve();
-        let sol = &self.solver.solution;
-        let iterations = sol.iterations;
-        let status = match sol.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => SolveStatus::Solved,
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-                SolveStatus::Infeasible
+            if fast_ok {
+                continue;
             }
-            _ => SolveStatus::NumericalFailure,
-        };
-        for ax in 0..3 {
-            for j in 0..nu {
-                self.scaled_u[ax * nu + j] = sol.x[ax * nv + j];
+            method = SolveMethod::Clarabel;
+            self.solver
+                .update_P(&self.p_vals)
+                .and_then(|_| self.solver.update_q(&self.q))
+                .and_then(|_| self.solver.update_b(&self.b))
+                .map_err(|e| QpError::Setup(e.to_string()))?;
+            self.solver.solve();
+            let sol = &self.solver.solution;
+            iterations += sol.iterations;
+            match sol.status {
+                SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+                SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                    // One infeasible axis makes the horizon infeasible.
+                    status = SolveStatus::Infeasible;
+                    break;
+                }
+                _ => status = SolveStatus::NumericalFailure,
             }
+            self.scaled_u[ax * nu..(ax + 1) * nu].copy_from_slice(&sol.x[..nu]);
         }
-        Ok(self.finish(pb, &lscale, status, iterations, SolveMethod::Clarabel))
+        Ok(self.finish(pb, &lscale, status, iterations, method))
     }
 
     /// Re-propagates the scaled jerks in physical units, checks bounds and
