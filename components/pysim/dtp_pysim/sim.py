@@ -490,10 +490,11 @@ class Sim:
         n = self.model.dof
         if len(tau_cmd) != n:
             raise SizeMismatch("tau_cmd", len(tau_cmd), n)
-        tau = np.asarray(tau_cmd, float)
-        bad = np.flatnonzero(~np.isfinite(tau))
-        if bad.size:
-            raise NonFinite("tau_cmd", int(bad[0]))
+        tau = np.array(tau_cmd, float)
+        if not math.isfinite(tau.sum()):
+            bad = np.flatnonzero(~np.isfinite(tau))
+            if bad.size:
+                raise NonFinite("tau_cmd", int(bad[0]))
         self._tau_sat = np.clip(tau, -self.effort, self.effort)
         h = self.dt / self.substeps
         t0 = self._t
@@ -508,8 +509,7 @@ class Sim:
             else:
                 q, qd = self._substep_euler(t, h, q, qd)
             q, qd = self._joint_stops(q, qd)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
-            raise Diverged(t0)
+        self._finite(t0, q, qd)
         self._q, self._qd = q, qd
         self._tau = self._tau_sat.copy()
         self._seq += 1
@@ -522,7 +522,7 @@ class Sim:
     def _joint_stops(self, q, qd):
         hi = q > self.upper
         lo = q < self.lower
-        if hi.any() or lo.any():
+        if hi.any() | lo.any():
             q = np.where(hi, self.upper, np.where(lo, self.lower, q))
             qd = np.where(hi, np.minimum(qd, 0.0), np.where(lo, np.maximum(qd, 0.0), qd))
         return q, qd
@@ -569,7 +569,8 @@ class Sim:
 
     @staticmethod
     def _finite(t, q, v):
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        # A sum is non-finite iff a term is (or it overflows past 1e308: diverged too).
+        if not math.isfinite(q.sum() + v.sum()):
             raise Diverged(t)
 
     def _substep_euler(self, t, h, q, qd):
