@@ -35,7 +35,7 @@ PEERS = ("planner", "selector", "controller", "sim")
 REACHED_TOL_M = 1e-3
 
 
-def interrupted_params(run_time=None) -> dict:
+def interrupted_params() -> dict:
     """Peer parameters of the built-in ``interrupted`` scenario (paper Sec. V):
     +0.2, -0.2, +0.05 m from the start in 10 s, held from 2 s to 10.5 s,
     MPC 5 Hz with a modelled 15 ms computation time, selector 320 Hz, 1 kHz."""
