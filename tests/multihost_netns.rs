@@ -160,14 +160,14 @@ fn planner_on_another_host() {
         si.extend(["--connect".into(), p]);
     }
     si.extend(["--until".into(), "3".into(), "--exit-at-until".into()]);
-    let mut sim = spawn(&b, si, "sim.log", true);
+    procs.0.push(("sim".into(), spawn(&b, si, "sim.log", true)));
 
     let start = Instant::now();
     let status = loop {
-        if let Some(s) = sim.try_wait().unwrap() {
+        if let Some(s) = procs.0[3].1.try_wait().unwrap() {
             break s;
         }
-        for (name, c) in &mut procs.0 {
+        for (name, c) in &mut procs.0[..3] {
             if let Some(s) = c.try_wait().unwrap() {
                 let log =
                     std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default();
@@ -175,7 +175,6 @@ fn planner_on_another_host() {
             }
         }
         if start.elapsed() > Duration::from_secs(180) {
-            let _ = sim.kill();
             panic!(
                 "the run did not complete in 180 s; logs in {}",
                 dir.display()
@@ -183,6 +182,7 @@ fn planner_on_another_host() {
         }
         std::thread::sleep(Duration::from_millis(50));
     };
+    let (_, sim) = procs.0.remove(3);
     let out = sim.wait_with_output().unwrap();
     assert!(status.success(), "sim: {status}");
     let text = String::from_utf8_lossy(&out.stdout);

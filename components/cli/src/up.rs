@@ -6,7 +6,8 @@
 //! scouting off (a full mesh: each peer listens on its own port and connects
 //! to the ports of the peers started before it), subscribes to the traffic
 //! itself, and stops every peer by closing its standard input when the
-//! scenario ends. A peer that exits early is reported by name and exit
+//! scenario ends (or when `dtp up` itself is interrupted: the peers run in
+//! their own process group and exit when their stdin closes). A peer that exits early is reported by name and exit
 //! status. By default it runs in simulated-time lockstep, so the outcome is
 //! the in-process `dtp scenario` outcome; `--realtime` runs on the wall clock.
 
@@ -88,10 +89,15 @@ impl PeerProc {
     pub fn spawn(exe: &Path, name: &str, args: &[String], log: &Path) -> Result<Self, String> {
         let f = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
+        // Own process group: a Ctrl-C in the terminal reaches `dtp up`
+        // only; when it dies the peers' stdin closes and each of them exits
+        // cleanly (closing its zenoh session) instead of being killed.
+        use std::os::unix::process::CommandExt;
         let child = Command::new(exe)
             .arg(name)
             .args(args)
             .arg("--exit-on-stdin-close")
+            .process_group(0)
             .stdin(Stdio::piped())
             .stdout(f)
             .stderr(f2)
