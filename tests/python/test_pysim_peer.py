@@ -11,6 +11,7 @@
   while the simulator keeps publishing joint states, in both clock modes.
 * A disturbance sent over zenoh acts with the push law; flags are those of
   `dtp sim`; bad flags exit 2 with one line.
+* Real time: the four peers on the wall clock with the Python sim.
 
 Every wait has a timeout; nothing asserts on speed.
 """
@@ -361,3 +362,32 @@ def test_swap_in_interrupted_matches_the_rust_simulator(in_process, tmp_path, wh
     assert sum(1 for s in runs if s["locked"]) == summary["locked_runs"]
     if which == "rust":  # the harness itself is faithful: bit for bit
         assert d_ref == 0.0 and d_p == 0.0
+
+
+def test_swap_in_runs_in_real_time(tmp_path):
+    """`--time wall`: the same four peers with the Python sim on the wall
+    clock. Checks semantics only (no speed): joint states are stamped on the
+    active clock, the controller answers them, the arm moves toward the goal
+    until the scripted hold (t = 3 s on the active clock, i.e. since the
+    launch) and the holder then pushes back."""
+    params = harness.interrupted_params()
+    params["disturbances"][0]["t_start"] = 3.0
+    res = harness.run_peers("python", params=params, until=5.0, lockstep=False, out=tmp_path, total_timeout=120.0)
+    rec = res.recording
+    with rec.lock:
+        joints = [rec.joints[k] for k in sorted(rec.joints)]
+        answered = len(rec.torque_arrival)
+        ee = [rec.ee[k] for k in sorted(rec.ee)]
+    assert len(joints) > 500 and answered > 500
+    ts = [j["t"] for j in joints]
+    assert all(b > a for a, b in zip(ts, ts[1:]))  # strictly increasing active time
+    assert 0.0 < ts[0] < 2.5, f"first joint state at {ts[0]} s after the launch"
+    start = ee[0]["position"]
+    toward = [0.2, -0.2, 0.05]
+    p = [e for e in ee if e["t"] <= 3.0][-1]["position"]
+    along = sum((a - b) * t for a, b, t in zip(p, start, toward)) / sum(t * t for t in toward) ** 0.5
+    assert along > 1e-3, along  # ~1 cm per second of motion
+    held = [j for j in joints if 3.01 <= j["t"]]
+    assert held and max(sum(f * f for f in j["interaction_force"]) ** 0.5 for j in held) > 1.0
+    assert all(j["interaction_force"] == [0.0, 0.0, 0.0] for j in joints if j["t"] < 3.0 - 1e-9)
+    assert rec.references and rec.statuses
