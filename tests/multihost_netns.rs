@@ -6,6 +6,8 @@
 //! whatever the topology). Skipped, with a message, where namespaces cannot
 //! be created (not root, no iproute2).
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 #[path = "zenoh_harness.rs"]
 mod harness;
 

@@ -2,6 +2,8 @@
 //! by tests/run_all.sh): subscribed to `dtp/**` during a short run it prints
 //! a JSON payload, schema 1, for every main key.
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 #[path = "zenoh_harness.rs"]
 mod harness;
 

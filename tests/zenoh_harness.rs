@@ -1,7 +1,7 @@
 //! Shared by the zenoh test targets (`#[path = "zenoh_harness.rs"] mod harness;`):
 //! spawns real `dtp` peer processes on loopback, observes their traffic with
 //! a zenoh session of its own, and bounds every wait with a timeout.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used)]
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

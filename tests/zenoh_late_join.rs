@@ -1,6 +1,8 @@
 //! Start order does not matter, and a peer restarted mid-run is picked up.
 //! Real peer processes and zenoh sessions on tcp/127.0.0.1, scouting off.
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 #[path = "zenoh_harness.rs"]
 mod harness;
 

@@ -7,6 +7,8 @@
 //! Lockstep makes the run deterministic, so in fact the whole summary and
 //! every trace row must be identical; that is checked too.
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 #[path = "zenoh_harness.rs"]
 mod harness;
 

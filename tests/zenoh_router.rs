@@ -3,6 +3,8 @@
 //! deploy/zenoh/router/*.json5 describe. The scenario completes through the
 //! router with the same final state as on the peer-to-peer mesh.
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 #[path = "zenoh_harness.rs"]
 mod harness;
 

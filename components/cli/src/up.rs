@@ -169,11 +169,11 @@ impl Recording {
     }
 }
 
+/// The shared recording and the subscribers filling it (keep them alive).
+pub type Recorder = (Arc<Mutex<Recording>>, Vec<zenoh::pubsub::Subscriber<()>>);
+
 /// Subscribes `session` to the keys a run is summarised from.
-pub fn record(
-    session: &zenoh::Session,
-    keys: &Keys,
-) -> Result<(Arc<Mutex<Recording>>, Vec<zenoh::pubsub::Subscriber<()>>), String> {
+pub fn record(session: &zenoh::Session, keys: &Keys) -> Result<Recorder, String> {
     let rec = Arc::new(Mutex::new(Recording::default()));
     let mut subs = Vec::new();
     let r = rec.clone();
@@ -344,18 +344,30 @@ pub struct RunOutcome {
     pub wall_seconds: f64,
 }
 
+/// How [`run_peers`] runs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// End: simulated time (lockstep) or wall seconds (real time).
+    pub until: f64,
+    /// Parameters, logs and outputs go here.
+    pub out: PathBuf,
+    pub lockstep: bool,
+    /// First of five loopback ports, 0 = free ports.
+    pub base_port: u16,
+    pub prefix: String,
+    pub robot: String,
+    /// Give up when time stops advancing for this long, s.
+    pub stall_timeout: f64,
+    /// Print a progress line.
+    pub progress: bool,
+}
+
 /// Runs the four peers until simulated time `until` (lockstep) or for
 /// `until` seconds of wall clock; a dead or stalled peer is an error naming it.
-pub fn run_peers(
-    params: &Params,
-    until: f64,
-    out: &Path,
-    lockstep: bool,
-    base_port: u16,
-    keys_prefix: (&str, &str),
-    stall_timeout: f64,
-    progress: bool,
-) -> Result<RunOutcome, String> {
+pub fn run_peers(params: &Params, o: &RunOptions) -> Result<RunOutcome, String> {
+    let (until, out, lockstep, base_port) = (o.until, o.out.as_path(), o.lockstep, o.base_port);
+    let keys_prefix = (o.prefix.as_str(), o.robot.as_str());
+    let (stall_timeout, progress) = (o.stall_timeout, o.progress);
     let keys = Keys::new(keys_prefix.0, keys_prefix.1).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(out).map_err(|e| format!("--out {}: {e}", out.display()))?;
     let params_path = out.join("params.json");
@@ -676,16 +688,17 @@ pub fn run(a: Args) -> i32 {
             }
         );
     }
-    let outcome = match run_peers(
-        &params,
-        sc.run_time,
-        &a.out,
-        !a.realtime,
-        a.base_port,
-        (&a.prefix, &a.robot),
-        a.stall_timeout,
-        !a.quiet,
-    ) {
+    let opts = RunOptions {
+        until: sc.run_time,
+        out: a.out.clone(),
+        lockstep: !a.realtime,
+        base_port: a.base_port,
+        prefix: a.prefix.clone(),
+        robot: a.robot.clone(),
+        stall_timeout: a.stall_timeout,
+        progress: !a.quiet,
+    };
+    let outcome = match run_peers(&params, &opts) {
         Ok(o) => o,
         Err(e) => {
             eprintln!("dtp up: {e}");

@@ -1,6 +1,8 @@
 //! Codec round trips (property tests, fixed seed) and rejections of
 //! malformed payloads, each checked against the field the error must name.
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 use dtp_interfaces::codec::{decode, describe, encode, json_schema, CodecError};
 use dtp_interfaces::*;
 use proptest::prelude::*;

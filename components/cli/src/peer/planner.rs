@@ -39,6 +39,9 @@ enum Ev {
     ActiveGoal(zenoh::query::Query),
 }
 
+/// What a run published: its horizon, if any, and its status.
+type Outcome = (Option<Horizon>, PlannerStatus);
+
 /// One thing to do at an instant of a window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Job {
@@ -52,7 +55,7 @@ struct Work {
     k: u64,
     ee: EeState,
     jobs: VecDeque<(u64, Job)>,
-    out: Vec<(Option<Horizon>, PlannerStatus)>,
+    out: Vec<Outcome>,
 }
 
 struct Shell {
@@ -75,7 +78,7 @@ struct Shell {
     locks: BTreeMap<u64, LockState>,
     joined: Option<u64>,
     work: Option<Work>,
-    done: Option<(u64, Vec<(Option<Horizon>, PlannerStatus)>)>,
+    done: Option<(u64, Vec<Outcome>)>,
     newest: Arc<Mutex<Option<Horizon>>>,
     horizon_out: Out<Horizon>,
     status_out: Out<PlannerStatus>,
@@ -291,13 +294,7 @@ impl Shell {
 
     /// One MPC run (or a `no_goal` status before the first goal); publishes
     /// the horizon, if any, then the status.
-    fn run(
-        &mut self,
-        t: f64,
-        ee: &EeState,
-        lock: &LockState,
-        latency: f64,
-    ) -> (Option<Horizon>, PlannerStatus) {
+    fn run(&mut self, t: f64, ee: &EeState, lock: &LockState, latency: f64) -> Outcome {
         if !self.goal_sent {
             let st = PlannerStatus {
                 t,
