@@ -157,3 +157,46 @@ fn goal_queries_are_answered() {
     assert!(r.accepted && r.goal_id == 2, "{r:?}");
     run.finish();
 }
+
+/// Real-time mode (`dtp up --realtime`): the peers pace themselves on the
+/// wall clock; the planner solves in its own thread. The arm moves toward the
+/// goal and the planner reports measured computation times. (No timing is
+/// asserted: only that the loop closes and makes progress.)
+#[test]
+fn realtime_peers_close_the_loop() {
+    let dir = harness::scratch("up-realtime");
+    let out = Command::new(harness::dtp_exe())
+        .args([
+            "up",
+            "--scenario",
+            "free",
+            "--realtime",
+            "--until",
+            "4",
+            "--quiet",
+            "--no-plots",
+        ])
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run dtp up");
+    assert!(
+        out.status.success(),
+        "dtp up --realtime failed ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+    let d0: f64 = (0..3)
+        .map(|i| (s.target[i] - s.start[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(s.selector_ticks > 100, "{s:?}");
+    assert!(s.mpc_runs > 3 && s.horizons > 3, "{s:?}");
+    assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
+    assert!(
+        s.final_position_error_m < d0,
+        "no progress: {} of {d0} m left",
+        s.final_position_error_m
+    );
+}
