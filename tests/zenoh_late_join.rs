@@ -80,3 +80,45 @@ fn restarted_selector_is_picked_up() {
         assert!(d < 5e-3, "reference jump {d} m at t = {}", w[1].t);
     }
 }
+
+/// The planner crashes mid-motion and comes back: it asks the selector for
+/// the active goal and the newest horizon id, resumes the goal with its
+/// final time, continues the horizon ids, and the motion completes.
+#[test]
+fn restarted_planner_resumes_the_goal() {
+    let dir = harness::scratch("restart-planner");
+    let mut sc = Scenario::builtin("free").unwrap();
+    sc.run_time = 13.0;
+    let mut run = harness::Run::new(&sc, &dir);
+    for p in ["planner", "selector", "controller", "sim"] {
+        run.start(p);
+    }
+    run.observe();
+    run.wait_until(3.0, T);
+    run.kill("planner");
+    std::thread::sleep(Duration::from_millis(500));
+    run.start("planner");
+    run.wait_until(sc.run_time, T);
+    let params = run.params.clone();
+    let rec = run.finish();
+    // Horizon ids keep increasing across the restart.
+    let mut ids: Vec<u64> = rec.horizons.iter().map(|h| h.id).collect();
+    let n = ids.len();
+    ids.dedup();
+    assert!(ids.windows(2).all(|w| w[0] < w[1]), "ids {ids:?}");
+    assert!(n > 20);
+    let tr = trace_from_recording(&sc, &params, &rec).expect("trace");
+    let last = tr.rows.last().expect("rows");
+    let err: f64 = (0..3)
+        .map(|i| (last.p[i] - tr.target[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(err < 1e-3, "final error {err} m");
+    for w in tr.rows.windows(2) {
+        let d: f64 = (0..3)
+            .map(|i| (w[1].ref_p[i] - w[0].ref_p[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(d < 5e-3, "reference jump {d} m at t = {}", w[1].t);
+    }
+}

@@ -562,8 +562,8 @@ pub fn trace_from_recording(
     }
     let horizons: BTreeMap<u64, &Horizon> = rec.horizons.iter().map(|h| (h.id, h)).collect();
     for (&p, st) in statuses.range(..=end_us) {
-        if st.status == "no_goal" {
-            continue;
+        if st.status == "no_goal" || st.status == "missed" {
+            continue; // not runs: before the first goal, or before a restart
         }
         let status: PlanStatus = serde_json::from_value(serde_json::Value::from(st.status.clone()))
             .map_err(|e| format!("planner status {:?}: {e}", st.status))?;

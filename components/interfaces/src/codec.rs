@@ -550,6 +550,20 @@ impl Message for Disturbance {
     }
 }
 
+impl Message for ActiveGoal {
+    const NAME: &'static str = "ActiveGoal";
+    const FIELDS: &'static [Field] = &[
+        f("goal_id", Ty::U64, "id of the goal"),
+        f("goal", Ty::Struct(GOAL_FIELDS), "the goal"),
+        f("t_accepted", Ty::F64, "time it was accepted, s"),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        self.goal
+            .check()
+            .map_err(|e| CodecError::invalid("goal", e.to_string()))
+    }
+}
+
 impl Message for Clock {
     const NAME: &'static str = "Clock";
     const FIELDS: &'static [Field] = &[f("t", Ty::F64, "simulated time, s")];
@@ -568,7 +582,7 @@ impl Message for PlannerStatus {
         f(
             "status",
             Ty::Str,
-            "no_goal, idle, solved, infeasible_kept, infeasible_hold or finishing",
+            "no_goal, missed, idle, solved, infeasible_kept, infeasible_hold or finishing",
         ),
         f("locked", Ty::Bool, "locking condition seen by the run"),
         f(
@@ -663,6 +677,7 @@ pub fn describe(keys: &crate::keys::Keys) -> Value {
     add::<TorqueCommand>(&mut messages);
     add::<Goal>(&mut messages);
     add::<GoalReply>(&mut messages);
+    add::<ActiveGoal>(&mut messages);
     add::<Disturbance>(&mut messages);
     add::<Clock>(&mut messages);
     add::<PlannerStatus>(&mut messages);

@@ -128,7 +128,8 @@ impl Keys {
     }
 
     /// `…/lock`: locking state and locked time t_cum ([`crate::LockState`]).
-    /// Publisher: selector, 320 Hz. Subscribers: planner (eq. 14–17), observers.
+    /// Publisher: selector, 320 Hz (also a queryable answering the newest).
+    /// Subscribers: planner (eq. 14–17), observers.
     pub fn lock(&self) -> String {
         self.k("lock")
     }
@@ -159,6 +160,14 @@ impl Keys {
     /// A `get` without payload returns the active goal as a `GoalReply`.
     pub fn goal(&self) -> String {
         self.k("goal")
+    }
+
+    /// `…/goal/active`: the goal being driven to ([`crate::ActiveGoal`]).
+    /// Publisher: planner, on each accepted goal. Subscriber: selector, which
+    /// keeps the newest and answers queries on this key, so a planner that
+    /// restarts resumes it.
+    pub fn goal_active(&self) -> String {
+        self.k("goal/active")
     }
 
     /// `…/disturbance`: a disturbance to add at runtime ([`crate::Disturbance`],
@@ -232,7 +241,7 @@ impl Keys {
             put(
                 "lock",
                 self.lock(),
-                "selector",
+                "selector (also queryable: newest lock state)",
                 "planner",
                 "320 Hz",
                 "LockState",
@@ -271,6 +280,14 @@ impl Keys {
                 payload: "Goal",
                 reply: Some("GoalReply"),
             },
+            put(
+                "goal_active",
+                self.goal_active(),
+                "planner (on acceptance); selector answers queries with the newest",
+                "selector",
+                "on demand",
+                "ActiveGoal",
+            ),
             put(
                 "disturbance",
                 self.disturbance(),

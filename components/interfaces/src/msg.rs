@@ -182,7 +182,8 @@ pub struct PlannerStatus {
     /// Id of the horizon published by this run, 0 if none.
     pub horizon_id: u64,
     /// Outcome of the run as the planner core names it (`idle`, `solved`,
-    /// `infeasible_kept`, `infeasible_hold`, `finishing`), or `no_goal` when
+    /// `infeasible_kept`, `infeasible_hold`, `finishing`), `missed` for the
+    /// MPC instants a (re)started planner was not there for, or `no_goal` when
     /// the planner had nothing to plan for (lockstep: one status per MPC
     /// instant, so the selector knows there is no horizon to wait for).
     pub status: String,
@@ -194,4 +195,16 @@ pub struct PlannerStatus {
     pub computation_time: f64,
     /// Locked time t_cum the run used (eqs. 16-17), s.
     pub t_cum_used: f64,
+}
+
+/// The goal the planner is driving to, kept by the selector for a planner
+/// that restarts (it resumes the goal with the same final time).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActiveGoal {
+    pub goal_id: u64,
+    pub goal: Goal,
+    /// Active-clock time the goal was accepted; it is due at
+    /// `t_accepted + goal.duration`.
+    pub t_accepted: f64,
 }

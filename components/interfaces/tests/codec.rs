@@ -152,6 +152,7 @@ proptest! {
         let g = Goal { target, duration };
         roundtrip(&g);
         roundtrip(&GoalReply { accepted, goal_id: id, reason, goal: some.then_some(g) });
+        roundtrip(&ActiveGoal { goal_id: id, goal: g, t_accepted: duration });
     }
 
     #[test]
@@ -403,7 +404,7 @@ fn description_matches_encoding() {
     for r in schema["required"].as_array().unwrap() {
         assert!(v.get(r.as_str().unwrap()).is_some(), "{r} not written");
     }
-    assert_eq!(d["messages"].as_object().unwrap().len(), 11);
+    assert_eq!(d["messages"].as_object().unwrap().len(), 12);
     assert!(d["keys"]
         .as_array()
         .unwrap()

@@ -16,10 +16,10 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use dtp_interfaces::{EeState, Goal, GoalReply, Horizon, LockState, PlannerStatus};
+use dtp_interfaces::{ActiveGoal, EeState, Goal, GoalReply, Horizon, LockState, PlannerStatus};
 use dtp_planner::{PlanStatus, Planner};
 
-use super::link::{ready_token, reply, subscribe, Out};
+use super::link::{query, ready_token, reply, subscribe, Out};
 use super::params::{Params, ScheduledGoal};
 use super::schedule::{secs, us, Schedule};
 use super::{bad_input, failure, init_log, wall_now, PeerArgs, Stop, TimeMode};
@@ -82,15 +82,28 @@ struct Shell {
     newest: Arc<Mutex<Option<Horizon>>>,
     horizon_out: Out<Horizon>,
     status_out: Out<PlannerStatus>,
+    active_out: Out<ActiveGoal>,
+    /// After a restart: published ids continue after the selector's newest
+    /// horizon, and the resumed goal keeps its id (the core counts from 1).
+    id_offset: u64,
+    goal_offset: u64,
+    /// After a restart: the goal to resume at the first EE state.
+    resume: Option<ActiveGoal>,
 }
 
 impl Shell {
     fn set_goal(&mut self, t: f64, g: &Goal, ee: &EeState) -> GoalReply {
         match self.core.set_goal(t, g, ee) {
             Ok(id) => {
+                let id = id + self.goal_offset;
                 tracing::info!("goal {id} accepted at t = {t}: {g:?}");
                 self.active = Some((id, *g));
                 self.goal_sent = true;
+                self.active_out.put(&ActiveGoal {
+                    goal_id: id,
+                    goal: *g,
+                    t_accepted: t,
+                });
                 GoalReply {
                     accepted: true,
                     goal_id: id,
@@ -154,7 +167,8 @@ impl Shell {
                 None => self.waiting.push((g, q)),
             },
             Ev::ActiveGoal(q) => {
-                let (goal_id, goal) = match (self.active, self.core.goal_id()) {
+                let current = self.core.goal_id().map(|c| c + self.goal_offset);
+                let (goal_id, goal) = match (self.active, current) {
                     (Some((id, g)), Some(cur)) if id == cur => (id, Some(g)),
                     _ => (0, None),
                 };
@@ -175,6 +189,33 @@ impl Shell {
         }
     }
 
+    /// After a restart: resume the goal the selector kept, with its final
+    /// time, and skip the scripted goals already behind us.
+    fn resume_goal(&mut self, t: f64, t_us_end: u64, ee: &EeState) {
+        let Some(a) = self.resume.take() else {
+            return;
+        };
+        for (i, g) in self.goals.iter().enumerate() {
+            if us(g.t) <= t_us_end || g.t <= t {
+                self.goal_done[i] = true;
+            }
+        }
+        let remaining = a.t_accepted + a.goal.duration - t;
+        let g = Goal {
+            target: a.goal.target,
+            duration: remaining,
+        };
+        match self.core.set_goal(t, &g, ee) {
+            Ok(_) => {
+                tracing::info!("resumed goal {} at t = {t}, {remaining} s left", a.goal_id);
+                self.active = Some((a.goal_id, a.goal));
+                self.goal_sent = true;
+                self.active_out.put(&a);
+            }
+            Err(e) => tracing::warn!("cannot resume goal {}: {}", a.goal_id, e.reason),
+        }
+    }
+
     /// Real time: scripted goals whose time has come.
     fn wall_goals(&mut self, t: f64, ee: &EeState) {
         let start = *self.start.get_or_insert(ee.position);
@@ -191,6 +232,7 @@ impl Shell {
         self.latest_ee = Some(ee);
         if !self.lockstep {
             let t = wall_now(self.epoch);
+            self.resume_goal(t, 0, &ee);
             self.wall_goals(t, &ee);
             self.answer_waiting(t, &ee);
             return;
@@ -236,6 +278,7 @@ impl Shell {
         if self.work.is_some() {
             return;
         }
+        self.resume_goal(ee.t, hi, &ee);
         self.answer_waiting(ee.t, &ee);
         let mut jobs: Vec<(u64, Job)> = Vec::new();
         for (i, g) in self.goals.iter().enumerate() {
@@ -309,8 +352,11 @@ impl Shell {
             self.status_out.put(&st);
             return (None, st);
         }
+        // The core knows its own horizon ids only.
+        let mut lock = *lock;
+        lock.horizon_id = lock.horizon_id.saturating_sub(self.id_offset);
         let start = Instant::now();
-        let step = self.core.plan(t, ee, lock);
+        let step = self.core.plan(t, ee, &lock);
         let solved = !matches!(step.status, PlanStatus::Idle | PlanStatus::Finishing);
         let ct = if !solved {
             0.0
@@ -322,8 +368,13 @@ impl Shell {
         if solved {
             self.core.record_computation_time(ct);
         }
-        let horizon_id = step.horizon.as_ref().map_or(0, |h| h.id);
-        if let Some(h) = &step.horizon {
+        let horizon = step.horizon.map(|mut h| {
+            h.id += self.id_offset;
+            h.goal_id += self.goal_offset;
+            h
+        });
+        let horizon_id = horizon.as_ref().map_or(0, |h| h.id);
+        if let Some(h) = &horizon {
             self.horizon_out.put(h);
             if let Ok(mut n) = self.newest.lock() {
                 *n = Some(h.clone());
@@ -335,7 +386,7 @@ impl Shell {
             .unwrap_or_else(|| format!("{:?}", step.status));
         let st = PlannerStatus {
             t,
-            goal_id: self.core.goal_id().unwrap_or(0),
+            goal_id: self.core.goal_id().map_or(0, |g| g + self.goal_offset),
             horizon_id,
             status,
             locked: step.locked,
@@ -344,7 +395,7 @@ impl Shell {
             t_cum_used: step.t_cum_used,
         };
         self.status_out.put(&st);
-        (step.horizon, st)
+        (horizon, st)
     }
 }
 
@@ -392,7 +443,30 @@ pub fn run(a: Args) -> i32 {
             newest: newest.clone(),
             horizon_out: Out::new(&session, keys.horizon())?,
             status_out: Out::new(&session, keys.planner_status())?,
+            active_out: Out::new(&session, keys.goal_active())?,
+            id_offset: 0,
+            goal_offset: 0,
+            resume: None,
         };
+        // A restart: continue after the selector's newest horizon id and
+        // resume the goal it kept (nothing answers on a fresh start).
+        let wait = Duration::from_millis(500);
+        if let Ok(locks) = query::<LockState, LockState>(&session, &keys.lock(), None, wait) {
+            shell.id_offset = locks.iter().map(|l| l.horizon_id).max().unwrap_or(0);
+        }
+        if let Ok(goals) =
+            query::<ActiveGoal, ActiveGoal>(&session, &keys.goal_active(), None, wait)
+        {
+            if let Some(a) = goals.into_iter().max_by_key(|g| g.goal_id) {
+                tracing::info!(
+                    "restart: resuming goal {} after horizon {}",
+                    a.goal_id,
+                    shell.id_offset
+                );
+                shell.goal_offset = a.goal_id.saturating_sub(1);
+                shell.resume = Some(a);
+            }
+        }
         let (tx, rx) = mpsc::channel::<Ev>();
         let t1 = tx.clone();
         let _e = subscribe::<EeState, _>(&session, keys.ee_state(), move |m| {

@@ -10,10 +10,11 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use dtp_interfaces::{EeState, Horizon, LockState, PlannerStatus, Reference};
+use dtp_interfaces::{ActiveGoal, EeState, Horizon, LockState, PlannerStatus, Reference};
 use dtp_selector::Selector;
+use zenoh::Wait;
 
-use super::link::{query, ready_token, subscribe, Out};
+use super::link::{query, ready_token, reply, subscribe, Out};
 use super::params::Params;
 use super::schedule::{secs, us, Schedule};
 use super::{bad_input, failure, init_log, pace, wall_now, PeerArgs, Stop, TimeMode};
@@ -210,6 +211,38 @@ pub fn run(a: Args) -> i32 {
                 s.on_ee(ee)
             }
         })?;
+        // Latest values for a planner that restarts: the active goal and
+        // our newest lock state (its horizon id tells the new planner where
+        // to continue the ids).
+        let active: Arc<Mutex<Option<ActiveGoal>>> = Arc::new(Mutex::new(None));
+        let a1 = active.clone();
+        let _ga = subscribe::<ActiveGoal, _>(&session, keys.goal_active(), move |g| {
+            if let Ok(mut a) = a1.lock() {
+                *a = Some(g);
+            }
+        })?;
+        let a2 = active.clone();
+        let _gq = session
+            .declare_queryable(keys.goal_active())
+            .callback(move |q| {
+                if let Ok(a) = a2.lock() {
+                    if let Some(g) = a.as_ref() {
+                        reply(&q, g);
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| e.to_string())?;
+        let s = state.clone();
+        let _lq = session
+            .declare_queryable(keys.lock())
+            .callback(move |q| {
+                if let Ok(s) = s.lock() {
+                    reply(&q, &s.core.lock_state());
+                }
+            })
+            .wait()
+            .map_err(|e| e.to_string())?;
         // Late joiner: the planner answers with its newest horizon.
         match query::<Horizon, Horizon>(&session, &keys.horizon(), None, Duration::from_secs(1)) {
             Ok(hs) => {
