@@ -78,6 +78,10 @@ struct Shell {
     locks: BTreeMap<u64, LockState>,
     joined: Option<u64>,
     work: Option<Work>,
+    /// EE states of later windows that arrived while a run waited for its
+    /// lock state (the chain does not wait for the planner when the
+    /// planner latency spans several steps).
+    backlog: VecDeque<EeState>,
     done: Option<(u64, Vec<Outcome>)>,
     newest: Arc<Mutex<Option<Horizon>>>,
     horizon_out: Out<Horizon>,
@@ -275,7 +279,10 @@ impl Shell {
                 return;
             }
         }
-        if self.work.is_some() {
+        if let Some(w) = &self.work {
+            if k > w.k {
+                self.backlog.push_back(ee);
+            }
             return;
         }
         self.resume_goal(ee.t, hi, &ee);
@@ -333,6 +340,12 @@ impl Shell {
             w.jobs.pop_front();
         }
         self.done = Some((w.k, w.out));
+        while self.work.is_none() {
+            let Some(ee) = self.backlog.pop_front() else {
+                break;
+            };
+            self.on_ee(ee);
+        }
     }
 
     /// One MPC run (or a `no_goal` status before the first goal); publishes
@@ -439,6 +452,7 @@ pub fn run(a: Args) -> i32 {
             locks: BTreeMap::new(),
             joined: None,
             work: None,
+            backlog: VecDeque::new(),
             done: None,
             newest: newest.clone(),
             horizon_out: Out::new(&session, keys.horizon())?,

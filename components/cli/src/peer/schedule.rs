@@ -17,6 +17,14 @@
 //!    planner outcomes released by then) and the planner its runs in `W_k`
 //!    (each with the lock state of the last selector tick at or before it);
 //! 4. sim steps on torque `k`.
+//!
+//! One case is not reproduced exactly: the runner's planner reads the lock
+//! state after the horizons released at its instant were adopted even when
+//! no selector tick falls on that instant, while here the planner gets the
+//! lock state published at the last tick. With the paper's rates every MPC
+//! instant is a selector tick (0.2 s is 64 periods of 1/320 s), so runs
+//! match bit for bit; with rates where it is not, a horizon released between
+//! a tick and the next MPC run is seen by that run one tick late.
 
 use super::params::Timing;
 
