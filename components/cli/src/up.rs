@@ -33,6 +33,9 @@ pub struct Args {
     /// Scenario: a built-in name (free, interrupted, quicker) or a file.
     #[arg(long, default_value = "interrupted")]
     pub scenario: String,
+    /// Planning scheme; overrides the scenario's.
+    #[arg(long, value_enum)]
+    pub scheme: Option<crate::scenario::SchemeArg>,
     /// Directory for the summary, the plots, the parameters and the peer logs.
     #[arg(long, default_value = "out/up")]
     pub out: PathBuf,
@@ -656,6 +659,12 @@ pub fn run(a: Args) -> i32 {
         Ok(s) => s,
         Err(e) => return bad(format!("--scenario: {e}")),
     };
+    if let Some(s) = a.scheme {
+        sc.scheme = match s {
+            crate::scenario::SchemeArg::Proposed => dtp_planner::Scheme::Proposed,
+            crate::scenario::SchemeArg::Baseline => dtp_planner::Scheme::Baseline,
+        };
+    }
     if let Some(u) = a.until {
         sc.run_time = u;
         if let Err(e) = sc.validate() {
