@@ -200,3 +200,41 @@ fn realtime_peers_close_the_loop() {
         s.final_position_error_m
     );
 }
+
+/// The other branches of the strategy go through zenoh unchanged too: the
+/// quicker motion and the baseline scheme (which hits infeasible horizons).
+#[test]
+fn up_matches_in_process_quicker_and_baseline() {
+    for (name, scheme) in [("quicker", "proposed"), ("interrupted", "baseline")] {
+        let dir = harness::scratch(&format!("up-{name}-{scheme}"));
+        let out = Command::new(harness::dtp_exe())
+            .args([
+                "up",
+                "--scenario",
+                name,
+                "--scheme",
+                scheme,
+                "--quiet",
+                "--no-plots",
+            ])
+            .args(["--stall-timeout", "60", "--out"])
+            .arg(&dir)
+            .output()
+            .expect("run dtp up");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let up: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+        let mut sc = Scenario::builtin(name).unwrap();
+        if scheme == "baseline" {
+            sc.scheme = dtp_planner::Scheme::Baseline;
+        }
+        let (ip, _) = in_process(&sc);
+        if scheme == "baseline" {
+            assert!(ip.infeasible_runs > 0, "{ip:?}");
+        }
+        assert_eq!(ip, up, "{name} {scheme}");
+    }
+}
