@@ -74,6 +74,7 @@ impl Run {
             prefix: "dtp".into(),
             robot: "arm6".into(),
             log_dir: dir.to_path_buf(),
+            sim_program: None,
         };
         let keys = Keys::default();
         let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();

@@ -238,3 +238,46 @@ fn up_matches_in_process_quicker_and_baseline() {
         assert_eq!(ip, up, "{name} {scheme}");
     }
 }
+
+/// `dtp up --sim python`: the Python (Pinocchio) simulator in place of the
+/// Rust one, same keys and codec. Different integrator code, so the outcome
+/// matches within tolerance rather than bit for bit: completion time within
+/// one selector period, final error within 1 µm, peak force within 1e-6
+/// relative. Skipped when the .venv with dtp_pysim is absent.
+#[test]
+fn up_with_the_python_sim_matches_within_tolerance() {
+    let py = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    let ok = py.exists()
+        && Command::new(&py)
+            .args(["-c", "import dtp_pysim"])
+            .status()
+            .is_ok_and(|s| s.success());
+    if !ok {
+        eprintln!(
+            "SKIPPED: {} with dtp_pysim not found (tests/run_all.sh installs it)",
+            py.display()
+        );
+        return;
+    }
+    let dir = harness::scratch("up-python-sim");
+    let out = Command::new(harness::dtp_exe())
+        .args(["up", "--sim", "python", "--python"])
+        .arg(&py)
+        .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run dtp up");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let up: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+    let (ip, _) = in_process(&Scenario::builtin("interrupted").unwrap());
+    assert!(up.reached);
+    let (a, b) = (ip.completion_time_s.unwrap(), up.completion_time_s.unwrap());
+    assert!((a - b).abs() <= 0.003125, "completion {a} vs {b}");
+    assert!((ip.final_position_error_m - up.final_position_error_m).abs() <= 1e-6);
+    let (fa, fb) = (ip.max_interaction_force_n, up.max_interaction_force_n);
+    assert!((fa - fb).abs() <= 1e-6 * fa, "peak force {fa} vs {fb}");
+}

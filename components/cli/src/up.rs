@@ -33,6 +33,14 @@ pub struct Args {
     /// Scenario: a built-in name (free, interrupted, quicker) or a file.
     #[arg(long, default_value = "interrupted")]
     pub scenario: String,
+    /// Simulator peer: `rust` (`dtp sim`) or `python` (the Pinocchio
+    /// simulator of components/pysim, `PYTHON -m dtp_pysim`).
+    #[arg(long, value_parser = ["rust", "python"], default_value = "rust")]
+    pub sim: String,
+    /// Python for `--sim python` (default: `.venv/bin/python` of the
+    /// working directory or of the repository).
+    #[arg(long, value_name = "PATH")]
+    pub python: Option<PathBuf>,
     /// Planning scheme; overrides the scenario's.
     #[arg(long, value_enum)]
     pub scheme: Option<crate::scenario::SchemeArg>,
@@ -90,14 +98,25 @@ pub struct PeerProc {
 impl PeerProc {
     /// Spawns `exe <name> <args…> --exit-on-stdin-close`, stdout and stderr to `log`.
     pub fn spawn(exe: &Path, name: &str, args: &[String], log: &Path) -> Result<Self, String> {
+        Self::spawn_program(exe, &[name.to_string()], name, args, log)
+    }
+
+    /// Spawns `program <pre…> <args…> --exit-on-stdin-close` as peer `name`.
+    pub fn spawn_program(
+        program: &Path,
+        pre: &[String],
+        name: &str,
+        args: &[String],
+        log: &Path,
+    ) -> Result<Self, String> {
         let f = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
         let f2 = f.try_clone().map_err(|e| e.to_string())?;
         // Own process group: a Ctrl-C in the terminal reaches `dtp up`
         // only; when it dies the peers' stdin closes and each of them exits
         // cleanly (closing its zenoh session) instead of being killed.
         use std::os::unix::process::CommandExt;
-        let child = Command::new(exe)
-            .arg(name)
+        let child = Command::new(program)
+            .args(pre)
             .args(args)
             .arg("--exit-on-stdin-close")
             .process_group(0)
@@ -105,7 +124,7 @@ impl PeerProc {
             .stdout(f)
             .stderr(f2)
             .spawn()
-            .map_err(|e| format!("cannot start {name}: {e}"))?;
+            .map_err(|e| format!("cannot start {name} ({}): {e}", program.display()))?;
         Ok(PeerProc {
             name: name.to_string(),
             child,
@@ -281,6 +300,10 @@ pub struct Launch {
     pub prefix: String,
     pub robot: String,
     pub log_dir: PathBuf,
+    /// Another simulator in place of `dtp sim`: program and its first
+    /// arguments (e.g. `.venv/bin/python -m dtp_pysim`); it gets the flags
+    /// of `dtp sim`.
+    pub sim_program: Option<(PathBuf, Vec<String>)>,
 }
 
 impl Launch {
@@ -331,6 +354,17 @@ impl Launch {
 
     pub fn spawn(&self, i: usize) -> Result<PeerProc, String> {
         let name = PEERS[i];
+        if name == "sim" {
+            if let Some((program, pre)) = &self.sim_program {
+                return PeerProc::spawn_program(
+                    program,
+                    pre,
+                    name,
+                    &self.args(i),
+                    &self.log_dir.join("sim.log"),
+                );
+            }
+        }
         PeerProc::spawn(
             &self.exe,
             name,
@@ -363,6 +397,8 @@ pub struct RunOptions {
     pub stall_timeout: f64,
     /// Print a progress line.
     pub progress: bool,
+    /// See [`Launch::sim_program`].
+    pub sim_program: Option<(PathBuf, Vec<String>)>,
 }
 
 /// Runs the four peers until simulated time `until` (lockstep) or for
@@ -395,6 +431,7 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> Result<RunOutcome, String> 
         prefix: keys_prefix.0.into(),
         robot: keys_prefix.1.into(),
         log_dir: out.to_path_buf(),
+        sim_program: o.sim_program.clone(),
     };
     // Our own session: an observer connected to every listening peer.
     let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
@@ -697,7 +734,25 @@ pub fn run(a: Args) -> i32 {
             }
         );
     }
+    let sim_program =
+        if a.sim == "python" {
+            let python = a.python.clone().or_else(|| {
+                let local = PathBuf::from(".venv/bin/python");
+                let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+                [local, repo].into_iter().find(|p| p.exists())
+            });
+            match python {
+                Some(p) if p.exists() => Some((p, vec!["-m".to_string(), "dtp_pysim".to_string()])),
+                _ => return bad(
+                    "--sim python: no .venv/bin/python (run tests/run_all.sh, or pass --python)"
+                        .into(),
+                ),
+            }
+        } else {
+            None
+        };
     let opts = RunOptions {
+        sim_program,
         until: sc.run_time,
         out: a.out.clone(),
         lockstep: !a.realtime,
