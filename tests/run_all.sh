@@ -12,7 +12,7 @@ fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 
 cargo build --release --workspace --bins
-cargo test --release --workspace
+cargo test --release --workspace --no-fail-fast
 
 # pytest exits 5 when it collects nothing; that is a failure here too.
 .venv/bin/python -m pytest -q tests/python
