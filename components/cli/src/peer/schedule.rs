@@ -211,6 +211,10 @@ mod tests {
         assert_eq!(z.planner_needed_by(0), None);
         assert_eq!(z.planner_needed_by(200_000), Some(0));
         assert_eq!(z.planner_needed_by(203_125), Some(200_000));
-        assert_eq!(secs(3125), 0.003125);
+        // The runner's conversion (t_us as f64 * 1e-6, not always the
+        // nearest double to the decimal) round-trips through us().
+        for t in (0..2_000_000u64).step_by(125) {
+            assert_eq!(us(secs(t)), t);
+        }
     }
 }
