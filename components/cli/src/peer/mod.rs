@@ -167,3 +167,51 @@ pub fn pace(period: Duration, stop: &Stop, mut f: impl FnMut()) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::{CommandFactory, Parser, Subcommand};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(subcommand)]
+        c: C,
+    }
+
+    #[derive(Subcommand)]
+    enum C {
+        Planner(super::planner::Args),
+        Selector(super::selector::Args),
+        Controller(super::controller::Args),
+        Sim(super::sim::Args),
+        Goal(crate::goal::Args),
+        Up(crate::up::Args),
+        Interfaces(super::describe::Args),
+        BenchLoop(super::bench::Args),
+    }
+
+    /// clap's own consistency checks (duplicate flags, bad defaults), which
+    /// release builds do not run by themselves.
+    #[test]
+    fn flags_are_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    /// `ZenohArgs::to_flags` gives back the same settings when parsed.
+    #[test]
+    fn zenoh_flags_round_trip() {
+        let z = super::session::ZenohArgs::loopback(Some(7447), &[7448, 7449]);
+        let mut argv = vec!["x".to_string(), "controller".into()];
+        argv.extend(z.to_flags());
+        let Ok(Cli {
+            c: C::Controller(a),
+        }) = Cli::try_parse_from(argv)
+        else {
+            panic!("parse")
+        };
+        assert_eq!(a.peer.zenoh.to_flags(), z.to_flags());
+        let cfg = a.peer.zenoh.config().expect("config");
+        let text = format!("{cfg}");
+        assert!(text.contains("tcp/127.0.0.1:7448"), "{text}");
+    }
+}
