@@ -33,13 +33,23 @@ pub fn dtp_exe() -> PathBuf {
 /// A scratch directory under the target dir, fresh for each test.
 pub fn scratch(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("current_exe");
-    let dir = exe
+    let root = exe
         .parent()
         .and_then(Path::parent)
         .expect("target dir")
-        .join("zenoh-tests")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+        .join("zenoh-tests");
+    // Keep only the newest run of each test (its logs help when it fails).
+    if let Ok(entries) = std::fs::read_dir(&root) {
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().to_string();
+            if n.rsplit_once('-')
+                .is_some_and(|(stem, pid)| stem == name && pid.parse::<u32>().is_ok())
+            {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    let dir = root.join(format!("{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
 }
