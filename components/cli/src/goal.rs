@@ -23,8 +23,10 @@ pub struct Args {
     /// How long to wait for the planner's answer, s.
     #[arg(long, default_value_t = 5.0)]
     pub timeout: f64,
+    /// First chunk(s) of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
     pub prefix: String,
+    /// Robot name, second chunk of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
     pub robot: String,
     /// Print the reply as JSON.

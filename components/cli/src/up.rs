@@ -50,11 +50,14 @@ pub struct Args {
     /// Run on the wall clock instead of simulated-time lockstep.
     #[arg(long)]
     pub realtime: bool,
-    /// First of the four loopback ports (0 = pick free ports).
+    /// First of five loopback ports: planner, selector, controller, this
+    /// observer, sim (0 = pick free ports).
     #[arg(long, default_value_t = 0)]
     pub base_port: u16,
+    /// First chunk(s) of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
     pub prefix: String,
+    /// Robot name, second chunk of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
     pub robot: String,
     /// Give up when simulated time stops advancing for this long, s.

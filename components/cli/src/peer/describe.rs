@@ -8,8 +8,10 @@ pub struct Args {
     /// Print the JSON description (schema version, keys, a JSON Schema per message).
     #[arg(long)]
     pub json: bool,
+    /// First chunk(s) of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
     pub prefix: String,
+    /// Robot name, second chunk of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
     pub robot: String,
 }
