@@ -142,11 +142,12 @@ class SimProc:
     """The Python sim alone (``--wait-for none``), listening on a loopback
     port; the test's session connects to it."""
 
-    def __init__(self, tmp_path, time_mode, extra=()):
+    def __init__(self, tmp_path, time_mode, extra=(), program=None):
         self.port = free_ports(1)[0]
         self.log = tmp_path / "pysim.log"
         f = open(self.log, "wb")
-        cmd = [sys.executable, "-m", "dtp_pysim", "--mode", "peer", "--listen", f"tcp/127.0.0.1:{self.port}"]
+        program = program or [sys.executable, "-m", "dtp_pysim"]
+        cmd = [*program, "--mode", "peer", "--listen", f"tcp/127.0.0.1:{self.port}"]
         cmd += ["--no-multicast-scouting", "--time", time_mode, "--wait-for", "none", "--exit-on-stdin-close", *extra]
         self.p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=f, stderr=subprocess.STDOUT)
         f.close()
@@ -266,6 +267,21 @@ def test_malformed_torque_is_dropped_in_real_time(tmp_path):
     log = s.log.read_text()
     assert log.count("dropped a malformed TorqueCommand") == len(MALFORMED), log
     assert "Traceback" not in log
+
+
+def test_the_rust_sim_also_survives_bad_torques_in_real_time(tmp_path):
+    # The same abuse against `dtp sim`: a wrong-length torque used to stall its
+    # wall-clock loop for good (the core refused every later step).
+    s = SimProc(tmp_path, "wall", ["--epoch", "0"], program=[str(DTP), "sim"])
+    try:
+        s.next_state()
+        for b in MALFORMED:
+            s.put(KEYS.torque(), b)
+        s.torque(0, [0.0] * 5)
+        mark = s.next_state()["seq"]
+        assert s.next_state(pred=lambda m: m["seq"] >= mark + 200)["seq"] >= mark + 200
+    finally:
+        assert s.close() == 0
 
 
 def test_disturbance_over_zenoh_pushes_with_its_ramp(tmp_path):

@@ -5,7 +5,11 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "dtp", version, about = "Disturbance-aware MPC trajectory planning (Paparusso et al.)")]
+#[command(
+    name = "dtp",
+    version,
+    about = "Disturbance-aware MPC trajectory planning (Paparusso et al.)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -109,6 +109,7 @@ MESSAGES = {
         ("reason", STR),
         ("goal", ("optional", ("struct", GOAL_FIELDS))),
     ),
+    "ActiveGoal": (("goal_id", U64), ("goal", ("struct", GOAL_FIELDS)), ("t_accepted", F64)),
     "Disturbance": (
         ("t_start", F64),
         ("t_end", F64),
@@ -289,11 +290,19 @@ def _check_goal_reply(m):
             raise _invalid("goal", str(e)) from None
 
 
+def _check_active_goal(m):
+    try:
+        _positive("duration", m["goal"]["duration"])
+    except CodecError as e:
+        raise _invalid("goal", str(e)) from None
+
+
 CHECKS = {
     "Horizon": _check_horizon,
     "LockState": lambda m: _non_negative("t_cum", m["t_cum"]),
     "Goal": lambda m: _positive("duration", m["duration"]),
     "GoalReply": _check_goal_reply,
+    "ActiveGoal": _check_active_goal,
     "JointState": _check_joint_state,
     "TorqueCommand": _check_torque,
     "Disturbance": _check_disturbance,

@@ -80,6 +80,10 @@ class Keys:
         """Queryable of the planner: Goal -> GoalReply."""
         return self._k("goal")
 
+    def goal_active(self) -> str:
+        """ActiveGoal: planner (on acceptance) -> selector, which answers queries with the newest."""
+        return self._k("goal/active")
+
     def disturbance(self) -> str:
         """Disturbance to add; anyone -> **this simulator**, on demand."""
         return self._k("disturbance")
@@ -113,6 +117,7 @@ class Keys:
             put("joint_state", self.joint_state(), "JointState"),
             put("torque", self.torque(), "TorqueCommand"),
             dict(name="goal", key=self.goal(), kind="query", payload="Goal", reply="GoalReply"),
+            put("goal_active", self.goal_active(), "ActiveGoal"),
             put("disturbance", self.disturbance(), "Disturbance"),
             put("clock", self.clock(), "Clock"),
             put("planner_status", self.planner_status(), "PlannerStatus"),

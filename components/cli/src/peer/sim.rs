@@ -89,6 +89,16 @@ impl State {
 
     fn on_torque(&mut self, cmd: TorqueCommand) {
         if !self.lockstep {
+            // Adopt only a command the core can take, so one bad message does
+            // not stall the wall-clock loop (it keeps the previous torque).
+            let dof = self.latest_tau.len();
+            if cmd.tau.len() != dof || cmd.tau.iter().any(|v| !v.is_finite()) {
+                tracing::warn!(
+                    "torque refused: {} values (expected {dof}) or a non-finite one",
+                    cmd.tau.len()
+                );
+                return;
+            }
             self.latest_tau = cmd.tau;
             return;
         }
@@ -252,8 +262,11 @@ pub fn run(a: Args) -> i32 {
             let period = Duration::from_secs_f64(params.timing.dt);
             pace(period, &stop, || {
                 if let Ok(mut s) = state.lock() {
-                    let tau = s.latest_tau.clone();
-                    if s.step(&tau) {
+                    // Borrow the torque out and back: no allocation per step.
+                    let tau = std::mem::take(&mut s.latest_tau);
+                    let stepped = s.step(&tau);
+                    s.latest_tau = tau;
+                    if stepped {
                         s.publish();
                     }
                 }
