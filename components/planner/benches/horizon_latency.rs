@@ -1,11 +1,12 @@
 //! Latency distribution of one horizon solve: p50 / p99 / max over many
-//! solves, for the cases of `horizon.rs`, and over the horizons of a whole
-//! `interrupted` run (re-solved from a recording of their problems).
+//! solves, for the cases of `common.rs`.
 //! Run: `cargo bench -p dtp-planner --bench horizon_latency`.
 
 use std::time::Instant;
 
 use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, Weights};
+
+mod common;
 
 fn percentiles(mut v: Vec<f64>) -> (f64, f64, f64) {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -37,43 +38,8 @@ fn measure(name: &str, pb: &HorizonProblem, fast: bool, cold: bool, reps: usize)
 }
 
 fn main() {
-    let mut x0 = [0.0; 9];
-    x0[0] = 0.195;
-    x0[1] = 0.02;
-    x0[3] = -0.196;
-    x0[4] = -0.015;
-    x0[6] = 0.049;
-    let cases = [
-        (
-            "10 s, from rest",
-            HorizonProblem {
-                x0: [0.0; 9],
-                t0: 0.03,
-                t_n: 10.0,
-                target: [0.2, -0.2, 0.05],
-            },
-        ),
-        (
-            "0.3 s, end of a motion",
-            HorizonProblem {
-                x0,
-                t0: 9.7,
-                t_n: 10.0,
-                target: [0.2, -0.2, 0.05],
-            },
-        ),
-        (
-            "1.3 s, velocity-limited",
-            HorizonProblem {
-                x0: [0.0; 9],
-                t0: 0.0,
-                t_n: 1.3,
-                target: [0.2, -0.2, 0.05],
-            },
-        ),
-    ];
     let reps = 3000;
-    for (name, pb) in &cases {
+    for (name, pb) in &common::problems() {
         for cold in [true, false] {
             measure(name, pb, true, cold, reps);
         }
