@@ -8,6 +8,9 @@
 //!
 //! Time is always passed in; nothing here reads a clock or touches a network.
 
+// Index loops mirror the equations (x_i[c], axis ax) in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
 pub mod kkt;
 pub mod model;
 pub mod qp;
