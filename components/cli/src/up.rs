@@ -22,7 +22,7 @@ use dtp_interfaces::{EeState, Horizon, JointState, Keys, LockState, PlannerStatu
 
 use dtp_planner::PlanStatus;
 
-use crate::peer::link::subscribe;
+use crate::peer::link::subscribe_state;
 use crate::peer::params::{Params, RobotSpec, ScheduledGoal, Timing};
 use crate::peer::schedule::{secs, us};
 use crate::peer::session::ZenohArgs;
@@ -200,63 +200,20 @@ pub type Recorder = (Arc<Mutex<Recording>>, Vec<zenoh::pubsub::Subscriber<()>>);
 /// Subscribes `session` to the keys a run is summarised from.
 pub fn record(session: &zenoh::Session, keys: &Keys) -> Result<Recorder, String> {
     let rec = Arc::new(Mutex::new(Recording::default()));
-    let mut subs = Vec::new();
-    let r = rec.clone();
-    subs.push(subscribe::<JointState, _>(
-        session,
-        keys.joint_state(),
-        move |m| {
-            if let Ok(mut r) = r.lock() {
-                r.joints.insert(m.seq, m);
-            }
-        },
-    )?);
-    let r = rec.clone();
-    subs.push(subscribe::<EeState, _>(
-        session,
-        keys.ee_state(),
-        move |m| {
-            if let Ok(mut r) = r.lock() {
-                r.ee.push(m);
-            }
-        },
-    )?);
-    let r = rec.clone();
-    subs.push(subscribe::<Reference, _>(
-        session,
-        keys.reference(),
-        move |m| {
-            if let Ok(mut r) = r.lock() {
-                r.references.push(m);
-            }
-        },
-    )?);
-    let r = rec.clone();
-    subs.push(subscribe::<LockState, _>(session, keys.lock(), move |m| {
-        if let Ok(mut r) = r.lock() {
-            r.locks.push(m);
-        }
-    })?);
-    let r = rec.clone();
-    subs.push(subscribe::<Horizon, _>(
-        session,
-        keys.horizon(),
-        move |m| {
-            if let Ok(mut r) = r.lock() {
-                r.horizons.push(m);
-            }
-        },
-    )?);
-    let r = rec.clone();
-    subs.push(subscribe::<PlannerStatus, _>(
-        session,
-        keys.planner_status(),
-        move |m| {
-            if let Ok(mut r) = r.lock() {
-                r.statuses.push(m);
-            }
-        },
-    )?);
+    let subs = vec![
+        subscribe_state::<JointState, _>(session, keys.joint_state(), &rec, |r, m| {
+            r.joints.insert(m.seq, m);
+        })?,
+        subscribe_state::<EeState, _>(session, keys.ee_state(), &rec, |r, m| r.ee.push(m))?,
+        subscribe_state::<Reference, _>(session, keys.reference(), &rec, |r, m| {
+            r.references.push(m)
+        })?,
+        subscribe_state::<LockState, _>(session, keys.lock(), &rec, |r, m| r.locks.push(m))?,
+        subscribe_state::<Horizon, _>(session, keys.horizon(), &rec, |r, m| r.horizons.push(m))?,
+        subscribe_state::<PlannerStatus, _>(session, keys.planner_status(), &rec, |r, m| {
+            r.statuses.push(m)
+        })?,
+    ];
     Ok((rec, subs))
 }
 

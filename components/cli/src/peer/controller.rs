@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 use dtp_controller::Controller;
 use dtp_interfaces::{EeState, JointState, Reference, TorqueCommand};
 
-use super::link::{ready_token, subscribe, Out};
+use super::link::{ready_token, subscribe_state, Out};
 use super::params::Params;
 use super::schedule::{us, Schedule};
 use super::{bad_input, failure, init_log, PeerArgs, Stop, TimeMode};
@@ -198,17 +198,11 @@ pub fn run(a: Args) -> i32 {
             ee_out: Out::new(&session, keys.ee_state())?,
             torque_out: Out::new(&session, keys.torque())?,
         }));
-        let s1 = state.clone();
-        let _r = subscribe::<Reference, _>(&session, keys.reference(), move |r| {
-            if let Ok(mut s) = s1.lock() {
-                s.on_reference(r)
-            }
+        let _r = subscribe_state::<Reference, _>(&session, keys.reference(), &state, |s, m| {
+            s.on_reference(m)
         })?;
-        let s2 = state.clone();
-        let _j = subscribe::<JointState, _>(&session, keys.joint_state(), move |js| {
-            if let Ok(mut s) = s2.lock() {
-                s.on_joint(js)
-            }
+        let _j = subscribe_state::<JointState, _>(&session, keys.joint_state(), &state, |s, m| {
+            s.on_joint(m)
         })?;
         let _token = ready_token(&session, &keys, NAME)?;
         Stop::new(a.peer.exit_on_stdin_close).wait();

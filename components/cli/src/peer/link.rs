@@ -88,6 +88,26 @@ where
         .map_err(|e| format!("cannot subscribe to {key}: {e}"))
 }
 
+/// [`subscribe`], handing each decoded message to `handler` with the shared
+/// peer state locked (a poisoned lock drops the message).
+pub fn subscribe_state<M, S>(
+    session: &zenoh::Session,
+    key: String,
+    state: &std::sync::Arc<std::sync::Mutex<S>>,
+    handler: fn(&mut S, M),
+) -> Result<zenoh::pubsub::Subscriber<()>, String>
+where
+    M: Message + Send + 'static,
+    S: Send + 'static,
+{
+    let state = state.clone();
+    subscribe::<M, _>(session, key, move |m| {
+        if let Ok(mut s) = state.lock() {
+            handler(&mut s, m)
+        }
+    })
+}
+
 /// Declares this peer's liveliness token `…/ready/<peer>`.
 pub fn ready_token(
     session: &zenoh::Session,

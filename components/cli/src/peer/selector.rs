@@ -14,7 +14,7 @@ use dtp_interfaces::{ActiveGoal, EeState, Horizon, LockState, PlannerStatus, Ref
 use dtp_selector::Selector;
 use zenoh::Wait;
 
-use super::link::{query, ready_token, reply, subscribe, Out};
+use super::link::{query, ready_token, reply, subscribe, subscribe_state, Out};
 use super::params::Params;
 use super::schedule::{secs, us, Schedule};
 use super::{bad_input, failure, init_log, pace, wall_now, PeerArgs, Stop, TimeMode};
@@ -193,24 +193,17 @@ pub fn run(a: Args) -> i32 {
             ref_out: Out::new(&session, keys.reference())?,
             lock_out: Out::new(&session, keys.lock())?,
         }));
-        let s = state.clone();
-        let _h = subscribe::<Horizon, _>(&session, keys.horizon(), move |h| {
-            if let Ok(mut s) = s.lock() {
-                s.on_horizon(h)
-            }
+        let _h = subscribe_state::<Horizon, _>(&session, keys.horizon(), &state, |s, m| {
+            s.on_horizon(m)
         })?;
-        let s = state.clone();
-        let _p = subscribe::<PlannerStatus, _>(&session, keys.planner_status(), move |st| {
-            if let Ok(mut s) = s.lock() {
-                s.on_status(st)
-            }
-        })?;
-        let s = state.clone();
-        let _e = subscribe::<EeState, _>(&session, keys.ee_state(), move |ee| {
-            if let Ok(mut s) = s.lock() {
-                s.on_ee(ee)
-            }
-        })?;
+        let _p = subscribe_state::<PlannerStatus, _>(
+            &session,
+            keys.planner_status(),
+            &state,
+            |s, m| s.on_status(m),
+        )?;
+        let _e =
+            subscribe_state::<EeState, _>(&session, keys.ee_state(), &state, |s, m| s.on_ee(m))?;
         // Latest values for a planner that restarts: the active goal and
         // our newest lock state (its horizon id tells the new planner where
         // to continue the ids).

@@ -18,7 +18,7 @@ use dtp_interfaces::{Clock, Disturbance, JointState, TorqueCommand};
 use dtp_sim::Sim;
 use zenoh::Wait;
 
-use super::link::{peers_alive, ready_token, subscribe, Out};
+use super::link::{peers_alive, ready_token, subscribe_state, Out};
 use super::params::Params;
 use super::{bad_input, failure, init_log, pace, wall_now, PeerArgs, Stop, TimeMode};
 
@@ -183,18 +183,13 @@ pub fn run(a: Args) -> i32 {
             clock_out: Out::new(&session, keys.clock())?,
             lockstep,
         }));
-        let s = state.clone();
-        let _t = subscribe::<TorqueCommand, _>(&session, keys.torque(), move |cmd| {
-            if let Ok(mut s) = s.lock() {
-                s.on_torque(cmd)
-            }
+        let _t = subscribe_state::<TorqueCommand, _>(&session, keys.torque(), &state, |s, m| {
+            s.on_torque(m)
         })?;
-        let s = state.clone();
-        let _d = subscribe::<Disturbance, _>(&session, keys.disturbance(), move |d| {
-            if let Ok(mut s) = s.lock() {
-                s.on_disturbance(d)
-            }
-        })?;
+        let _d =
+            subscribe_state::<Disturbance, _>(&session, keys.disturbance(), &state, |s, m| {
+                s.on_disturbance(m)
+            })?;
         let _token = ready_token(&session, &keys, NAME)?;
         // Start order does not matter: wait for the peers we need.
         let mut last_log = Instant::now();
