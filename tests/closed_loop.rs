@@ -209,3 +209,44 @@ fn a_short_hold_shifts_the_final_time_by_the_locked_time_without_a_locked_replan
         s.locked_time_s
     );
 }
+
+#[test]
+fn a_run_writes_the_summary_the_trace_and_the_plots() {
+    let sc = Scenario::builtin("free").unwrap();
+    let trace = run_scenario(&sc, PlantKind::PointMass, |_| {}).unwrap();
+    let dir = std::env::temp_dir().join(format!("dtp-report-{}", std::process::id()));
+    let summary = dtp::scenario::report(&dir, &trace, true).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    for field in [
+        "scenario",
+        "scheme",
+        "plant",
+        "reached",
+        "final_position_error_m",
+        "completion_time_s",
+        "last_planned_tN_s",
+        "mpc_runs",
+        "locked_runs",
+        "infeasible_runs",
+        "first_infeasible_s",
+        "max_reference_step_m",
+        "max_interaction_force_n",
+        "max_tracking_error_m",
+    ] {
+        assert!(json.get(field).is_some(), "summary.json lacks {field}");
+    }
+    assert_eq!(json["mpc_runs"], summary.mpc_runs);
+    // One CSV row per selector tick, plus the header.
+    let csv = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    assert_eq!(csv.lines().count(), trace.rows.len() + 1);
+    assert_eq!(trace.rows.len(), (sc.run_time * 320.0) as usize + 1);
+    for png in ["trajectory.png", "computation_time.png"] {
+        let bytes = std::fs::read(dir.join(png)).unwrap();
+        assert!(
+            bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG\r\n\x1a\n"),
+            "{png}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
