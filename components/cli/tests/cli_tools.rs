@@ -1,4 +1,5 @@
-//! `dtp plan` as a user runs it: exit codes and the one-line error.
+//! `dtp plan` and `dtp scenario` as a user runs them: exit codes and the
+//! one-line error.
 
 use std::io::Write;
 use std::process::{Command, Stdio};
@@ -62,4 +63,32 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
         assert!(err.contains(field), "{err} should name {field}");
         assert!(!err.contains("panicked"));
     }
+}
+
+#[test]
+fn a_bad_scenario_file_exits_2_naming_the_field() {
+    let dir = std::env::temp_dir().join(format!("dtp-bad-scenario-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("bad.toml");
+    std::fs::write(
+        &file,
+        "name = \"bad\"\ntarget_offset = [0.2, 0.0, 0.0]\nduration = -3.0\nrun_time = 5.0\n",
+    )
+    .unwrap();
+    for (arg, needle) in [
+        (file.to_str().unwrap(), "duration"),
+        ("no-such", "unknown scenario"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_dtp"))
+            .args(["scenario", arg, "--plant", "point-mass", "-q", "--no-plots"])
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
