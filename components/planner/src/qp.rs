@@ -1,9 +1,12 @@
 //! The fixed-final-time horizon QP of the paper's Sec. III (eq. 10), solved with
 //! Clarabel.
 //!
-//! Decision variables are the jerk samples `u_0 … u_N` of the three axes and,
-//! to keep the KKT system sparse, the states `x_1 … x_N` tied to them by the
-//! first-order-hold model of [`crate::model`] as equality rows.
+//! The three axes are independent, so each is its own QP: its decision
+//! variables are the jerk samples `u_0 … u_N` and, to keep the KKT system
+//! sparse, the states `x_1 … x_N` tied to them by the first-order-hold model
+//! of [`crate::model`] as equality rows. An axis whose equality-constrained
+//! optimum already satisfies every bound is solved exactly without Clarabel
+//! ([`crate::kkt`]).
 //!
 //! **Scaling.** Near the end of a motion the horizon shrinks (h → a few ms), far
 //! from it h is about a second: in physical units the QP data then span many
@@ -11,10 +14,10 @@
 //! length T = t_N − t_0 and, per axis, positions over a length L, so that
 //! `p̃ = (p − p₀)/L, ṽ = vT/L, ã = aT²/L, ũ = uT³/L`. The scaled model has
 //! h̃ = 1/N for every horizon, so the constraint matrix is built once, at
-//! construction, and only P's (diagonal) weights, q and b change between solves. Each axis'
-//! cost is divided by a positive constant; the axes are decoupled, so the
-//! minimiser in physical units is unchanged (tested against an unscaled KKT
-//! solve in physical units).
+//! construction, and only P's (diagonal) weights, q and b change between
+//! solves. Each axis' cost is divided by a positive constant, which leaves its
+//! minimiser unchanged (tested against an unscaled KKT solve in physical
+//! units).
 //!
 //! **Tolerance.** After each solve the trajectory is re-propagated in physical
 //! units from the returned jerks; a horizon is reported `Solved` only if every
