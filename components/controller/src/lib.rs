@@ -42,6 +42,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use dtp_interfaces::{EeState, JointState, Reference};
+use dtp_robot::linalg::{cholesky_in_place, cholesky_substitute};
 use dtp_robot::{na, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};
 
@@ -322,7 +323,11 @@ impl Controller {
             for i in 0..n {
                 self.minv_jt[(i, c)] = self.jac[(c, i)];
             }
-            cholesky_solve_column(&self.mass, &mut self.minv_jt, c);
+            // Column c of the column-major n×6 buffer is contiguous.
+            cholesky_substitute(
+                &self.mass,
+                &mut self.minv_jt.as_mut_slice()[c * n..(c + 1) * n],
+            );
         }
         let mut b = na::Matrix6::zeros();
         for r in 0..6 {
@@ -424,49 +429,6 @@ fn check_reference(r: &Reference) -> Result<na::UnitQuaternion<f64>, ControllerE
         return Err(ControllerError::ZeroQuaternion);
     }
     Ok(na::UnitQuaternion::from_quaternion(q))
-}
-
-/// In-place Cholesky factorisation (lower triangle) of an SPD matrix.
-fn cholesky_in_place(a: &mut na::DMatrix<f64>) -> bool {
-    let n = a.nrows();
-    for j in 0..n {
-        let mut d = a[(j, j)];
-        for k in 0..j {
-            d -= a[(j, k)] * a[(j, k)];
-        }
-        if !(d > 0.0 && d.is_finite()) {
-            return false;
-        }
-        let d = d.sqrt();
-        a[(j, j)] = d;
-        for i in (j + 1)..n {
-            let mut s = a[(i, j)];
-            for k in 0..j {
-                s -= a[(i, k)] * a[(j, k)];
-            }
-            a[(i, j)] = s / d;
-        }
-    }
-    true
-}
-
-/// Solves L Lᵀ x = b for column `c` of `x` in place.
-fn cholesky_solve_column(l: &na::DMatrix<f64>, x: &mut na::MatrixXx6<f64>, c: usize) {
-    let n = l.nrows();
-    for i in 0..n {
-        let mut s = x[(i, c)];
-        for k in 0..i {
-            s -= l[(i, k)] * x[(k, c)];
-        }
-        x[(i, c)] = s / l[(i, i)];
-    }
-    for i in (0..n).rev() {
-        let mut s = x[(i, c)];
-        for k in (i + 1)..n {
-            s -= l[(k, i)] * x[(k, c)];
-        }
-        x[(i, c)] = s / l[(i, i)];
-    }
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@
 pub use k::nalgebra as na;
 
 mod chain;
+pub mod linalg;
 
 use na::{Matrix3, Matrix6, Vector3, Vector6};
 use std::ops::AddAssign;

@@ -65,6 +65,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use dtp_interfaces::{Disturbance, DisturbanceKind, JointState};
+use dtp_robot::linalg::{cholesky_in_place, cholesky_substitute};
 use dtp_robot::{na, JointKind, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};
 
@@ -607,9 +608,10 @@ impl Sim {
                 }
             }
         }
-        if !cholesky_solve_in_place(&mut self.a, &mut self.rhs) {
+        if !cholesky_in_place(&mut self.a) {
             return Err(SimError::Singular { t });
         }
+        cholesky_substitute(&self.a, self.rhs.as_mut_slice());
         for i in 0..n {
             self.qd_new[i] = self.rhs[i];
             self.q_new[i] += h * self.rhs[i];
@@ -687,46 +689,6 @@ fn push_factor(elapsed: f64, ramp: f64) -> f64 {
     } else {
         (elapsed / ramp).clamp(0.0, 1.0)
     }
-}
-
-/// Solves `A x = b` for symmetric positive definite `A` in place (`A` is
-/// overwritten by its Cholesky factor, `b` by `x`). Returns false if `A` is not
-/// positive definite. No allocation.
-pub(crate) fn cholesky_solve_in_place(a: &mut na::DMatrix<f64>, b: &mut na::DVector<f64>) -> bool {
-    let n = a.nrows();
-    for j in 0..n {
-        let mut d = a[(j, j)];
-        for k in 0..j {
-            d -= a[(j, k)] * a[(j, k)];
-        }
-        if d.is_nan() || d <= 0.0 || !d.is_finite() {
-            return false;
-        }
-        let d = d.sqrt();
-        a[(j, j)] = d;
-        for i in (j + 1)..n {
-            let mut s = a[(i, j)];
-            for k in 0..j {
-                s -= a[(i, k)] * a[(j, k)];
-            }
-            a[(i, j)] = s / d;
-        }
-    }
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= a[(i, k)] * b[k];
-        }
-        b[i] = s / a[(i, i)];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in (i + 1)..n {
-            s -= a[(k, i)] * b[k];
-        }
-        b[i] = s / a[(i, i)];
-    }
-    true
 }
 
 #[cfg(test)]
