@@ -14,9 +14,8 @@ use dtp_controller::Controller;
 use dtp_interfaces::{EeState, JointState, Reference, TorqueCommand};
 
 use super::link::{ready_token, subscribe_state, Out};
-use super::params::Params;
 use super::schedule::{us, Schedule};
-use super::{bad_input, failure, init_log, PeerArgs, Stop, TimeMode};
+use super::{bad_input, failure, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -161,15 +160,10 @@ impl State {
 }
 
 pub fn run(a: Args) -> i32 {
-    init_log();
     const NAME: &str = "controller";
-    let keys = match a.peer.keys() {
-        Ok(k) => k,
-        Err(e) => return bad_input(NAME, e),
-    };
-    let params = match Params::load_or_default(a.peer.params.as_deref()) {
-        Ok(p) => p,
-        Err(e) => return bad_input(NAME, e),
+    let (keys, params) = match a.peer.start(NAME) {
+        Ok(kp) => kp,
+        Err(code) => return code,
     };
     let model = match params.robot.load() {
         Ok(m) => m,

@@ -90,6 +90,16 @@ impl PeerArgs {
     pub fn keys(&self) -> Result<Keys, String> {
         Keys::new(&self.prefix, &self.robot).map_err(|e| e.to_string())
     }
+
+    /// The common start of every peer: logging, keys and parameters. A bad
+    /// flag or parameter file is `Err(2)` after one line naming it.
+    pub fn start(&self, peer: &str) -> Result<(Keys, params::Params), i32> {
+        init_log();
+        let keys = self.keys().map_err(|e| bad_input(peer, e))?;
+        let params = params::Params::load_or_default(self.params.as_deref())
+            .map_err(|e| bad_input(peer, e))?;
+        Ok((keys, params))
+    }
 }
 
 /// Initialises logging once: `RUST_LOG` if set, else errors only from zenoh

@@ -20,9 +20,9 @@ use dtp_interfaces::{ActiveGoal, EeState, Goal, GoalReply, Horizon, LockState, P
 use dtp_planner::{PlanStatus, Planner};
 
 use super::link::{query, ready_token, reply, subscribe, Out};
-use super::params::{Params, ScheduledGoal};
+use super::params::ScheduledGoal;
 use super::schedule::{secs, us, Schedule};
-use super::{bad_input, failure, init_log, wall_now, PeerArgs, Stop, TimeMode};
+use super::{bad_input, failure, wall_now, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -413,15 +413,10 @@ impl Shell {
 }
 
 pub fn run(a: Args) -> i32 {
-    init_log();
     const NAME: &str = "planner";
-    let keys = match a.peer.keys() {
-        Ok(k) => k,
-        Err(e) => return bad_input(NAME, e),
-    };
-    let params = match Params::load_or_default(a.peer.params.as_deref()) {
-        Ok(p) => p,
-        Err(e) => return bad_input(NAME, e),
+    let (keys, params) = match a.peer.start(NAME) {
+        Ok(kp) => kp,
+        Err(code) => return code,
     };
     let core = match Planner::new(&params.planner) {
         Ok(c) => c,

@@ -15,9 +15,8 @@ use dtp_selector::Selector;
 use zenoh::Wait;
 
 use super::link::{query, ready_token, reply, subscribe, subscribe_state, Out};
-use super::params::Params;
 use super::schedule::{secs, us, Schedule};
-use super::{bad_input, failure, init_log, pace, wall_now, PeerArgs, Stop, TimeMode};
+use super::{bad_input, failure, pace, wall_now, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -159,15 +158,10 @@ impl State {
 }
 
 pub fn run(a: Args) -> i32 {
-    init_log();
     const NAME: &str = "selector";
-    let keys = match a.peer.keys() {
-        Ok(k) => k,
-        Err(e) => return bad_input(NAME, e),
-    };
-    let params = match Params::load_or_default(a.peer.params.as_deref()) {
-        Ok(p) => p,
-        Err(e) => return bad_input(NAME, e),
+    let (keys, params) = match a.peer.start(NAME) {
+        Ok(kp) => kp,
+        Err(code) => return code,
     };
     let core = match Selector::new(&params.selector, params.planner.n + 1) {
         Ok(c) => c,

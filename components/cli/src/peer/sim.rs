@@ -19,8 +19,7 @@ use dtp_sim::Sim;
 use zenoh::Wait;
 
 use super::link::{peers_alive, ready_token, subscribe_state, Out};
-use super::params::Params;
-use super::{bad_input, failure, init_log, pace, wall_now, PeerArgs, Stop, TimeMode};
+use super::{bad_input, failure, pace, wall_now, PeerArgs, Stop, TimeMode};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -126,15 +125,10 @@ impl State {
 }
 
 pub fn run(a: Args) -> i32 {
-    init_log();
     const NAME: &str = "sim";
-    let keys = match a.peer.keys() {
-        Ok(k) => k,
-        Err(e) => return bad_input(NAME, e),
-    };
-    let params = match Params::load_or_default(a.peer.params.as_deref()) {
-        Ok(p) => p,
-        Err(e) => return bad_input(NAME, e),
+    let (keys, params) = match a.peer.start(NAME) {
+        Ok(kp) => kp,
+        Err(code) => return code,
     };
     if let Some(u) = a.until {
         if !u.is_finite() {
