@@ -206,42 +206,16 @@ fn goals_that_cannot_be_met_are_rejected_with_a_reason() {
     };
     let mut p = Planner::new(&cfg).unwrap();
     let here = rest(0.0, [0.0; 3]);
-    let r = p.set_goal(
-        0.0,
-        &Goal {
-            target: [0.2, 0.0, 0.0],
-            duration: 0.5,
-        },
-        &here,
-    );
-    assert!(r.unwrap_err().reason.contains("unreachable"));
-    let r = p.set_goal(
-        0.0,
-        &Goal {
-            target: [2.0, 0.0, 0.0],
-            duration: 30.0,
-        },
-        &here,
-    );
-    assert!(r.unwrap_err().reason.contains("workspace"));
-    let r = p.set_goal(
-        0.0,
-        &Goal {
-            target: [f64::NAN, 0.0, 0.0],
-            duration: 3.0,
-        },
-        &here,
-    );
-    assert!(r.unwrap_err().reason.contains("malformed"));
-    let r = p.set_goal(
-        0.0,
-        &Goal {
-            target: [0.1, 0.0, 0.0],
-            duration: -1.0,
-        },
-        &here,
-    );
-    assert!(r.unwrap_err().reason.contains("malformed"));
+    for (target, duration, reason) in [
+        ([0.2, 0.0, 0.0], 0.5, "unreachable"),
+        ([2.0, 0.0, 0.0], 30.0, "workspace"),
+        ([f64::NAN, 0.0, 0.0], 3.0, "malformed"),
+        ([0.1, 0.0, 0.0], -1.0, "malformed"),
+    ] {
+        let r = p.set_goal(0.0, &Goal { target, duration }, &here);
+        let e = r.expect_err("the goal must be refused");
+        assert!(e.reason.contains(reason), "{reason}: {}", e.reason);
+    }
     // Nothing was accepted: the planner is idle.
     let s = p.plan(0.0, &here, &LockState::default());
     assert_eq!(s.status, PlanStatus::Idle);
