@@ -1,12 +1,17 @@
-"""The Python codec and keys (dtp_pysim.codec, dtp_pysim.keys) against the Rust definitions.
+"""The Python codec and keys (dtp_pysim.codec, dtp_pysim.keys), driven by
+``components/interfaces/protocol.json``.
 
-* No drift: ``target/release/dtp interfaces --json`` (the Rust description of
-  every key and message) is compared with the Python key builders and the
-  JSON Schema that the Python field tables translate to (names, kinds,
-  payloads, field names, types, array sizes, required fields, schema version).
-* A second method: a small JSON-Schema checker run on the Rust schemas
-  agrees with the Python decoder on many mutated payloads.
-* Each rejection of the decoder, with the field it names.
+* No drift: the protocol file the Python side loads equals what
+  ``target/release/dtp interfaces --json`` prints (so a stale file fails here
+  too), and the keys built from it equal the Rust keys for two prefixes.
+* The file is what drives the codec: a changed size, version or key in a
+  copy of it changes what the decoder accepts; a schema keyword the decoder
+  does not understand, or a message whose cross-field rules would be lost,
+  is refused when loading; a missing file is a one-line error.
+* A second method: a small JSON-Schema checker run on the same schemas
+  agrees with the decoder on many mutated payloads.
+* Each rejection of the decoder, with the field it names (the texts of
+  ``codec.rs``); round trips; encode refuses what decode refuses.
 """
 
 import copy
@@ -14,6 +19,7 @@ import json
 import math
 import random
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -23,6 +29,7 @@ from dtp_pysim.keys import KeyError_, Keys
 
 ROOT = Path(__file__).resolve().parents[2]
 DTP = ROOT / "target" / "release" / "dtp"
+PROTOCOL_FILE = ROOT / "components" / "interfaces" / "protocol.json"
 
 
 def rust_describe(*args):
@@ -37,77 +44,32 @@ def described():
     return rust_describe()
 
 
-# ------------------------------------------------ tables -> JSON Schema
+@pytest.fixture
+def raw():
+    """A copy of the checked-in protocol file, to modify."""
+    return json.loads(PROTOCOL_FILE.read_text())
 
 
-def ty_schema(ty):
-    num = {"type": "number"}
-    k = ty[0]
-    if k == "f64":
-        return num
-    if k == "u64":
-        return {"type": "integer", "minimum": 0}
-    if k == "bool":
-        return {"type": "boolean"}
-    if k == "str":
-        return {"type": "string"}
-    if k == "f64array":
-        return {"type": "array", "items": num, "minItems": ty[1], "maxItems": ty[1]}
-    if k == "f64vec":
-        return {"type": "array", "items": num}
-    if k == "f64arrayvec":
-        return {"type": "array", "items": {"type": "array", "items": num, "minItems": ty[1], "maxItems": ty[1]}}
-    if k == "enum":
-        return {"type": "string", "enum": list(ty[1])}
-    if k == "struct":
-        return object_schema(ty[1])
-    if k == "tagged":
-        return {
-            "oneOf": [
-                {"type": "object", "properties": {n: object_schema(fs)}, "required": [n], "additionalProperties": False}
-                for n, fs in ty[1]
-            ]
-        }
-    if k == "optional":
-        return {"anyOf": [ty_schema(ty[1]), {"type": "null"}]}
-    raise AssertionError(k)
+def load_modified(tmp_path, raw):
+    p = tmp_path / "protocol.json"
+    p.write_text(json.dumps(raw))
+    return codec.load(p)
 
 
-def object_schema(fields, with_schema=False, title=None):
-    props, required = {}, []
-    if with_schema:
-        props[codec.SCHEMA_FIELD] = {"const": codec.SCHEMA_VERSION}
-        required.append(codec.SCHEMA_FIELD)
-    for name, ty in fields:
-        props[name] = ty_schema(ty)
-        if ty[0] != "optional":
-            required.append(name)
-    s = {"type": "object", "properties": props, "required": required, "additionalProperties": False}
-    if title:
-        s["title"] = title
-    return s
+# ------------------------------------------------------ one protocol file
 
 
-def strip_descriptions(v):
-    if isinstance(v, dict):
-        return {k: strip_descriptions(x) for k, x in v.items() if k != "description"}
-    if isinstance(v, list):
-        return [strip_descriptions(x) for x in v]
-    return v
-
-
-def test_schema_version_encoding_and_message_set(described):
-    assert described["schema_version"] == codec.SCHEMA_VERSION
-    assert described["schema_field"] == codec.SCHEMA_FIELD
-    assert described["encoding"] == codec.ENCODING
-    assert sorted(described["messages"]) == sorted(codec.MESSAGES)
-
-
-@pytest.mark.parametrize("name", sorted(codec.MESSAGES))
-def test_message_tables_match_rust(described, name):
-    rust = strip_descriptions(described["messages"][name])
-    ours = object_schema(codec.MESSAGES[name], with_schema=True, title=name)
-    assert ours == rust
+def test_the_protocol_file_is_what_dtp_interfaces_prints(described):
+    proto = codec.protocol()
+    assert proto.path == PROTOCOL_FILE.resolve(), "DTP_PROTOCOL is set: this test checks the checked-in file"
+    assert proto.raw == described, (
+        "components/interfaces/protocol.json is stale: regenerate it with "
+        "`target/release/dtp interfaces --json > components/interfaces/protocol.json`"
+    )
+    assert proto.message_names == sorted(described["messages"])
+    assert (proto.schema_version, proto.schema_field, proto.encoding) == (
+        described["schema_version"], described["schema_field"], described["encoding"]
+    )
 
 
 @pytest.mark.parametrize("prefix,robot", [("dtp", "arm6"), ("lab/dtp", "left_arm")])
@@ -115,13 +77,30 @@ def test_keys_match_rust(prefix, robot):
     d = rust_describe("--prefix", prefix, "--robot", robot)
     keys = Keys(prefix, robot)
     assert d["key_base"] == str(keys)
-    rust = [{k: e[k] for k in ("name", "key", "kind", "payload", "reply") if k in e} for e in d["keys"]]
-    assert keys.describe() == rust
+    assert keys.describe() == d["keys"]
     by_name = {e["name"]: e["key"] for e in d["keys"]}
     for name, key in by_name.items():
         if name != "ready":
             assert getattr(keys, name)() == key
     assert keys.ready("<peer>") == by_name["ready"]
+    assert keys.ready("sim") == f"{prefix}/{robot}/ready/sim"
+    assert keys.ready_all() == f"{prefix}/{robot}/ready/*" and keys.all() == f"{prefix}/{robot}/**"
+    # What the simulator peer uses.
+    for name in ("joint_state", "torque", "disturbance", "clock"):
+        assert name in by_name
+
+
+def test_keys_come_from_the_file(tmp_path, raw):
+    raw["keys"].append(dict(raw["keys"][0], name="camera", key=raw["key_base"] + "/sensors/camera"))
+    keys = Keys("lab", "left", protocol=load_modified(tmp_path, raw))
+    assert keys.camera() == "lab/left/sensors/camera"
+    with pytest.raises(AttributeError, match="no key 'lidar'"):
+        keys.lidar()
+    with pytest.raises(TypeError):
+        keys.ready()
+    raw["keys"].append(dict(raw["keys"][0], name="stray", key="elsewhere/stray"))
+    with pytest.raises(codec.ProtocolError, match="not under key_base"):
+        Keys(protocol=load_modified(tmp_path, raw))
 
 
 @pytest.mark.parametrize(
@@ -141,6 +120,67 @@ def test_bad_key_names(prefix, robot, needle):
     with pytest.raises(KeyError_) as e:
         Keys(prefix, robot)
     assert needle in str(e.value)
+
+
+def test_a_changed_schema_changes_the_decoder(tmp_path, raw):
+    tau = raw["messages"]["TorqueCommand"]["properties"]["tau"]
+    tau["minItems"] = tau["maxItems"] = 6
+    for m in raw["messages"].values():
+        m["properties"]["schema"]["const"] = 2
+    raw["schema_version"] = 2
+    proto = load_modified(tmp_path, raw)
+    msg = {"t": 0.0, "seq": 1, "tau": [0.0] * 6}
+    assert json.loads(proto.encode("TorqueCommand", msg))["schema"] == 2
+    with pytest.raises(codec.CodecError, match=r"^tau: expected 6 elements, found 5$"):
+        proto.encode("TorqueCommand", dict(msg, tau=[0.0] * 5))
+    with pytest.raises(codec.CodecError, match=r"schema: version 1 is not supported \(this build speaks 2\)"):
+        proto.decode("TorqueCommand", codec.encode("TorqueCommand", msg))
+
+
+@pytest.mark.parametrize(
+    "edit,needle",
+    [
+        (lambda r: r["messages"]["Clock"]["properties"]["t"].update(pattern="x"),
+         "messages.Clock.properties.t: unsupported JSON Schema keyword(s) ['pattern']"),
+        (lambda r: r["messages"]["Clock"]["properties"]["t"].update(type="null"), "messages.Clock.properties.t"),
+        (lambda r: r["messages"]["Goal"]["properties"]["target"].update(minItems=2), "fixed sizes"),
+        (lambda r: r["messages"]["Horizon"]["properties"]["id"].pop("minimum"), "minimum 0"),
+        (lambda r: r["messages"]["EeState"].pop("additionalProperties"), "additionalProperties: false"),
+        (lambda r: r["messages"]["Clock"]["properties"]["schema"].update(const=3), "must be required with const 1"),
+        (lambda r: r["messages"].pop("Horizon"), "cross-field checks"),
+        (lambda r: r.pop("schema_version"), "`schema_version` missing"),
+    ],
+)
+def test_a_schema_the_decoder_does_not_understand_is_refused(tmp_path, raw, edit, needle):
+    edit(raw)
+    with pytest.raises(codec.ProtocolError) as e:
+        load_modified(tmp_path, raw)
+    assert needle in str(e.value)
+
+
+def test_a_missing_protocol_file_is_one_clear_line(tmp_path):
+    missing = tmp_path / "nowhere" / "protocol.json"
+    with pytest.raises(codec.ProtocolError, match="not found.*DTP_PROTOCOL"):
+        codec.load(missing)
+    r = subprocess.run(
+        [sys.executable, "-m", "dtp_pysim", "--wait-for", "none"],
+        capture_output=True, text=True, timeout=60, env={"DTP_PROTOCOL": str(missing), "PATH": "/usr/bin:/bin"},
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(missing) in lines[0] and "DTP_PROTOCOL" in lines[0], r.stderr
+
+
+def test_the_env_override_is_used(tmp_path, raw, monkeypatch):
+    raw["messages"]["Clock"]["properties"]["t"] = {"type": "integer", "minimum": 0}
+    p = tmp_path / "protocol.json"
+    p.write_text(json.dumps(raw))
+    monkeypatch.setenv("DTP_PROTOCOL", str(p))
+    assert codec.protocol().path == p.resolve()
+    with pytest.raises(codec.CodecError, match="t: expected a non-negative integer"):
+        codec.encode("Clock", {"t": 0.5})
+    monkeypatch.delenv("DTP_PROTOCOL")
+    assert codec.encode("Clock", {"t": 0.5})
 
 
 # ------------------------------------- second method: a JSON-Schema checker
@@ -244,8 +284,8 @@ def mutations(msg, rng, n):
 
 
 @pytest.mark.parametrize("name", SHAPE_ONLY)
-def test_decoder_agrees_with_the_rust_json_schema(described, name):
-    schema = described["messages"][name]
+def test_decoder_agrees_with_a_json_schema_checker(name):
+    schema = codec.protocol().raw["messages"][name]
     rng = random.Random(20240613)
     base = dict(VALID[name], schema=1)
     assert schema_accepts(schema, base) and codec.decode(name, json.dumps(base)) is not None
@@ -311,15 +351,27 @@ DI = VALID["Disturbance"]
         ("Disturbance", enc(DI, t_end=1.0), "t_end", "must be >= t_start"),
         ("Disturbance", enc(DI, kind={"hold": {"stiffness": -1.0, "damping": 0.0}}), "kind.hold.stiffness", "must be >= 0"),
         ("Disturbance", enc(DI, kind={"hold": {"stiffness": 1.0}}), "kind.hold.damping", "missing"),
+        ("Disturbance", enc(DI, kind={"hold": 1}), "kind.hold", "kind.hold: expected an object"),
+        ("Disturbance", enc(DI, kind={"hold": {"stiffness": 1.0, "damping": 1.0, "x": 0}}), "kind.hold.x", "unknown field"),
         ("Disturbance", enc(DI, kind={"push": {"force": [0, 0, 0], "ramp": -1}}), "kind.push.ramp", "must be >= 0"),
         ("Disturbance", enc(DI, kind={"push": {"force": [0, 0], "ramp": 0}}), "kind.push.force", "expected 3 elements"),
-        ("Disturbance", enc(DI, kind={"pull": {}}), "kind", '"pull" is not one of ["hold", "push"]'),
+        ("Disturbance", enc(DI, kind={"spin": {}}), "kind", 'kind: "spin" is not one of ["hold", "push"]'),
         ("Disturbance", enc(DI, kind={"hold": {}, "push": {}}), "kind", "expected exactly one of"),
         ("Disturbance", enc(DI, kind="hold"), "kind", "an object with one variant key"),
         ("Horizon", enc(VALID["Horizon"], t=[0.0, 0.0]), "t[1]", "strictly increasing"),
         ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9]), "x", "expected 2 elements, found 1"),
         ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9, [0.0] * 8]), "x[1]", "expected 9 elements, found 8"),
-        ("Horizon", enc(VALID["Horizon"], kind="maybe"), "kind", "is not one of"),
+        ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9, [0.0, 0.0, None] + [0.0] * 6]), "x[1][2]", "x[1][2]: not a finite number"),
+        ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9, {}]), "x[1]", "x[1]: expected an array"),
+        ("Horizon", enc(VALID["Horizon"], kind="maybe"), "kind", 'kind: "maybe" is not one of ["plan", "hold"]'),
+        ("PlannerStatus", enc(VALID["PlannerStatus"], status="spin"), "status",
+         'status: "spin" is not one of ["no_goal", "missed", "idle", "solved", "infeasible_kept", "infeasible_hold", "finishing"]'),
+        ("PlannerStatus", enc(VALID["PlannerStatus"], status=3), "status", "status: expected a string"),
+        ("Clock", enc({"t": None}), "t", "t: not a finite number (NaN or infinity; serde writes those as null)"),
+        ("Clock", enc({"t": 0}, schema=2), "schema", "schema: version 2 is not supported (this build speaks 1)"),
+        ("GoalReply", enc(VALID["GoalReply"], goal=[]), "goal", "goal: expected an object"),
+        ("ActiveGoal", enc({"goal_id": 1, "goal": {"target": [0, 0, 0], "duration": 0}, "t_accepted": 0}), "goal",
+         "goal: duration: must be > 0, got 0"),
         ("Goal", enc(VALID["Goal"], duration=0.0), "duration", "must be > 0"),
         ("GoalReply", enc(VALID["GoalReply"], goal={"target": [0, 0, 0], "duration": -1}), "goal", "duration: must be > 0"),
         ("LockState", enc(VALID["LockState"], t_cum=-0.5), "t_cum", "must be >= 0"),

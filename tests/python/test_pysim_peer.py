@@ -1,24 +1,26 @@
 """The Python simulator as a zenoh peer (`python -m dtp_pysim`).
 
-* Swap-in: the paper's `interrupted` scenario with the planner, selector and
-  controller as `dtp` processes (the flags `dtp up` gives them) and the Python
-  simulator in place of `dtp sim`, compared with the in-process runner
-  `dtp scenario interrupted --plant arm` (the Rust simulator core): same
-  reference trace, completion time, final error, peak interaction force and
-  MPC run counts, within the tolerances stated below. The same harness with
-  `dtp sim` reproduces the in-process run exactly, so it measures what it says.
+* Swap-in: `dtp up --sim python` runs the paper's `interrupted` scenario with
+  the Python simulator in place of `dtp sim`; its summary and trace are
+  compared with the in-process runner `dtp scenario interrupted --plant arm`
+  (the Rust simulator core): same reference and EE trace, completion time,
+  final error, peak interaction force and MPC run counts, within the
+  tolerances stated below. `dtp up --sim rust` reproduces the in-process run
+  bit for bit, so the comparison measures the simulator and nothing else.
 * Malformed torque commands (and disturbances) sent over zenoh are dropped
   while the simulator keeps publishing joint states, in both clock modes.
 * A disturbance sent over zenoh acts with the push law; flags are those of
   `dtp sim`; bad flags exit 2 with one line.
-* Real time: the four peers on the wall clock with the Python sim.
+* Real time: `dtp up --realtime --sim python` with a scripted hold.
 
 Every wait has a timeout; nothing asserts on speed.
 """
 
 import json
+import os
 import queue
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -28,7 +30,6 @@ import pytest
 import zenoh
 
 from dtp_pysim import codec, harness
-from dtp_pysim.harness import free_ports
 from dtp_pysim.keys import Keys
 from dtp_pysim.peer import parser
 
@@ -43,6 +44,25 @@ TOL_TRACE_M = 1e-9  # reference and EE positions, every selector tick
 TOL_FINAL_ERR_M = 1e-9
 TOL_FORCE_N = 1e-6  # peak interaction force (~48 N)
 TOL_COMPLETION_S = 0.0032  # one selector tick (3.125 ms)
+
+
+def free_ports(n):
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def wait_until(pred, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -149,7 +169,8 @@ class SimProc:
         program = program or [sys.executable, "-m", "dtp_pysim"]
         cmd = [*program, "--mode", "peer", "--listen", f"tcp/127.0.0.1:{self.port}"]
         cmd += ["--no-multicast-scouting", "--time", time_mode, "--wait-for", "none", "--exit-on-stdin-close", *extra]
-        self.p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=f, stderr=subprocess.STDOUT)
+        env = dict(os.environ, DTP_PYSIM_LOG="INFO")  # so a test can wait for what the sim did
+        self.p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=f, stderr=subprocess.STDOUT, env=env)
         f.close()
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
@@ -183,6 +204,13 @@ class SimProc:
             if pred(m):
                 return m
         raise AssertionError(f"no matching joint state within {timeout} s; log:\n{self.log.read_text()}")
+
+    def wait_log(self, needle, count=1, timeout=20.0):
+        wait_until(
+            lambda: self.log.read_text(errors="replace").count(needle) >= count,
+            timeout,
+            f"{count} x {needle!r} in the sim log",
+        )
 
     def drain(self):
         while True:
@@ -299,7 +327,10 @@ def test_disturbance_over_zenoh_pushes_with_its_ramp(tmp_path):
         s.put(KEYS.disturbance(), codec.encode("Disturbance", {"t_start": 0.0, "t_end": 0.0, "kind": {"push": {"force": [9.0, 9.0, 9.0], "ramp": 0.0}}}))
         push = {"t_start": 0.010, "t_end": 0.030, "kind": {"push": {"force": force, "ramp": 0.010}}}
         s.put(KEYS.disturbance(), codec.encode("Disturbance", push))
-        time.sleep(0.3)  # let it arrive before the steps (no reply exists to wait for)
+        # No reply exists: wait until the sim has handled all four.
+        s.wait_log("dropped a malformed Disturbance", 2)
+        s.wait_log("disturbance refused")
+        s.wait_log("disturbance added")
         s.on_js = lambda m: m["seq"] < 50 and s.torque(m["seq"], [0.0] * 6, m["t"])
         s.torque(0, [0.0] * 6)
         seen = {}
@@ -335,37 +366,24 @@ def in_process(tmp_path_factory):
         timeout=120,
     )
     assert r.returncode == 0, r.stderr
-    return json.loads((out / "summary.json").read_text()), harness.read_trace_csv(out / "trace.csv")
+    return out, json.loads((out / "summary.json").read_text()), harness.read_trace_csv(out / "trace.csv")
 
 
-def test_harness_summary_reproduces_the_runner_summary(in_process):
-    summary, rows = in_process
-    ours = harness.summarize(rows, summary["target"])
-    for k in ("reached", "completion_time_s", "selector_ticks"):
-        assert ours[k] == summary[k], k
-    for k in ("final_position_error_m", "max_interaction_force_n", "max_tracking_error_m"):
-        assert ours[k] == pytest.approx(summary[k], rel=1e-12, abs=1e-15), k
+def max_diff(rows, ref_rows, field):
+    return max(max(abs(x - y) for x, y in zip(a[field], b[field])) for a, b in zip(rows, ref_rows))
 
 
-@pytest.mark.parametrize("which", ["python", "rust"])
-def test_swap_in_interrupted_matches_the_rust_simulator(in_process, tmp_path, which):
-    summary, ref_rows = in_process
-    res = harness.run_peers(which, until=25.0, lockstep=True, out=tmp_path, total_timeout=240.0)
-    rec = res.recording
-    rows = harness.rows(rec)
-    ref = {round(r["t"] * 1e6): r for r in ref_rows}
-    assert len(rows) >= len(ref_rows) - 1  # the t = 0 tick may precede the observer's subscription
-    d_ref = d_p = d_f = 0.0
-    for r in rows:
-        b = ref[round(r["t"] * 1e6)]
-        assert r["locked"] == b["locked"], r["t"]
-        d_ref = max(d_ref, max(abs(x - y) for x, y in zip(r["ref_p"], b["ref_p"])))
-        d_p = max(d_p, max(abs(x - y) for x, y in zip(r["p"], b["p"])))
-        d_f = max(d_f, max(abs(x - y) for x, y in zip(r["force"], b["force"])))
-    ours = harness.summarize(rows, summary["target"])
-    print(f"\n{which} sim vs in-process: reference {d_ref:.2e} m, EE {d_p:.2e} m, force {d_f:.2e} N; "
+def test_swap_in_python_sim_matches_the_in_process_run(in_process, tmp_path):
+    _, summary, ref_rows = in_process
+    run = harness.up("python", tmp_path / "up", timeout=300.0)
+    rows, ours = run.rows, run.summary
+    # Lockstep: the trace is rebuilt on the same schedule, tick for tick.
+    assert [r["t"] for r in rows] == [r["t"] for r in ref_rows]
+    assert [r["locked"] for r in rows] == [r["locked"] for r in ref_rows]
+    d_ref, d_p, d_f = (max_diff(rows, ref_rows, k) for k in ("ref_p", "p", "force"))
+    print(f"\npython sim vs in-process: reference {d_ref:.2e} m, EE {d_p:.2e} m, force {d_f:.2e} N; "
           f"completion {ours['completion_time_s']} vs {summary['completion_time_s']} s; "
-          f"wall {res.wall_s:.1f} s; loop {harness.loop_stats(res)}")
+          f"dtp up {run.wall_s:.1f} s wall; sim loop {harness.sim_loop_stats(run.out)}")
     assert d_ref <= TOL_TRACE_M and d_p <= TOL_TRACE_M
     assert ours["reached"] and summary["reached"]
     assert abs(ours["completion_time_s"] - summary["completion_time_s"]) <= TOL_COMPLETION_S
@@ -373,37 +391,53 @@ def test_swap_in_interrupted_matches_the_rust_simulator(in_process, tmp_path, wh
     assert abs(ours["max_interaction_force_n"] - summary["max_interaction_force_n"]) <= TOL_FORCE_N
     assert summary["max_interaction_force_n"] > 10.0  # the hold did push back
     # The MPC saw the same run: as many solved and locked runs.
-    runs = [s for s in rec.statuses if s["status"] in ("solved", "infeasible_kept", "infeasible_hold")]
-    assert len(runs) == summary["mpc_runs"]
-    assert sum(1 for s in runs if s["locked"]) == summary["locked_runs"]
-    if which == "rust":  # the harness itself is faithful: bit for bit
-        assert d_ref == 0.0 and d_p == 0.0
+    for k in ("mpc_runs", "locked_runs", "infeasible_runs", "selector_ticks"):
+        assert ours[k] == summary[k], k
+    assert summary["mpc_runs"] > 0 and summary["locked_runs"] > 0
+    # It was the Python sim that ran (its own account of the lockstep loop).
+    stats = harness.sim_loop_stats(run.out)
+    assert stats and stats["steps"] == round(25.0 / 0.001) and stats["refused"] == 0, stats
+
+
+def test_swap_in_rust_sim_is_bit_for_bit(in_process, tmp_path):
+    ref_dir, summary, _ = in_process
+    run = harness.up("rust", tmp_path / "up", timeout=300.0)
+    assert run.summary == summary
+    for f in ("trace.csv", "mpc_runs.csv", "horizons.json"):
+        assert (run.out / f).read_bytes() == (ref_dir / f).read_bytes(), f
+    # The real-time test starts from this file: it must still be the
+    # built-in scenario's parameters (as `dtp up` wrote them for this run).
+    used = json.loads((run.out / "params.json").read_text())
+    written = harness.interrupted_params()
+    for p in (used, written):
+        p["robot"].pop("urdf")
+    assert used == written, "deploy/params/interrupted.json differs from the built-in interrupted scenario"
 
 
 def test_swap_in_runs_in_real_time(tmp_path):
-    """`--time wall`: the same four peers with the Python sim on the wall
-    clock. Checks semantics only (no speed): joint states are stamped on the
-    active clock, the controller answers them, the arm moves toward the goal
-    until the scripted hold (t = 3 s on the active clock, i.e. since the
-    launch) and the holder then pushes back."""
+    """`dtp up --realtime --sim python` with the hold moved to t = 3 s of the
+    active clock (since the launch). Checks semantics only (no speed):
+    selector ticks stamped on the active clock, the arm moving toward the
+    goal until the hold, and the holder pushing back from its start."""
+    hold_at = 3.0
     params = harness.interrupted_params()
-    params["disturbances"][0]["t_start"] = 3.0
-    res = harness.run_peers("python", params=params, until=5.0, lockstep=False, out=tmp_path, total_timeout=120.0)
-    rec = res.recording
-    with rec.lock:
-        joints = [rec.joints[k] for k in sorted(rec.joints)]
-        answered = len(rec.torque_arrival)
-        ee = [rec.ee[k] for k in sorted(rec.ee)]
-    assert len(joints) > 500 and answered > 500
-    ts = [j["t"] for j in joints]
+    params["disturbances"][0]["t_start"] = hold_at
+    run = harness.up("python", tmp_path / "up", realtime=True, until=5.0, params=params, timeout=180.0)
+    rows, summary = run.rows, run.summary
+    assert len(rows) > 500, len(rows)  # 320 Hz for ~5 s
+    ts = [r["t"] for r in rows]
     assert all(b > a for a, b in zip(ts, ts[1:]))  # strictly increasing active time
-    assert 0.0 < ts[0] < 2.5, f"first joint state at {ts[0]} s after the launch"
-    start = ee[0]["position"]
-    toward = [0.2, -0.2, 0.05]
-    p = [e for e in ee if e["t"] <= 3.0][-1]["position"]
+    assert 0.0 < ts[0] < hold_at - 0.5, f"first tick at {ts[0]} s after the launch: too late to see motion before the hold"
+    assert ts[-1] > hold_at + 0.5, f"last tick at {ts[-1]} s"
+    start = rows[0]["p"]
+    toward = [t - s for t, s in zip(summary["target"], summary["start"])]
+    p = [r for r in rows if r["t"] <= hold_at][-1]["p"]
     along = sum((a - b) * t for a, b, t in zip(p, start, toward)) / sum(t * t for t in toward) ** 0.5
-    assert along > 1e-3, along  # ~1 cm per second of motion
-    held = [j for j in joints if 3.01 <= j["t"]]
-    assert held and max(sum(f * f for f in j["interaction_force"]) ** 0.5 for j in held) > 1.0
-    assert all(j["interaction_force"] == [0.0, 0.0, 0.0] for j in joints if j["t"] < 3.0 - 1e-9)
-    assert rec.references and rec.statuses
+    assert along > 1e-3, along  # ~1 cm per second of motion: the controller's torques arrive
+    norm = lambda v: sum(x * x for x in v) ** 0.5  # noqa: E731
+    assert all(r["force"] == [0.0, 0.0, 0.0] for r in rows if r["t"] < hold_at - 1e-9)
+    assert max(norm(r["force"]) for r in rows if r["t"] >= hold_at + 0.01) > 1.0
+    assert summary["mpc_runs"] > 0 and summary["horizons"] > 0
+    stats = harness.sim_loop_stats(run.out)
+    print(f"\nreal time: {len(rows)} ticks, {summary['mpc_runs']} MPC runs; sim loop {stats}")
+    assert stats and stats["steps"] > 500 and stats["refused"] == 0, stats

@@ -1,7 +1,7 @@
 """`python -m dtp_pysim`: the simulator as a zenoh peer, a drop-in for `dtp sim`.
 
-Same flags as `dtp sim` (``components/cli/src/peer/sim.rs``), same keys,
-same JSON codec, same clocks:
+Same flags as `dtp sim` (``components/peer/src/sim.rs``), same keys and
+JSON codec (both from ``components/interfaces/protocol.json``), same clocks:
 
 * Lockstep (``--time sim``): waits until the peers named by ``--wait-for``
   have declared their liveliness tokens, publishes joint state 0 and the
@@ -309,8 +309,8 @@ def main(argv=None) -> int:
         level=getattr(logging, level, logging.WARNING), format="dtp pysim: %(levelname)s %(message)s"
     )
     try:
-        keys = Keys(a.prefix, a.robot)
-    except KeyError_ as e:
+        keys = Keys(a.prefix, a.robot)  # loads the protocol file (keys and schemas)
+    except (KeyError_, codec.ProtocolError) as e:
         return _bad(e)
     try:
         prm = params_mod.load_or_default(a.params)
