@@ -3,8 +3,7 @@
 //! planner runs on host A, the selector, controller and sim on host B, with
 //! explicit tcp endpoints. The scenario completes, and the final joint state
 //! equals the one of the same run on loopback (lockstep is deterministic
-//! whatever the topology). Skipped, with a message, where namespaces cannot
-//! be created (not root, no iproute2).
+//! whatever the topology). It needs root and iproute2, as CI has.
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
@@ -14,9 +13,8 @@ mod harness;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dtp::scenario::Scenario;
-use dtp::up::params_from_scenario;
 use dtp_interfaces::JointState;
+use dtp_scenario::Scenario;
 
 struct Netns {
     names: Vec<String>,
@@ -81,22 +79,13 @@ impl Drop for Procs {
 
 #[test]
 fn planner_on_another_host() {
-    let (_ns, a, b) = match two_hosts() {
-        Ok(x) => x,
-        Err(e) => {
-            eprintln!("SKIPPED: cannot create network namespaces here ({e})");
-            return;
-        }
-    };
+    // Root and iproute2 are part of the test machine (tests/run_all.sh).
+    let (_ns, a, b) = two_hosts().expect("network namespaces (needs root and iproute2)");
     let dir = harness::scratch("multihost");
     let mut sc = Scenario::builtin("free").unwrap();
     sc.run_time = 3.0;
     let params = dir.join("params.json");
-    std::fs::write(
-        &params,
-        serde_json::to_string(&params_from_scenario(&sc)).unwrap(),
-    )
-    .unwrap();
+    std::fs::write(&params, serde_json::to_string(&sc.params()).unwrap()).unwrap();
     let exe = harness::dtp_exe();
     let common = |role: &str| -> Vec<String> {
         let mut v: Vec<String> = vec![role.into(), "--mode".into(), "peer".into()];
@@ -201,7 +190,7 @@ fn planner_on_another_host() {
     }
     run.observe();
     run.wait_until(3.0, Duration::from_secs(120));
-    let rec = run.finish();
+    let rec = run.finish_at(3.0);
     let here = rec.joints.get(&3000).expect("joint state 3000");
     assert_eq!(here.q, last.q);
     assert_eq!(here.qd, last.qd);

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Runs every test of dtp: the Rust workspace (unit, property, closed-loop and
-# zenoh tests) and the Python tests (Pinocchio cross-checks, Python simulator).
-# Installs what it needs: Python packages into ./.venv, nothing global.
+# Runs every test of dtp: formatting and lints, the Rust workspace (unit,
+# property, peer-machine, closed-loop and zenoh tests, the installed binary
+# outside the repository) and the Python tests (Pinocchio cross-checks,
+# Python simulator). Installs what it needs: Python packages into ./.venv,
+# the dtp binary into target/dtp-install; nothing global.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -11,7 +13,11 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 
+cargo fmt --all -- --check
 cargo build --release --workspace --bins
+cargo clippy --release --workspace --all-targets -- -D warnings
+# `cargo install` as a user would, reusing this build (tests/installed_binary.rs).
+cargo install --quiet --path components/cli --root target/dtp-install --target-dir target --force
 cargo test --release --workspace --no-fail-fast
 
 # pytest exits 5 when it collects nothing; that is a failure here too.

@@ -13,18 +13,16 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dtp::scenario::Scenario;
+use dtp_scenario::Scenario;
 
 #[test]
 fn zenoh_cli_prints_json_for_every_main_key() {
     let cli = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/zenoh");
-    if !cli.exists() {
-        eprintln!(
-            "SKIPPED: {} not found (tests/run_all.sh installs zenoh-cli into .venv)",
-            cli.display()
-        );
-        return;
-    }
+    assert!(
+        cli.exists(),
+        "{} not found: tests/run_all.sh installs zenoh-cli into .venv",
+        cli.display()
+    );
     let dir = harness::scratch("zenoh-cli");
     let mut sc = Scenario::builtin("interrupted").unwrap();
     sc.run_time = 2.5;
@@ -72,7 +70,7 @@ fn zenoh_cli_prints_json_for_every_main_key() {
     }
     run.observe();
     run.wait_until(sc.run_time, Duration::from_secs(120));
-    run.finish();
+    run.finish_at(sc.run_time);
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     let deadline = Instant::now() + Duration::from_secs(5);
     while let Ok(line) = rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
@@ -108,7 +106,7 @@ trait WaitCount {
     fn wait_count(self) -> usize;
 }
 
-impl<T: dtp::peer::zenoh::Wait<To = I>, I: Iterator> WaitCount for T {
+impl<T: dtp_peer::zenoh::Wait<To = I>, I: Iterator> WaitCount for T {
     fn wait_count(self) -> usize {
         self.wait().count()
     }
