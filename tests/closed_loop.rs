@@ -1,8 +1,9 @@
 //! The paper's Sec. V scenarios, closed loop in simulated time, with the
 //! planner, selector and plant cores stepped in one process.
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
-use dtp::scenario::{run_scenario, summarize, PlantKind, Scenario, Summary};
 use dtp_planner::Scheme;
+use dtp_scenario::{run as run_scenario, summarize, PlantKind, Scenario, Summary};
 
 /// Impedance stiffness (Table I) and the locking threshold of the scenarios.
 const K: f64 = 900.0;
@@ -189,7 +190,7 @@ fn a_short_hold_shifts_the_final_time_by_the_locked_time_without_a_locked_replan
     sc.disturbances = vec![dtp_interfaces::Disturbance {
         t_start: 2.07,
         t_end: 2.30,
-        kind: dtp::scenario::spec::HOLD,
+        kind: dtp_scenario::spec::HOLD,
     }];
     let trace = run_scenario(&sc, PlantKind::PointMass, |_| {}).unwrap();
     let s = summarize(&trace);
@@ -215,7 +216,7 @@ fn a_run_writes_the_summary_the_trace_and_the_plots() {
     let sc = Scenario::builtin("free").unwrap();
     let trace = run_scenario(&sc, PlantKind::PointMass, |_| {}).unwrap();
     let dir = std::env::temp_dir().join(format!("dtp-report-{}", std::process::id()));
-    let summary = dtp::scenario::report(&dir, &trace, true).unwrap();
+    let summary = dtp_scenario::report(&dir, &trace, true).unwrap();
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     for field in [

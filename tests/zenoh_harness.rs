@@ -8,13 +8,11 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use dtp::peer::params::Params;
-use dtp::peer::session::ZenohArgs;
-use dtp::scenario::Scenario;
-use dtp::up::{
-    free_ports, observer_ready, params_from_scenario, record, Launch, PeerProc, Recording, PEERS,
-};
-use dtp_interfaces::Keys;
+use dtp::up::{free_ports, Launch, PeerProc, PEERS};
+use dtp_interfaces::{Keys, Schedule};
+use dtp_peer::observe::{wait_then_announce, Observer};
+use dtp_peer::session::ZenohArgs;
+use dtp_scenario::{Params, Recording, Scenario};
 
 /// The `dtp` executable built by `cargo build --release --workspace --bins`
 /// (next to this test's `deps/` directory).
@@ -60,16 +58,16 @@ pub struct Run {
     pub params: Params,
     pub procs: HashMap<String, PeerProc>,
     pub rec: Arc<Mutex<Recording>>,
-    _subs: Vec<Box<dyn std::any::Any>>,
-    pub session: dtp::peer::zenoh::Session,
-    token: Option<dtp::peer::zenoh::liveliness::LivelinessToken>,
+    _observer: Observer,
+    pub session: dtp_peer::zenoh::Session,
+    token: Option<dtp_peer::zenoh::liveliness::LivelinessToken>,
 }
 
 impl Run {
     /// Writes the scenario's parameters and opens the observer session
     /// (listening on the observer port, as `dtp up` does).
     pub fn new(sc: &Scenario, dir: &Path) -> Run {
-        let params = params_from_scenario(sc);
+        let params = sc.params();
         let path = dir.join("params.json");
         std::fs::write(&path, serde_json::to_string_pretty(&params).unwrap()).unwrap();
         let ports = free_ports(5);
@@ -91,17 +89,13 @@ impl Run {
         let session = ZenohArgs::loopback(Some(ports[3]), &others)
             .open()
             .expect("observer session");
-        let (rec, subs) = record(&session, &keys).expect("subscribers");
-        let keep: Vec<Box<dyn std::any::Any>> = subs
-            .into_iter()
-            .map(|s| Box::new(s) as Box<dyn std::any::Any>)
-            .collect();
+        let observer = Observer::new(&session, &keys).expect("subscribers");
         Run {
             launch,
             params,
             procs: HashMap::new(),
-            rec,
-            _subs: keep,
+            rec: observer.recording.clone(),
+            _observer: observer,
             session,
             token: None,
         }
@@ -110,15 +104,24 @@ impl Run {
     /// Once every peer is started: waits until they are up and linked to
     /// the observer, then lets the sim start (the observer's token).
     pub fn observe(&mut self) {
-        let mut procs: Vec<PeerProc> = self.procs.drain().map(|(_, p)| p).collect();
-        let t = observer_ready(
+        let procs = &mut self.procs;
+        let mut dead = None;
+        let t = wait_then_announce(
             &self.session,
             &Keys::default(),
-            &mut procs,
+            &PEERS,
+            "up",
             Duration::from_secs(60),
+            || {
+                dead = procs.values_mut().find_map(|p| {
+                    p.exited()
+                        .map(|s| format!("{} exited with {s}:\n{}", p.name, p.log_tail(20)))
+                });
+                dead.is_none()
+            },
         );
-        for p in procs {
-            self.procs.insert(p.name.clone(), p);
+        if let Some(d) = dead {
+            panic!("{d}");
         }
         self.token = Some(t.expect("peers ready"));
     }
@@ -164,9 +167,24 @@ impl Run {
         }
     }
 
-    /// Lets the last messages arrive, stops every peer, returns the traffic.
-    pub fn finish(mut self) -> Recording {
-        std::thread::sleep(Duration::from_millis(400));
+    /// Waits until the messages of the last instants up to `t` (lockstep)
+    /// have arrived, stops every peer, returns the traffic.
+    pub fn finish_at(self, t: f64) -> Recording {
+        let sched = Schedule::new(&self.params.timing);
+        let start = Instant::now();
+        while !self.rec.lock().unwrap().complete_until(&sched, t) {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "the last messages up to {t} s did not arrive; logs in {}",
+                self.launch.log_dir.display()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.stop_all()
+    }
+
+    /// Stops every peer and returns the traffic.
+    pub fn stop_all(mut self) -> Recording {
         for p in self.procs.values_mut() {
             p.stop(Duration::from_secs(3));
         }

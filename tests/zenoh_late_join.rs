@@ -8,8 +8,13 @@ mod harness;
 
 use std::time::Duration;
 
-use dtp::scenario::{run_scenario, PlantKind, Scenario};
-use dtp::up::trace_from_recording;
+use dtp_interfaces::Schedule;
+use dtp_scenario::{trace_from_lockstep, PlantKind, Recording, Scenario, Trace};
+
+fn trace(sc: &Scenario, rec: &Recording) -> Trace {
+    trace_from_lockstep(sc, PlantKind::Arm, &Schedule::new(&sc.params().timing), rec)
+        .expect("trace")
+}
 
 const T: Duration = Duration::from_secs(120);
 
@@ -27,10 +32,9 @@ fn reverse_start_order_gives_the_same_run() {
     }
     run.observe();
     run.wait_until(sc.run_time, T);
-    let params = run.params.clone();
-    let rec = run.finish();
-    let got = trace_from_recording(&sc, &params, &rec).expect("trace");
-    let want = run_scenario(&sc, PlantKind::Arm, |_| {}).expect("in-process");
+    let rec = run.finish_at(sc.run_time);
+    let got = trace(&sc, &rec);
+    let want = dtp_scenario::run(&sc, PlantKind::Arm, |_| {}).expect("in-process");
     assert_eq!(got.rows.len(), want.rows.len());
     assert_eq!(got.rows, want.rows);
     assert_eq!(got.runs, want.runs);
@@ -62,9 +66,8 @@ fn restarted_selector_is_picked_up() {
     );
     run.start("selector");
     run.wait_until(sc.run_time, T);
-    let params = run.params.clone();
-    let rec = run.finish();
-    let tr = trace_from_recording(&sc, &params, &rec).expect("trace");
+    let rec = run.finish_at(sc.run_time);
+    let tr = trace(&sc, &rec);
     let last = tr.rows.last().expect("rows");
     let err: f64 = (0..3)
         .map(|i| (last.p[i] - tr.target[i]).powi(2))
@@ -99,15 +102,14 @@ fn restarted_planner_resumes_the_goal() {
     std::thread::sleep(Duration::from_millis(500));
     run.start("planner");
     run.wait_until(sc.run_time, T);
-    let params = run.params.clone();
-    let rec = run.finish();
+    let rec = run.finish_at(sc.run_time);
     // Horizon ids keep increasing across the restart.
     let mut ids: Vec<u64> = rec.horizons.iter().map(|h| h.id).collect();
     let n = ids.len();
     ids.dedup();
     assert!(ids.windows(2).all(|w| w[0] < w[1]), "ids {ids:?}");
     assert!(n > 20);
-    let tr = trace_from_recording(&sc, &params, &rec).expect("trace");
+    let tr = trace(&sc, &rec);
     let last = tr.rows.last().expect("rows");
     let err: f64 = (0..3)
         .map(|i| (last.p[i] - tr.target[i]).powi(2))

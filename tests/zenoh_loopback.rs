@@ -15,10 +15,10 @@ mod harness;
 use std::process::Command;
 use std::time::Duration;
 
-use dtp::scenario::{run_scenario, summarize, PlantKind, Scenario, Summary};
+use dtp_scenario::{run, summarize, PlantKind, Scenario, Summary};
 
-fn in_process(sc: &Scenario) -> (Summary, dtp::scenario::Trace) {
-    let tr = run_scenario(sc, PlantKind::Arm, |_| {}).expect("in-process run");
+fn in_process(sc: &Scenario) -> (Summary, dtp_scenario::Trace) {
+    let tr = run(sc, PlantKind::Arm, |_| {}).expect("in-process run");
     (summarize(&tr), tr)
 }
 
@@ -93,7 +93,7 @@ fn goal_queries_are_answered() {
     run.observe();
     // Garbage on every key the peers subscribe to: dropped, nobody dies.
     {
-        use dtp::peer::zenoh::Wait;
+        use dtp_peer::zenoh::Wait;
         let k = dtp_interfaces::Keys::default();
         for key in [
             k.joint_state(),
@@ -118,7 +118,7 @@ fn goal_queries_are_answered() {
     }
     run.wait_until(0.5, Duration::from_secs(60));
     let port = run.launch.ports[0];
-    let z = dtp::peer::session::ZenohArgs::loopback(None, &[port]);
+    let z = dtp_peer::session::ZenohArgs::loopback(None, &[port]);
     let session = z.open().expect("session");
     let keys = dtp_interfaces::Keys::default();
     let t = Duration::from_secs(5);
@@ -140,7 +140,7 @@ fn goal_queries_are_answered() {
     let r = dtp::goal::send(&session, &keys, Some(&ok), t).expect("reply");
     assert!(r.accepted && r.goal_id == 2, "{r:?}");
     // Garbage on the goal key: answered as malformed, the planner lives on.
-    let replies = dtp::peer::link::query::<dtp_interfaces::Clock, dtp_interfaces::GoalReply>(
+    let replies = dtp_peer::link::query::<dtp_interfaces::Clock, dtp_interfaces::GoalReply>(
         &session,
         &keys.goal(),
         Some(&dtp_interfaces::Clock { t: 1.0 }),
@@ -155,7 +155,7 @@ fn goal_queries_are_answered() {
     );
     let r = dtp::goal::send(&session, &keys, None, t).expect("reply");
     assert!(r.accepted && r.goal_id == 2, "{r:?}");
-    run.finish();
+    run.finish_at(sc.run_time);
 }
 
 /// Real-time mode (`dtp up --realtime`): the peers pace themselves on the
@@ -243,7 +243,7 @@ fn up_matches_in_process_quicker_and_baseline() {
 /// Rust one, same keys and codec. Different integrator code, so the outcome
 /// matches within tolerance rather than bit for bit: completion time within
 /// one selector period, final error within 1 µm, peak force within 1e-6
-/// relative. Skipped when the .venv with dtp_pysim is absent.
+/// relative. The .venv with dtp_pysim is made by tests/run_all.sh.
 #[test]
 fn up_with_the_python_sim_matches_within_tolerance() {
     let py = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
@@ -252,13 +252,11 @@ fn up_with_the_python_sim_matches_within_tolerance() {
             .args(["-c", "import dtp_pysim"])
             .status()
             .is_ok_and(|s| s.success());
-    if !ok {
-        eprintln!(
-            "SKIPPED: {} with dtp_pysim not found (tests/run_all.sh installs it)",
-            py.display()
-        );
-        return;
-    }
+    assert!(
+        ok,
+        "{} with dtp_pysim not found: tests/run_all.sh installs it",
+        py.display()
+    );
     let dir = harness::scratch("up-python-sim");
     let out = Command::new(harness::dtp_exe())
         .args(["up", "--sim", "python", "--python"])

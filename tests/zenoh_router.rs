@@ -11,10 +11,11 @@ mod harness;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use dtp::peer::session::ZenohArgs;
-use dtp::scenario::Scenario;
-use dtp::up::{free_ports, params_from_scenario, record, PeerProc};
+use dtp::up::{free_ports, PeerProc};
 use dtp_interfaces::Keys;
+use dtp_peer::observe::Observer;
+use dtp_peer::session::ZenohArgs;
+use dtp_scenario::{Params, Scenario};
 
 #[test]
 fn deploy_configs_parse() {
@@ -34,11 +35,8 @@ fn deploy_configs_parse() {
     }
     assert_eq!(n, 10);
     let params = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/params/interrupted.json");
-    let p = dtp::peer::params::Params::load(&params).expect("deploy params");
-    assert_eq!(
-        p,
-        params_from_scenario(&Scenario::builtin("interrupted").unwrap())
-    );
+    let p = Params::load(&params).expect("deploy params");
+    assert_eq!(p, Scenario::builtin("interrupted").unwrap().params());
 }
 
 #[test]
@@ -47,11 +45,7 @@ fn peers_as_clients_of_a_router() {
     let mut sc = Scenario::builtin("free").unwrap();
     sc.run_time = 2.0;
     let params = dir.join("params.json");
-    std::fs::write(
-        &params,
-        serde_json::to_string(&params_from_scenario(&sc)).unwrap(),
-    )
-    .unwrap();
+    std::fs::write(&params, serde_json::to_string(&sc.params()).unwrap()).unwrap();
     let port = free_ports(1)[0];
     let router = ZenohArgs {
         mode: Some("router".into()),
@@ -62,7 +56,8 @@ fn peers_as_clients_of_a_router() {
     .open()
     .expect("router session");
     let keys = Keys::default();
-    let (rec, _subs) = record(&router, &keys).expect("subscribers");
+    let observer = Observer::new(&router, &keys).expect("subscribers");
+    let rec = observer.recording.clone();
     let exe = harness::dtp_exe();
     let mut procs = Vec::new();
     for name in ["sim", "controller", "selector", "planner"] {
@@ -82,12 +77,9 @@ fn peers_as_clients_of_a_router() {
         }
         procs.push(PeerProc::spawn(&exe, name, &args, &dir.join(format!("{name}.log"))).unwrap());
     }
+    let sched = dtp_interfaces::Schedule::new(&sc.params().timing);
     let start = Instant::now();
-    loop {
-        let last = rec.lock().unwrap().last_t();
-        if last >= 2.0 - 1e-9 {
-            break;
-        }
+    while !rec.lock().unwrap().complete_until(&sched, 2.0) {
         for p in procs.iter_mut() {
             if let Some(s) = p.exited() {
                 panic!("{} exited with {s}:\n{}", p.name, p.log_tail(20));
@@ -95,11 +87,11 @@ fn peers_as_clients_of_a_router() {
         }
         assert!(
             start.elapsed() < Duration::from_secs(120),
-            "stuck at {last} s"
+            "stuck at {} s",
+            rec.lock().unwrap().last_t()
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(300));
     for p in procs.iter_mut() {
         p.stop(Duration::from_secs(3));
     }
@@ -118,6 +110,6 @@ fn peers_as_clients_of_a_router() {
     }
     run.observe();
     run.wait_until(2.0, Duration::from_secs(120));
-    let mesh = run.finish();
+    let mesh = run.finish_at(2.0);
     assert_eq!(mesh.joints.get(&2000).map(|j| &j.q), Some(&via_router.q));
 }

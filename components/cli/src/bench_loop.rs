@@ -9,12 +9,14 @@
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use dtp_interfaces::{JointState, Keys, TorqueCommand};
+use anyhow::{bail, Context};
+use dtp_interfaces::{Keys, Msg, Topic, TorqueCommand};
+use dtp_peer::link::{peers_alive, publisher, put, subscribe};
+use dtp_peer::session::ZenohArgs;
+use dtp_planner::peer::ScheduledGoal;
+use dtp_scenario::Params;
 use dtp_sim::Sim;
 
-use super::link::{peers_alive, subscribe, Out};
-use super::params::{Params, ScheduledGoal};
-use super::session::ZenohArgs;
 use crate::up::{free_ports, PeerProc};
 
 #[derive(Debug, clap::Args)]
@@ -55,7 +57,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 pub fn run(a: Args) -> i32 {
-    super::init_log();
+    dtp_peer::init_log();
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
         eprintln!("dtp bench-loop: --seconds: must be a finite number > 0");
         return 2;
@@ -79,15 +81,15 @@ pub fn run(a: Args) -> i32 {
             0
         }
         Err(e) => {
-            eprintln!("dtp bench-loop: {e}");
+            eprintln!("dtp bench-loop: {e:#}");
             1
         }
     }
 }
 
-fn bench(a: &Args) -> Result<LoopStats, String> {
+fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let keys = Keys::default();
-    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
     let mut params = Params::default();
     params.goals.push(ScheduledGoal {
         t: 0.0,
@@ -96,19 +98,15 @@ fn bench(a: &Args) -> Result<LoopStats, String> {
         relative: true,
     });
     let params_path = a.out.join("params.json");
-    std::fs::write(
-        &params_path,
-        serde_json::to_string_pretty(&params).map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| e.to_string())?;
+    std::fs::write(&params_path, serde_json::to_string_pretty(&params)?)?;
     let peers: Vec<&str> = if a.controller_only {
         vec!["controller"]
     } else {
         vec!["planner", "selector", "controller"]
     };
     let ports = free_ports(peers.len() + 1);
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let epoch = super::wall_now(0.0);
+    let exe = std::env::current_exe()?;
+    let epoch = dtp_peer::wall_now(0.0);
     let mut procs = Vec::new();
     for (i, name) in peers.iter().enumerate() {
         let mut args = ZenohArgs::loopback(Some(ports[i]), &ports[..i]).to_flags();
@@ -139,21 +137,21 @@ fn bench(a: &Args) -> Result<LoopStats, String> {
             .iter_mut()
             .find_map(|p| p.exited().map(|s| (p.name.clone(), s)))
         {
-            return Err(format!("peer {} exited with {}", p.0, p.1));
+            bail!("peer {} exited with {}", p.0, p.1);
         }
         if Instant::now() > deadline {
-            return Err(format!("peers not ready after 20 s (alive: {alive:?})"));
+            bail!("peers not ready after 20 s (alive: {alive:?})");
         }
     }
     let model = params.robot.load()?;
-    let mut cfg = params.sim.clone();
-    cfg.q0 = dtp_robot::arm6::HOME_Q.to_vec();
     let dof = model.dof();
-    let mut sim = Sim::new(&cfg, model).map_err(|e| e.to_string())?;
-    let js_out: Out<JointState> = Out::new(&session, keys.joint_state())?;
+    let mut sim = Sim::new(&params.sim_config(dof), model)?;
+    let js_out = publisher(&session, &keys, Topic::JointState)?;
     let (tx, rx) = mpsc::channel::<(TorqueCommand, Instant)>();
-    let _sub = subscribe::<TorqueCommand, _>(&session, keys.torque(), move |m| {
-        let _ = tx.send((m, Instant::now()));
+    let _sub = subscribe(&session, &keys, Topic::Torque, move |m| {
+        if let Msg::Torque(m) = m {
+            let _ = tx.send((m, Instant::now()));
+        }
     })?;
 
     let dt = Duration::from_secs_f64(params.timing.dt);
@@ -162,7 +160,7 @@ fn bench(a: &Args) -> Result<LoopStats, String> {
     let mut rtts = Vec::with_capacity(total as usize);
     let mut missed = 0usize;
     let mut tau = vec![0.0; dof];
-    let offset = super::wall_now(epoch) - sim.state().t;
+    let offset = dtp_peer::wall_now(epoch) - sim.state().t;
     let start = Instant::now();
     for k in 0..total {
         let due = start + dt * k as u32;
@@ -173,7 +171,8 @@ fn bench(a: &Args) -> Result<LoopStats, String> {
         let mut js = sim.state().clone();
         js.t += offset;
         let sent = Instant::now();
-        js_out.put(&js);
+        let seq = js.seq;
+        put(&js_out, &Msg::JointState(js));
         let next_due = due + dt;
         let mut answered = false;
         loop {
@@ -185,7 +184,7 @@ fn bench(a: &Args) -> Result<LoopStats, String> {
                 break;
             }
             match rx.recv_timeout(limit - now) {
-                Ok((cmd, at)) if cmd.seq == js.seq => {
+                Ok((cmd, at)) if cmd.seq == seq => {
                     if k >= warmup {
                         rtts.push((at - sent).as_secs_f64() * 1e6);
                         if at > next_due {
@@ -203,14 +202,12 @@ fn bench(a: &Args) -> Result<LoopStats, String> {
         if !answered && k >= warmup {
             missed += 1;
         }
-        if let Err(e) = sim.step(&tau) {
-            return Err(format!("sim step: {e}"));
-        }
+        sim.step(&tau).context("sim step")?;
         if let Some(p) = procs
             .iter_mut()
             .find_map(|p| p.exited().map(|s| (p.name.clone(), s)))
         {
-            return Err(format!("peer {} exited with {}", p.0, p.1));
+            bail!("peer {} exited with {}", p.0, p.1);
         }
     }
     for p in procs.iter_mut() {

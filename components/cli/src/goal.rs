@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use dtp_interfaces::{Goal, GoalReply, Keys};
 
-use crate::peer::link::query;
-use crate::peer::session::ZenohArgs;
+use dtp_peer::link::query;
+use dtp_peer::session::ZenohArgs;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -42,16 +42,16 @@ pub fn send(
     keys: &Keys,
     goal: Option<&Goal>,
     timeout: Duration,
-) -> Result<GoalReply, String> {
-    let replies = query::<Goal, GoalReply>(session, &keys.goal(), goal, timeout)?;
+) -> anyhow::Result<GoalReply> {
+    let replies: Vec<GoalReply> = query(session, &keys.goal(), goal, timeout)?;
     replies
         .into_iter()
         .next()
-        .ok_or_else(|| format!("no planner answered on {} within {timeout:?}", keys.goal()))
+        .ok_or_else(|| anyhow::anyhow!("no planner answered on {} within {timeout:?}", keys.goal()))
 }
 
 pub fn run(a: Args) -> i32 {
-    crate::peer::init_log();
+    dtp_peer::init_log();
     let bad = |m: String| {
         eprintln!("dtp goal: {m}");
         2
@@ -85,7 +85,7 @@ pub fn run(a: Args) -> i32 {
     };
     let session = match a.zenoh.open() {
         Ok(s) => s,
-        Err(e) => return bad(e),
+        Err(e) => return bad(e.to_string()),
     };
     match send(
         &session,
@@ -108,7 +108,7 @@ pub fn run(a: Args) -> i32 {
             }
         }
         Err(e) => {
-            eprintln!("dtp goal: {e}");
+            eprintln!("dtp goal: {e:#}");
             1
         }
     }

@@ -1,9 +1,101 @@
-//! The `dtp` command's subcommands, as a library so that system tests can call
-//! them in-process. Exit codes: 0 success, 1 runtime failure, 2 bad input.
+//! The `dtp` command's subcommands, one module each, as a library so that
+//! system tests can call them in-process. The peers themselves
+//! (`dtp planner|selector|controller|sim`) are `dtp_peer`'s. Exit codes: 0
+//! success, 1 runtime failure, 2 bad input.
 
+pub mod bench_loop;
 pub mod goal;
-pub mod peer;
+pub mod interfaces_cmd;
 pub mod plan_cmd;
 pub mod robot_cmd;
-pub mod scenario;
+pub mod scenario_cmd;
 pub mod up;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "dtp",
+    version,
+    about = "Disturbance-aware MPC trajectory planning (Paparusso et al.)"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Solve one MPC horizon: JSON problem on stdin, JSON horizon on stdout.
+    Plan(plan_cmd::Args),
+    /// Run a scenario of the paper's Sec. V in one process, in simulated time.
+    Scenario(crate::scenario_cmd::Args),
+    /// Inspect a URDF model: dynamics, kinematics and Jacobian at a state.
+    Robot(crate::robot_cmd::Args),
+    /// Zenoh peer: the MPC planner.
+    Planner(dtp_peer::planner::Args),
+    /// Zenoh peer: the target selector.
+    Selector(dtp_peer::selector::Args),
+    /// Zenoh peer: the Cartesian impedance controller.
+    Controller(dtp_peer::controller::Args),
+    /// Zenoh peer: the URDF arm simulator.
+    Sim(dtp_peer::sim::Args),
+    /// Start the four peers on loopback, run a scenario, print the summary.
+    Up(crate::up::Args),
+    /// Send a goal to the running planner.
+    Goal(crate::goal::Args),
+    /// Print the keys and message schemas (`--json` for machines).
+    Interfaces(crate::interfaces_cmd::Args),
+    /// Measure the 1 kHz sim -> controller -> sim loop over zenoh.
+    BenchLoop(crate::bench_loop::Args),
+}
+
+/// Runs the parsed command; returns the exit code.
+pub fn dispatch(cli: Cli) -> i32 {
+    match cli.command {
+        Command::Plan(a) => plan_cmd::run(a),
+        Command::Scenario(a) => scenario_cmd::run(a),
+        Command::Robot(a) => robot_cmd::run(a),
+        Command::Planner(a) => dtp_peer::planner::run(a),
+        Command::Selector(a) => dtp_peer::selector::run(a),
+        Command::Controller(a) => dtp_peer::controller::run(a),
+        Command::Sim(a) => dtp_peer::sim::run(a),
+        Command::Up(a) => up::run(a),
+        Command::Goal(a) => goal::run(a),
+        Command::Interfaces(a) => interfaces_cmd::run(a),
+        Command::BenchLoop(a) => bench_loop::run(a),
+    }
+}
+
+/// A bad flag, file or parameter (exit code 2); the text names it.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    /// clap's own consistency checks (duplicate flags, bad defaults) on the
+    /// very `Cli` the binary parses; release builds do not run them.
+    #[test]
+    fn flags_are_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    /// `ZenohArgs::to_flags` gives back the same settings when parsed by a peer.
+    #[test]
+    fn zenoh_flags_round_trip() {
+        let z = dtp_peer::session::ZenohArgs::loopback(Some(7447), &[7448, 7449]);
+        let mut argv = vec!["dtp".to_string(), "controller".into()];
+        argv.extend(z.to_flags());
+        let Command::Controller(a) = Cli::try_parse_from(argv).unwrap().command else {
+            panic!("parsed as another command")
+        };
+        assert_eq!(a.peer.zenoh.to_flags(), z.to_flags());
+        let text = format!("{}", a.peer.zenoh.config().unwrap());
+        assert!(text.contains("tcp/127.0.0.1:7448"), "{text}");
+    }
+}

@@ -200,6 +200,7 @@ pub fn solve_json(input: &str) -> Result<Value, PlanCmdError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -14,9 +14,9 @@ use std::io::{Read, Write};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// URDF file.
-    #[arg(long, default_value = dtp_robot::arm6::URDF_PATH)]
-    pub urdf: std::path::PathBuf,
+    /// URDF file (default: the shipped arm, embedded in this binary).
+    #[arg(long)]
+    pub urdf: Option<std::path::PathBuf>,
     /// Base link of the chain (gravity and all outputs are in its frame).
     #[arg(long, default_value = dtp_robot::arm6::BASE_LINK)]
     pub base: String,
@@ -213,7 +213,10 @@ fn state_json(m: &RobotModel, stdin: &str) -> Result<String, BadInput> {
 }
 
 fn run_inner(a: &Args) -> Result<String, BadInput> {
-    let mut model = RobotModel::from_urdf_file(&a.urdf, &a.base, &a.tip)?;
+    let mut model = match &a.urdf {
+        Some(path) => RobotModel::from_urdf_file(path, &a.base, &a.tip)?,
+        None => RobotModel::from_urdf_str(dtp_robot::arm6::URDF, &a.base, &a.tip)?,
+    };
     if let Some(g) = &a.gravity {
         model.set_gravity(parse_gravity(g)?);
     }

@@ -1,28 +1,48 @@
-//! `dtp scenario`: the paper's Sec. V in one process, in simulated time.
+//! `dtp scenario`: the paper's Sec. V in one process, in simulated time
+//! (`dtp_scenario::run`: the peer machines wired together in memory).
 //!
 //! `dtp scenario interrupted --plant arm --scheme baseline --out runs/x`
 //! writes `summary.json`, `trace.csv` (one row per selector tick),
 //! `mpc_runs.csv`, `horizons.json`, `trajectory.png` and
 //! `computation_time.png`.
 
-pub mod plot;
-pub mod report;
-pub mod runner;
-pub mod spec;
-
 use std::io::Write;
 use std::path::PathBuf;
 
 use dtp_planner::Scheme;
-
-pub use report::{summarize, write_files, HorizonRecord, PlanRun, Summary, Trace, TraceRow};
-pub use runner::{run as run_scenario, Plant, RunError};
-pub use spec::{PlantKind, Scenario, ScenarioError};
+use dtp_scenario::{PlantKind, Scenario};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum SchemeArg {
     Proposed,
     Baseline,
+}
+
+impl From<SchemeArg> for Scheme {
+    fn from(s: SchemeArg) -> Scheme {
+        match s {
+            SchemeArg::Proposed => Scheme::Proposed,
+            SchemeArg::Baseline => Scheme::Baseline,
+        }
+    }
+}
+
+/// The plant of an in-process run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlantArg {
+    /// 5 kg point mass under a Cartesian impedance force.
+    PointMass,
+    /// The URDF arm simulator under the Cartesian impedance controller.
+    Arm,
+}
+
+impl From<PlantArg> for PlantKind {
+    fn from(p: PlantArg) -> PlantKind {
+        match p {
+            PlantArg::PointMass => PlantKind::PointMass,
+            PlantArg::Arm => PlantKind::Arm,
+        }
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -35,7 +55,7 @@ pub struct Args {
     pub scheme: Option<SchemeArg>,
     /// Plant to simulate.
     #[arg(long, value_enum, default_value = "arm")]
-    pub plant: PlantKind,
+    pub plant: PlantArg,
     /// Output folder (default runs/<scenario>-<scheme>-<plant>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -63,16 +83,6 @@ pub fn default_out(sc: &Scenario, plant: PlantKind) -> PathBuf {
     PathBuf::from("runs").join(format!("{}-{scheme}-{plant}", sc.name))
 }
 
-/// Writes every output of a run and prints the summary.
-pub fn report(dir: &std::path::Path, tr: &Trace, plots: bool) -> Result<Summary, String> {
-    let summary = summarize(tr);
-    write_files(dir, tr, &summary).map_err(|e| format!("cannot write {}: {e}", dir.display()))?;
-    if plots {
-        plot::write_plots(dir, tr).map_err(|e| format!("cannot draw plots: {e}"))?;
-    }
-    Ok(summary)
-}
-
 pub fn run(a: Args) -> i32 {
     let mut sc = match Scenario::load(&a.scenario) {
         Ok(s) => s,
@@ -82,10 +92,7 @@ pub fn run(a: Args) -> i32 {
         }
     };
     if let Some(s) = a.scheme {
-        sc.scheme = match s {
-            SchemeArg::Proposed => Scheme::Proposed,
-            SchemeArg::Baseline => Scheme::Baseline,
-        };
+        sc.scheme = s.into();
     }
     if let Some(rt) = a.run_time {
         sc.run_time = rt;
@@ -94,17 +101,18 @@ pub fn run(a: Args) -> i32 {
             return 2;
         }
     }
-    let out = a.out.clone().unwrap_or_else(|| default_out(&sc, a.plant));
+    let plant: PlantKind = a.plant.into();
+    let out = a.out.clone().unwrap_or_else(|| default_out(&sc, plant));
     let quiet = a.quiet;
     if !quiet {
         eprintln!(
             "dtp scenario {} ({:?} scheme, {:?} plant, {} s simulated)",
-            sc.name, sc.scheme, a.plant, sc.run_time
+            sc.name, sc.scheme, plant, sc.run_time
         );
     }
     let wall = std::time::Instant::now();
     let total = sc.run_time;
-    let trace = match runner::run(&sc, a.plant, |t| {
+    let trace = match dtp_scenario::run(&sc, plant, |t| {
         if !quiet {
             eprint!("\r  t = {t:5.1} / {total:.1} s");
             let _ = std::io::stderr().flush();
@@ -122,7 +130,7 @@ pub fn run(a: Args) -> i32 {
             wall.elapsed().as_secs_f64()
         );
     }
-    match report(&out, &trace, !a.no_plots) {
+    match dtp_scenario::report(&out, &trace, !a.no_plots) {
         Ok(summary) => {
             match serde_json::to_string_pretty(&summary) {
                 Ok(s) => println!("{s}"),

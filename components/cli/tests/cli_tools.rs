@@ -1,5 +1,6 @@
 //! `dtp plan` and `dtp scenario` as a user runs them: exit codes and the
 //! one-line error.
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use std::io::Write;
 use std::process::{Command, Stdio};

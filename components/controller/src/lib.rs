@@ -431,5 +431,7 @@ fn check_reference(r: &Reference) -> Result<na::UnitQuaternion<f64>, ControllerE
     Ok(na::UnitQuaternion::from_quaternion(q))
 }
 
+pub mod peer;
+
 #[cfg(test)]
 mod tests;

@@ -18,7 +18,7 @@ fn bench(c: &mut Criterion) {
         position: [-0.49, -0.13, 0.26],
         velocity: [0.01, 0.02, 0.03],
         acceleration: [0.1, 0.2, 0.3],
-        quaternion_xyzw: [0.7071, 0.7071, 0.0, 0.0],
+        quaternion_xyzw: [0.6, 0.8, 0.0, 0.0],
     };
     let tc = TorqueCommand {
         t: 12.345,
@@ -31,7 +31,7 @@ fn bench(c: &mut Criterion) {
         position: [-0.4, -0.2, 0.3],
         velocity: [0.01, -0.01, 0.002],
         acceleration: [0.0, 0.0, 0.0],
-        quaternion_xyzw: [0.7071, 0.7071, 0.0, 0.0],
+        quaternion_xyzw: [0.6, 0.8, 0.0, 0.0],
         locked: false,
         t_cum: 0.0,
     };

@@ -581,8 +581,8 @@ impl Message for PlannerStatus {
         ),
         f(
             "status",
-            Ty::Str,
-            "no_goal, missed, idle, solved, infeasible_kept, infeasible_hold or finishing",
+            Ty::Enum(&RunStatus::NAMES),
+            "outcome: no_goal, missed, idle, solved, infeasible_kept, infeasible_hold, finishing",
         ),
         f("locked", Ty::Bool, "locking condition seen by the run"),
         f(

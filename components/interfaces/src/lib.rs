@@ -7,8 +7,12 @@
 
 pub mod codec;
 pub mod keys;
+pub mod machine;
 pub mod msg;
+pub mod schedule;
 
 pub use codec::{decode, encode, CodecError, Message, ENCODING, SCHEMA_VERSION};
 pub use keys::{KeyError, Keys};
+pub use machine::{Action, Event, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic};
 pub use msg::*;
+pub use schedule::{Schedule, TimeMode, Timing};

@@ -57,6 +57,24 @@ pub struct Reference {
     pub t_cum: f64,
 }
 
+impl Reference {
+    /// Hold the measured pose: the reference is the measured position and
+    /// orientation at rest (what the controller tracks before the selector
+    /// speaks, and what the selector outputs before the first horizon).
+    pub fn holding(ee: &EeState) -> Reference {
+        Reference {
+            t: ee.t,
+            horizon_id: 0,
+            position: ee.position,
+            velocity: [0.0; 3],
+            acceleration: [0.0; 3],
+            quaternion_xyzw: ee.quaternion_xyzw,
+            locked: false,
+            t_cum: 0.0,
+        }
+    }
+}
+
 /// Locking report of the selector, consumed by the planner (Sec. IV-B).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -172,6 +190,54 @@ pub struct GoalReply {
     pub goal: Option<Goal>,
 }
 
+/// Outcome of one MPC instant, as reported on `planner_status`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// The planner had nothing to plan for (before the first goal). In
+    /// lockstep one status per MPC instant is published, so the selector
+    /// knows there is no horizon to wait for.
+    NoGoal,
+    /// An MPC instant a (re)started planner was not there for.
+    Missed,
+    /// No goal, or the goal is finished or held: waiting for new targets.
+    Idle,
+    /// A new horizon was computed.
+    Solved,
+    /// No solution while unlocked: the last horizon is kept.
+    InfeasibleKept,
+    /// No solution while locked: a hold horizon was published.
+    InfeasibleHold,
+    /// The remaining horizon is shorter than `min_horizon` (stop rule).
+    Finishing,
+}
+
+impl RunStatus {
+    /// Every status, in wire spelling.
+    pub const NAMES: [&'static str; 7] = [
+        "no_goal",
+        "missed",
+        "idle",
+        "solved",
+        "infeasible_kept",
+        "infeasible_hold",
+        "finishing",
+    ];
+
+    /// Whether a QP was solved (successfully or not) in this run.
+    pub fn solved_a_qp(self) -> bool {
+        matches!(
+            self,
+            RunStatus::Solved | RunStatus::InfeasibleKept | RunStatus::InfeasibleHold
+        )
+    }
+
+    /// Whether this is an MPC run at all (not `no_goal`/`missed`).
+    pub fn is_run(self) -> bool {
+        !matches!(self, RunStatus::NoGoal | RunStatus::Missed)
+    }
+}
+
 /// One report per MPC run, for observers and `dtp up`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -181,12 +247,8 @@ pub struct PlannerStatus {
     pub goal_id: u64,
     /// Id of the horizon published by this run, 0 if none.
     pub horizon_id: u64,
-    /// Outcome of the run as the planner core names it (`idle`, `solved`,
-    /// `infeasible_kept`, `infeasible_hold`, `finishing`), `missed` for the
-    /// MPC instants a (re)started planner was not there for, or `no_goal` when
-    /// the planner had nothing to plan for (lockstep: one status per MPC
-    /// instant, so the selector knows there is no horizon to wait for).
-    pub status: String,
+    /// Outcome of the run.
+    pub status: RunStatus,
     /// Whether the run saw the locking condition (case 2 of Sec. IV-B).
     pub locked: bool,
     /// Computation time the run assumed, t_ct of eq. (15), s.

@@ -159,9 +159,10 @@ proptest! {
     fn disturbance_roundtrip(d in disturbance()) { roundtrip(&d); }
 
     #[test]
-    fn clock_and_status_roundtrip(t in num(), ct in 0.0..1.0f64, s in "[a-z_]{1,12}") {
+    fn clock_and_status_roundtrip(t in num(), ct in 0.0..1.0f64, i in 0..RunStatus::NAMES.len()) {
         roundtrip(&Clock { t });
-        roundtrip(&PlannerStatus { t, goal_id: 3, horizon_id: 4, status: s, locked: true,
+        let status: RunStatus = serde_json::from_value(RunStatus::NAMES[i].into()).unwrap();
+        roundtrip(&PlannerStatus { t, goal_id: 3, horizon_id: 4, status, locked: true,
                                    estimated_ct: ct, computation_time: ct, t_cum_used: t });
     }
 

@@ -1,65 +1,65 @@
-//! Typed publishers and subscribers over the one codec. Decoding happens in
-//! the subscriber callback; a malformed payload is logged and dropped, never
-//! a panic (peers never trust the network).
+//! Publishing and receiving over the one codec, liveliness, queries.
+//! Decoding happens in the subscriber callback; a malformed payload is
+//! logged and dropped, never a panic (peers never trust the network).
 
-use std::marker::PhantomData;
-
-use dtp_interfaces::{codec, Message};
+use dtp_interfaces::{codec, Keys, Message, Msg, Topic};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
-/// A typed publisher of one key.
-pub struct Out<M> {
-    publisher: zenoh::pubsub::Publisher<'static>,
-    _m: PhantomData<fn(&M)>,
-}
+use crate::PeerError;
 
-impl<M: Message> Out<M> {
-    /// Declares the publisher: JSON encoding, express (no batching: this is a
-    /// control loop), blocking on congestion so lockstep never loses a step.
-    pub fn new(session: &zenoh::Session, key: String) -> Result<Self, String> {
-        let publisher = session
-            .declare_publisher(key.clone())
-            .encoding(Encoding::APPLICATION_JSON)
-            .congestion_control(CongestionControl::Block)
-            .express(true)
-            .wait()
-            .map_err(|e| format!("cannot declare a publisher on {key}: {e}"))?;
-        Ok(Out {
-            publisher,
-            _m: PhantomData,
+/// Declares the publisher of `topic`: JSON encoding, express (no batching:
+/// this is a control loop), blocking on congestion so lockstep never loses a
+/// step.
+pub fn publisher(
+    session: &zenoh::Session,
+    keys: &Keys,
+    topic: Topic,
+) -> Result<zenoh::pubsub::Publisher<'static>, PeerError> {
+    let key = topic.key(keys);
+    session
+        .declare_publisher(key.clone())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|source| PeerError::Declare {
+            what: "a publisher",
+            key,
+            source,
         })
-    }
+}
 
-    /// Encodes and publishes; an encode or transport failure is logged.
-    pub fn put(&self, msg: &M) {
-        match codec::encode(msg) {
-            Ok(bytes) => {
-                if let Err(e) = self.publisher.put(bytes).wait() {
-                    tracing::warn!("put on {} failed: {e}", self.publisher.key_expr());
-                }
+/// Encodes and puts `m` on `publisher`; an encode or transport failure is
+/// logged.
+pub fn put(publisher: &zenoh::pubsub::Publisher<'static>, m: &Msg) {
+    match m.encode() {
+        Ok(bytes) => {
+            if let Err(e) = publisher.put(bytes).wait() {
+                tracing::warn!("put on {} failed: {e}", publisher.key_expr());
             }
-            Err(e) => tracing::warn!(
-                "not publishing an invalid {} on {}: {e}",
-                M::NAME,
-                self.publisher.key_expr()
-            ),
         }
+        Err(e) => tracing::warn!(
+            "not publishing an invalid {} on {}: {e}",
+            Msg::type_name(m.topic()),
+            publisher.key_expr()
+        ),
     }
 }
 
-/// Decodes a sample's payload (whatever its declared encoding: zenoh-cli's
-/// `put` sends `zenoh/bytes`), logging and dropping what does not decode.
-pub fn decode_sample<M: Message>(sample: &Sample) -> Option<M> {
+/// Decodes a sample received on `topic` (whatever its declared encoding:
+/// zenoh-cli's `put` sends `zenoh/bytes`), logging and dropping what does
+/// not decode.
+pub fn decode_sample(topic: Topic, sample: &Sample) -> Option<Msg> {
     let bytes = sample.payload().to_bytes();
-    match codec::decode::<M>(&bytes) {
+    match Msg::decode(topic, &bytes) {
         Ok(m) => Some(m),
         Err(e) => {
             tracing::warn!(
                 "dropped a malformed {} on {}: {e}",
-                M::NAME,
+                Msg::type_name(topic),
                 sample.key_expr()
             );
             None
@@ -67,64 +67,54 @@ pub fn decode_sample<M: Message>(sample: &Sample) -> Option<M> {
     }
 }
 
-/// Declares a subscriber calling `f` with every well-formed message.
-pub fn subscribe<M, F>(
+/// Declares a subscriber on `topic` calling `f` with every well-formed message.
+pub fn subscribe<F>(
     session: &zenoh::Session,
-    key: String,
+    keys: &Keys,
+    topic: Topic,
     f: F,
-) -> Result<zenoh::pubsub::Subscriber<()>, String>
+) -> Result<zenoh::pubsub::Subscriber<()>, PeerError>
 where
-    M: Message + Send + 'static,
-    F: Fn(M) + Send + Sync + 'static,
+    F: Fn(Msg) + Send + Sync + 'static,
 {
+    let key = topic.key(keys);
     session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
-            if let Some(m) = decode_sample::<M>(&sample) {
+            if let Some(m) = decode_sample(topic, &sample) {
                 f(m)
             }
         })
         .wait()
-        .map_err(|e| format!("cannot subscribe to {key}: {e}"))
-}
-
-/// [`subscribe`], handing each decoded message to `handler` with the shared
-/// peer state locked (a poisoned lock drops the message).
-pub fn subscribe_state<M, S>(
-    session: &zenoh::Session,
-    key: String,
-    state: &std::sync::Arc<std::sync::Mutex<S>>,
-    handler: fn(&mut S, M),
-) -> Result<zenoh::pubsub::Subscriber<()>, String>
-where
-    M: Message + Send + 'static,
-    S: Send + 'static,
-{
-    let state = state.clone();
-    subscribe::<M, _>(session, key, move |m| {
-        if let Ok(mut s) = state.lock() {
-            handler(&mut s, m)
-        }
-    })
+        .map_err(|source| PeerError::Declare {
+            what: "a subscriber",
+            key,
+            source,
+        })
 }
 
 /// Declares this peer's liveliness token `…/ready/<peer>`.
 pub fn ready_token(
     session: &zenoh::Session,
-    keys: &dtp_interfaces::Keys,
+    keys: &Keys,
     peer: &str,
-) -> Result<zenoh::liveliness::LivelinessToken, String> {
+) -> Result<zenoh::liveliness::LivelinessToken, PeerError> {
+    let key = keys.ready(peer);
     session
         .liveliness()
-        .declare_token(keys.ready(peer))
+        .declare_token(key.clone())
         .wait()
-        .map_err(|e| format!("cannot declare the liveliness token: {e}"))
+        .map_err(|source| PeerError::Declare {
+            what: "the liveliness token",
+            key,
+            source,
+        })
 }
 
 /// Names of the peers whose liveliness tokens are alive now.
 pub fn peers_alive(
     session: &zenoh::Session,
-    keys: &dtp_interfaces::Keys,
+    keys: &Keys,
     timeout: std::time::Duration,
 ) -> Vec<String> {
     let mut names = Vec::new();
@@ -155,35 +145,26 @@ pub fn query<Q: Message, R: Message>(
     key: &str,
     payload: Option<&Q>,
     timeout: std::time::Duration,
-) -> Result<Vec<R>, String> {
+) -> Result<Vec<R>, PeerError> {
     let mut get = session.get(key).timeout(timeout);
     if let Some(q) = payload {
-        let bytes = codec::encode(q).map_err(|e| e.to_string())?;
-        get = get.payload(bytes).encoding(Encoding::APPLICATION_JSON);
+        get = get
+            .payload(codec::encode(q)?)
+            .encoding(Encoding::APPLICATION_JSON);
     }
-    let replies = get.wait().map_err(|e| format!("get {key}: {e}"))?;
+    let replies = get.wait().map_err(|source| PeerError::Query {
+        key: key.to_string(),
+        source,
+    })?;
     let mut out = Vec::new();
     while let Ok(r) = replies.recv() {
         match r.result() {
-            Ok(s) => out.extend(decode_sample::<R>(s)),
+            Ok(s) => match codec::decode::<R>(&s.payload().to_bytes()) {
+                Ok(m) => out.push(m),
+                Err(e) => tracing::warn!("dropped a malformed {} reply on {key}: {e}", R::NAME),
+            },
             Err(e) => tracing::warn!("error reply on {key}: {:?}", e.payload().to_bytes()),
         }
     }
     Ok(out)
-}
-
-/// Replies to a query with an encoded message.
-pub fn reply<M: Message>(q: &zenoh::query::Query, msg: &M) {
-    match codec::encode(msg) {
-        Ok(b) => {
-            if let Err(e) = q
-                .reply(q.key_expr().clone(), b)
-                .encoding(Encoding::APPLICATION_JSON)
-                .wait()
-            {
-                tracing::warn!("reply on {} failed: {e}", q.key_expr());
-            }
-        }
-        Err(e) => tracing::warn!("not replying with an invalid {}: {e}", M::NAME),
-    }
 }

@@ -4,6 +4,8 @@ use std::path::PathBuf;
 
 use zenoh::Wait;
 
+use crate::PeerError;
+
 /// Zenoh session configuration: a json5 file (`--config` or `ZENOH_CONFIG`)
 /// and the usual overrides.
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -77,49 +79,55 @@ impl ZenohArgs {
     }
 
     /// Builds the zenoh configuration; the error names the bad setting.
-    pub fn config(&self) -> Result<zenoh::Config, String> {
+    pub fn config(&self) -> Result<zenoh::Config, PeerError> {
         let path = self
             .config
             .clone()
             .or_else(|| std::env::var_os("ZENOH_CONFIG").map(PathBuf::from));
         let mut c = match &path {
-            Some(p) => {
-                zenoh::Config::from_file(p).map_err(|e| format!("--config {}: {e}", p.display()))?
-            }
+            Some(p) => zenoh::Config::from_file(p)
+                .map_err(|e| PeerError::flag(format!("--config {}", p.display()), e))?,
             None => zenoh::Config::default(),
         };
+        let set = |c: &mut zenoh::Config, flag: &str, key: &str, value: &str| {
+            c.insert_json5(key, value)
+                .map_err(|e| PeerError::flag(flag, e))
+        };
         if let Some(m) = &self.mode {
-            c.insert_json5("mode", &json(m))
-                .map_err(|e| format!("--mode: {e}"))?;
+            set(&mut c, "--mode", "mode", &json(m))?;
         }
         if !self.connect.is_empty() {
-            c.insert_json5("connect/endpoints", &json(&self.connect))
-                .map_err(|e| format!("--connect: {e}"))?;
+            set(
+                &mut c,
+                "--connect",
+                "connect/endpoints",
+                &json(&self.connect),
+            )?;
         }
         if !self.listen.is_empty() {
-            c.insert_json5("listen/endpoints", &json(&self.listen))
-                .map_err(|e| format!("--listen: {e}"))?;
+            set(&mut c, "--listen", "listen/endpoints", &json(&self.listen))?;
         }
         if self.no_multicast_scouting {
-            c.insert_json5("scouting/multicast/enabled", "false")
-                .map_err(|e| format!("--no-multicast-scouting: {e}"))?;
+            set(
+                &mut c,
+                "--no-multicast-scouting",
+                "scouting/multicast/enabled",
+                "false",
+            )?;
         }
         for kv in &self.cfg {
             let (k, v) = kv
                 .split_once(':')
-                .ok_or_else(|| format!("--cfg {kv:?}: expected KEY:VALUE"))?;
-            c.insert_json5(k, v)
-                .map_err(|e| format!("--cfg {k}: {e}"))?;
+                .ok_or_else(|| PeerError::flag(format!("--cfg {kv:?}"), "expected KEY:VALUE"))?;
+            set(&mut c, &format!("--cfg {k}"), k, v)?;
         }
         Ok(c)
     }
 
     /// Opens the session.
-    pub fn open(&self) -> Result<zenoh::Session, String> {
+    pub fn open(&self) -> Result<zenoh::Session, PeerError> {
         let c = self.config()?;
-        zenoh::open(c)
-            .wait()
-            .map_err(|e| format!("cannot open the zenoh session: {e}"))
+        zenoh::open(c).wait().map_err(PeerError::Open)
     }
 }
 

@@ -2,6 +2,7 @@
 //! `cold`: build the QP structure and solve; `warm`: reuse the solver, update
 //! data in place and solve; `warm_clarabel_only`: with the fast path off.
 //! Percentiles: see `horizon_latency.rs`.
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dtp_planner::{HorizonSolver, Limits, Weights};

@@ -1,6 +1,7 @@
 //! Latency distribution of one horizon solve: p50 / p99 / max over many
 //! solves, for the cases of `common.rs`.
 //! Run: `cargo bench -p dtp-planner --bench horizon_latency`.
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use std::time::Instant;
 

@@ -4,7 +4,8 @@
 //! - [`qp`]: the fixed-final-time horizon QP (eqs. 5–10), solved with Clarabel;
 //! - [`kkt`]: its exact fast path when no bound is active;
 //! - [`strategy`]: the planning strategy (eqs. 15–20), the computation-time
-//!   estimator and the paper's baseline scheme.
+//!   estimator and the paper's baseline scheme;
+//! - [`peer`]: the planner's peer machine (lockstep windows, goals, restarts).
 //!
 //! Time is always passed in; nothing here reads a clock or touches a network.
 
@@ -13,6 +14,7 @@
 
 pub mod kkt;
 pub mod model;
+pub mod peer;
 pub mod qp;
 pub mod strategy;
 

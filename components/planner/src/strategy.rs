@@ -81,6 +81,7 @@ impl Default for PlannerConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum PlannerError {
     #[error(transparent)]
     Qp(#[from] QpError),
@@ -152,28 +153,32 @@ impl ComputationTimeEstimator {
     }
 }
 
-/// Why a goal was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
-#[error("{reason}")]
-pub struct GoalRejection {
-    pub reason: String,
+/// Why a goal was refused; `Display` is the reason sent back to whoever
+/// submitted it (it starts with the kind: `malformed`, `outside the
+/// workspace`, `unreachable in time`, …).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum GoalRejection {
+    #[error("malformed: {0}")]
+    Malformed(String),
+    #[error("outside the workspace: |target[{axis}]| = {value} > s_max {limit}")]
+    OutsideWorkspace { axis: usize, value: f64, limit: f64 },
+    #[error("unreachable in time: duration {duration} s is shorter than the computation time plus min_horizon")]
+    TooShort { duration: f64 },
+    #[error(
+        "unreachable in time: no trajectory within the limits reaches the target in {duration} s"
+    )]
+    Unreachable { duration: f64 },
+    #[error("no valid end-effector state yet")]
+    NoState,
+    #[error("numerical failure while checking the goal")]
+    NumericalFailure,
 }
 
-/// What one MPC run did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlanStatus {
-    /// No goal, or the goal is finished or held: waiting for new targets.
-    Idle,
-    /// A new horizon was computed.
-    Solved,
-    /// No solution while unlocked: the last horizon is kept.
-    InfeasibleKept,
-    /// No solution while locked: a hold horizon was published.
-    InfeasibleHold,
-    /// The remaining horizon is shorter than `min_horizon` (stop rule).
-    Finishing,
-}
+/// What one MPC run did: the wire's [`dtp_interfaces::RunStatus`] (the
+/// core produces `idle`, `solved`, `infeasible_kept`, `infeasible_hold` and
+/// `finishing`; `no_goal` and `missed` are the peer machine's).
+pub type PlanStatus = dtp_interfaces::RunStatus;
 
 /// Output of [`Planner::plan`].
 #[derive(Debug, Clone, PartialEq)]
@@ -237,38 +242,38 @@ impl Planner {
     /// checking it: finite, positive duration, inside `s_max` if set, and
     /// reachable in time (a first horizon from the measured state is solvable).
     pub fn set_goal(&mut self, t: f64, goal: &Goal, ee: &EeState) -> Result<u64, GoalRejection> {
-        let reject = |reason: String| Err(GoalRejection { reason });
         if goal.target.iter().any(|v| !v.is_finite()) {
-            return reject("malformed: target must be three finite numbers".into());
+            return Err(GoalRejection::Malformed(
+                "target must be three finite numbers".into(),
+            ));
         }
         if !(goal.duration.is_finite() && goal.duration > 0.0) {
-            return reject(format!(
-                "malformed: duration must be a finite number > 0 (got {})",
+            return Err(GoalRejection::Malformed(format!(
+                "duration must be a finite number > 0 (got {})",
                 goal.duration
-            ));
+            )));
         }
         if let Some(s) = self.cfg.limits.s_max {
             for ax in 0..3 {
                 if goal.target[ax].abs() > s[ax] {
-                    return reject(format!(
-                        "outside the workspace: |target[{ax}]| = {} > s_max {}",
-                        goal.target[ax].abs(),
-                        s[ax]
-                    ));
+                    return Err(GoalRejection::OutsideWorkspace {
+                        axis: ax,
+                        value: goal.target[ax].abs(),
+                        limit: s[ax],
+                    });
                 }
             }
         }
         let x0 = ee.cart_state();
         if x0.iter().any(|v| !v.is_finite()) || !t.is_finite() {
-            return reject("no valid end-effector state yet".into());
+            return Err(GoalRejection::NoState);
         }
         let t0 = t + self.estimator.estimate();
         let t_f = t + goal.duration;
         if t_f - t0 < self.cfg.min_horizon {
-            return reject(format!(
-                "unreachable in time: duration {} s is shorter than the computation time plus min_horizon",
-                goal.duration
-            ));
+            return Err(GoalRejection::TooShort {
+                duration: goal.duration,
+            });
         }
         let pb = HorizonProblem {
             x0,
@@ -279,13 +284,12 @@ impl Planner {
         match self.solver.solve(&pb) {
             Ok(r) if r.status == SolveStatus::Solved => {}
             Ok(r) if r.status == SolveStatus::Infeasible => {
-                return reject(format!(
-                "unreachable in time: no trajectory within the limits reaches the target in {} s",
-                goal.duration
-            ))
+                return Err(GoalRejection::Unreachable {
+                    duration: goal.duration,
+                })
             }
-            Ok(_) => return reject("numerical failure while checking the goal".into()),
-            Err(e) => return reject(format!("malformed: {e}")),
+            Ok(_) => return Err(GoalRejection::NumericalFailure),
+            Err(e) => return Err(GoalRejection::Malformed(e.to_string())),
         }
         let id = self.next_goal_id;
         self.next_goal_id += 1;

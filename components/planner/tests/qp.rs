@@ -2,6 +2,7 @@
 //! physical units straight from the exact integration of a piecewise-linear
 //! jerk (no scaling, no Clarabel), an active-set KKT certificate when bounds
 //! are active, and fixed-seed property tests of the constraints.
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)] // tests: a panic is the failure report
 
 use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, SolveStatus, Weights};
 use nalgebra::{DMatrix, DVector};

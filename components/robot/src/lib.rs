@@ -724,8 +724,6 @@ fn inertia_to_parent(r: &Matrix3<f64>, p: &Vector3<f64>, ia: &Matrix6<f64>) -> M
 
 /// The 6-DoF arm shipped with the project (`urdf/dtp_arm6.urdf`).
 pub mod arm6 {
-    /// Path of the URDF relative to the repository root.
-    pub const URDF_PATH: &str = "urdf/dtp_arm6.urdf";
     /// Base link name.
     pub const BASE_LINK: &str = "base_link";
     /// Tip link name.
@@ -743,16 +741,13 @@ pub mod arm6 {
         0.0,
     ];
 
-    /// Absolute path of the shipped URDF (from this crate's location).
-    pub fn urdf_abs_path() -> std::path::PathBuf {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../..")
-            .join(URDF_PATH)
-    }
+    /// The shipped URDF, embedded in every binary (so `dtp` runs from any
+    /// directory; nothing is looked up next to the sources at run time).
+    pub const URDF: &str = include_str!("../../../urdf/dtp_arm6.urdf");
 
     /// The shipped arm, base_link -> tool0.
     pub fn load() -> Result<super::RobotModel, super::RobotError> {
-        super::RobotModel::from_urdf_file(urdf_abs_path(), BASE_LINK, TIP_LINK)
+        super::RobotModel::from_urdf_str(URDF, BASE_LINK, TIP_LINK)
     }
 }
 

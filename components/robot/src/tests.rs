@@ -435,7 +435,7 @@ fn arm6_jacobian_and_jdot_match_finite_differences() {
 fn arm6_kinematics_match_k_crate() {
     let m = arm();
     let mut d = m.new_data();
-    let chain = k::Chain::<f64>::from_urdf_file(arm6::urdf_abs_path()).expect("k loads");
+    let chain = k::Chain::<f64>::from(&urdf_rs::read_from_string(arm6::URDF).expect("urdf"));
     let end = chain.find_link("tool0").expect("tool0 node");
     let serial = k::SerialChain::from_end(end);
     let mut rng = Rng(5);
@@ -642,7 +642,7 @@ fn arm6_home_pose_and_inertias_are_valid() {
     let z = t.rotation * na::Vector3::z();
     assert!((z + na::Vector3::z()).norm() < 1e-9, "{z}");
     // every URDF inertia is physically valid: PD, triangle inequality
-    let robot = urdf_rs::read_file(arm6::urdf_abs_path()).expect("urdf");
+    let robot = urdf_rs::read_from_string(arm6::URDF).expect("urdf");
     let mut n_inertial = 0;
     for l in &robot.links {
         let i = &l.inertial.inertia;
@@ -664,4 +664,16 @@ fn arm6_home_pose_and_inertias_are_valid() {
         }
     }
     assert_eq!(n_inertial, 7);
+}
+
+/// The embedded URDF is the repository's `urdf/dtp_arm6.urdf` (a stale copy
+/// cannot exist: `include_str!` reads the file at build time; this guards the
+/// path).
+#[test]
+fn embedded_urdf_is_the_shipped_file() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../urdf/dtp_arm6.urdf");
+    assert_eq!(
+        std::fs::read_to_string(path).expect("urdf file"),
+        arm6::URDF
+    );
 }

@@ -1,38 +1,35 @@
-//! Component parameters: one typed file shared by the four peers, so their
-//! rates (and hence the lockstep schedule) always agree. Every field has a
-//! documented default; unknown fields are refused; `validate` names the bad
-//! field.
+//! Peer parameters: one typed file shared by the four peers, so their rates
+//! (and hence the lockstep schedule) always agree. Every field has a
+//! documented default; unknown fields are refused; [`Params::validate`]
+//! names the bad field.
 
 use std::path::{Path, PathBuf};
 
-use dtp_interfaces::{Disturbance, Goal};
+use dtp_interfaces::{Disturbance, Timing};
+use dtp_planner::peer::ScheduledGoal;
 use serde::{Deserialize, Serialize};
 
-/// Rates and lockstep timing.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Timing {
-    /// Simulator (and controller) step, s. Default 0.001 (1 kHz). Must equal `sim.dt`.
-    pub dt: f64,
-    /// Target-selector rate, Hz. Default 320 (paper, Sec. V).
-    pub selector_hz: f64,
-    /// MPC rate f_MPC, Hz. Default 5 (paper, Sec. V).
-    pub planner_hz: f64,
-    /// Lockstep only: simulated computation time of one MPC run, s. The
-    /// horizon of a run at `t` reaches the selector at the first selector
-    /// tick at or after `t + planner_latency`, and the planner records this
-    /// value as its computation time (eq. 15). Default 0.
-    pub planner_latency: f64,
+/// Why parameters were refused; the message names the file or the field.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ParamsError {
+    #[error("--params {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("--params {path}: {msg}")]
+    Parse { path: PathBuf, msg: String },
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("robot.urdf {path}: {reason}")]
+    Robot { path: String, reason: String },
 }
 
-impl Default for Timing {
-    fn default() -> Self {
-        Timing {
-            dt: 0.001,
-            selector_hz: 320.0,
-            planner_hz: 5.0,
-            planner_latency: 0.0,
-        }
+fn invalid(field: impl Into<String>, reason: impl std::fmt::Display) -> ParamsError {
+    ParamsError::Invalid {
+        field: field.into(),
+        reason: reason.to_string(),
     }
 }
 
@@ -40,9 +37,9 @@ impl Default for Timing {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotSpec {
-    /// URDF file; relative paths are tried from the working directory, then
-    /// from the repository root. Default `urdf/dtp_arm6.urdf`.
-    pub urdf: PathBuf,
+    /// URDF file; `null` (the default) is the shipped arm
+    /// (`urdf/dtp_arm6.urdf`, embedded in the binary).
+    pub urdf: Option<PathBuf>,
     /// Default `base_link`.
     pub base: String,
     /// Default `tool0`.
@@ -52,7 +49,7 @@ pub struct RobotSpec {
 impl Default for RobotSpec {
     fn default() -> Self {
         RobotSpec {
-            urdf: PathBuf::from(dtp_robot::arm6::URDF_PATH),
+            urdf: None,
             base: dtp_robot::arm6::BASE_LINK.into(),
             tip: dtp_robot::arm6::TIP_LINK.into(),
         }
@@ -60,45 +57,35 @@ impl Default for RobotSpec {
 }
 
 impl RobotSpec {
-    pub fn load(&self) -> Result<dtp_robot::RobotModel, String> {
-        let path = if self.urdf.is_relative() && !self.urdf.exists() {
-            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-            root.join(&self.urdf)
-        } else {
-            self.urdf.clone()
-        };
-        dtp_robot::RobotModel::from_urdf_file(&path, &self.base, &self.tip)
-            .map_err(|e| format!("robot.urdf {}: {e}", path.display()))
+    /// Whether this is the shipped arm (its home pose is the default `q0`).
+    pub fn is_shipped_arm(&self) -> bool {
+        self.urdf.is_none()
+            && self.base == dtp_robot::arm6::BASE_LINK
+            && self.tip == dtp_robot::arm6::TIP_LINK
     }
-}
 
-/// A goal the planner adopts at the first step at or after `t` (scripted
-/// runs; people send goals with `dtp goal`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScheduledGoal {
-    pub t: f64,
-    pub target: [f64; 3],
-    pub duration: f64,
-    /// `target` is an offset from the first measured EE position (as a
-    /// scenario's `target_offset`). Default false.
-    #[serde(default)]
-    pub relative: bool,
-}
+    /// The URDF text (the embedded one for the shipped arm).
+    pub fn urdf_text(&self) -> Result<String, ParamsError> {
+        match &self.urdf {
+            None => Ok(dtp_robot::arm6::URDF.to_string()),
+            Some(p) => std::fs::read_to_string(p).map_err(|e| ParamsError::Robot {
+                path: p.display().to_string(),
+                reason: e.to_string(),
+            }),
+        }
+    }
 
-impl ScheduledGoal {
-    /// The goal, with a relative target resolved against `start`.
-    pub fn goal(&self, start: [f64; 3]) -> Goal {
-        let mut target = self.target;
-        if self.relative {
-            for (t, s) in target.iter_mut().zip(start) {
-                *t += s;
+    pub fn load(&self) -> Result<dtp_robot::RobotModel, ParamsError> {
+        let text = self.urdf_text()?;
+        dtp_robot::RobotModel::from_urdf_str(&text, &self.base, &self.tip).map_err(|e| {
+            ParamsError::Robot {
+                path: self
+                    .urdf
+                    .as_ref()
+                    .map_or("(shipped arm)".into(), |p| p.display().to_string()),
+                reason: e.to_string(),
             }
-        }
-        Goal {
-            target,
-            duration: self.duration,
-        }
+        })
     }
 }
 
@@ -120,21 +107,27 @@ pub struct Params {
 }
 
 impl Params {
-    /// Reads a toml (`.toml`) or json5 (anything else) file.
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("--params {}: {e}", path.display()))?;
+    /// Reads a toml (`.toml`) or json5 (anything else) file and validates it.
+    pub fn load(path: &Path) -> Result<Self, ParamsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let parse = |msg: String| ParamsError::Parse {
+            path: path.to_path_buf(),
+            msg,
+        };
         let p: Params = if path.extension().is_some_and(|e| e == "toml") {
-            toml::from_str(&text).map_err(|e| format!("--params {}: {e}", path.display()))?
+            toml::from_str(&text).map_err(|e| parse(e.to_string()))?
         } else {
-            json5::from_str(&text).map_err(|e| format!("--params {}: {e}", path.display()))?
+            json5::from_str(&text).map_err(|e| parse(e.to_string()))?
         };
         p.validate()?;
         Ok(p)
     }
 
     /// Loads `path` or returns the defaults.
-    pub fn load_or_default(path: Option<&Path>) -> Result<Self, String> {
+    pub fn load_or_default(path: Option<&Path>) -> Result<Self, ParamsError> {
         match path {
             Some(p) => Params::load(p),
             None => Ok(Params::default()),
@@ -142,68 +135,53 @@ impl Params {
     }
 
     /// Checks the fields; the error names the bad one.
-    pub fn validate(&self) -> Result<(), String> {
-        let t = &self.timing;
-        let pos = |name: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("{name}: must be a finite number > 0 (got {v})"))
-            }
-        };
-        pos("timing.dt", t.dt)?;
-        pos("timing.selector_hz", t.selector_hz)?;
-        pos("timing.planner_hz", t.planner_hz)?;
-        if t.selector_hz * t.dt > 1.0 + 1e-9 {
-            return Err(format!(
-                "timing.selector_hz: {} Hz is faster than the simulator step 1/dt",
-                t.selector_hz
-            ));
-        }
-        if t.planner_hz * t.dt > 1.0 + 1e-9 {
-            return Err(format!(
-                "timing.planner_hz: {} Hz is faster than the simulator step 1/dt",
-                t.planner_hz
-            ));
-        }
-        if !(t.planner_latency.is_finite() && t.planner_latency >= 0.0) {
-            return Err(format!(
-                "timing.planner_latency: must be a finite number >= 0 (got {})",
-                t.planner_latency
-            ));
-        }
-        if (self.sim.dt - t.dt).abs() > 1e-12 {
-            return Err(format!(
-                "timing.dt: {} differs from sim.dt {}",
-                t.dt, self.sim.dt
-            ));
-        }
-        self.planner
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        self.timing
             .validate()
-            .map_err(|e| format!("planner: {e}"))?;
+            .map_err(|e| invalid(e.field, e.reason))?;
+        if (self.sim.dt - self.timing.dt).abs() > 1e-12 {
+            return Err(invalid(
+                "timing.dt",
+                format!("{} differs from sim.dt {}", self.timing.dt, self.sim.dt),
+            ));
+        }
+        self.planner.validate().map_err(|e| invalid("planner", e))?;
         self.selector
             .validate()
-            .map_err(|e| format!("selector: {e}"))?;
+            .map_err(|e| invalid("selector", e))?;
         self.controller
             .validate()
-            .map_err(|e| format!("controller: {e}"))?;
+            .map_err(|e| invalid("controller", e))?;
         for (i, g) in self.goals.iter().enumerate() {
             if !g.t.is_finite() || g.target.iter().any(|v| !v.is_finite()) {
-                return Err(format!("goals[{i}]: t and target must be finite"));
+                return Err(invalid(
+                    format!("goals[{i}]"),
+                    "t and target must be finite",
+                ));
             }
             if !(g.duration.is_finite() && g.duration > 0.0) {
-                return Err(format!("goals[{i}].duration: must be a finite number > 0"));
+                return Err(invalid(
+                    format!("goals[{i}].duration"),
+                    "must be a finite number > 0",
+                ));
             }
         }
         for (i, d) in self.disturbances.iter().enumerate() {
-            dtp_interfaces::Message::check(d).map_err(|e| format!("disturbances[{i}].{e}"))?;
+            dtp_interfaces::Message::check(d)
+                .map_err(|e| invalid(format!("disturbances[{i}]"), e))?;
         }
         Ok(())
     }
 
-    /// The lockstep schedule of these rates.
-    pub fn schedule(&self) -> super::schedule::Schedule {
-        super::schedule::Schedule::new(&self.timing)
+    /// The simulator config for the robot: `q0` defaults to the shipped
+    /// arm's home pose.
+    pub fn sim_config(&self, dof: usize) -> dtp_sim::SimConfig {
+        let mut cfg = self.sim.clone();
+        if cfg.q0.is_empty() && self.robot.is_shipped_arm() && dof == dtp_robot::arm6::HOME_Q.len()
+        {
+            cfg.q0 = dtp_robot::arm6::HOME_Q.to_vec();
+        }
+        cfg
     }
 }
 
@@ -219,6 +197,14 @@ mod tests {
         let text = serde_json::to_string(&p).unwrap();
         let back: Params = json5::from_str(&text).unwrap();
         assert_eq!(back, p);
+        assert!(p.robot.load().is_ok(), "the embedded arm loads");
+    }
+
+    fn field(e: ParamsError) -> String {
+        match e {
+            ParamsError::Invalid { field, .. } => field,
+            other => panic!("not a field error: {other}"),
+        }
     }
 
     #[test]
@@ -226,11 +212,14 @@ mod tests {
         let e = json5::from_str::<Params>("{timing: {dt: 0.001, selectr_hz: 3}}").unwrap_err();
         assert!(e.to_string().contains("selectr_hz"), "{e}");
         let p: Params = json5::from_str("{timing: {selector_hz: -1}}").unwrap();
-        assert!(p.validate().unwrap_err().starts_with("timing.selector_hz"));
+        assert_eq!(field(p.validate().unwrap_err()), "timing.selector_hz");
         let p: Params = toml::from_str("[timing]\ndt = 0.002\n").unwrap();
-        assert!(p.validate().unwrap_err().starts_with("timing.dt"));
+        assert_eq!(field(p.validate().unwrap_err()), "timing.dt");
         let p: Params =
             json5::from_str("{goals: [{t: 0, target: [0.4, 0, 0.5], duration: 0}]}").unwrap();
-        assert!(p.validate().unwrap_err().starts_with("goals[0].duration"));
+        assert_eq!(field(p.validate().unwrap_err()), "goals[0].duration");
+        let p: Params = json5::from_str("{robot: {urdf: '/nonexistent.urdf'}}").unwrap();
+        let e = p.robot.load().unwrap_err().to_string();
+        assert!(e.starts_with("robot.urdf /nonexistent.urdf"), "{e}");
     }
 }

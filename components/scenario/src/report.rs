@@ -10,7 +10,7 @@ use dtp_interfaces::{EeState, Horizon, HorizonKind, Reference};
 use dtp_planner::{PlanStatus, Scheme};
 use serde::{Deserialize, Serialize};
 
-use super::spec::{PlantKind, Scenario};
+use crate::spec::{PlantKind, Scenario};
 
 /// Position error under which the target counts as reached, m.
 pub const REACHED_TOL_M: f64 = 1e-3;
@@ -204,7 +204,7 @@ pub fn summarize(tr: &Trace) -> Summary {
     let amax = |f: fn(&TraceRow) -> [f64; 3]| {
         tr.rows
             .iter()
-            .flat_map(|r| f(r))
+            .flat_map(&f)
             .fold(0.0f64, |m, x| m.max(x.abs()))
     };
     let measured: Vec<f64> = tr.runs.iter().filter_map(|r| r.measured_ct).collect();

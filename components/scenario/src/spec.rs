@@ -3,13 +3,16 @@
 
 use std::path::Path;
 
-use dtp_interfaces::{Disturbance, DisturbanceKind};
+use dtp_interfaces::{Disturbance, DisturbanceKind, Timing};
+use dtp_planner::peer::ScheduledGoal;
 use dtp_planner::{PlannerConfig, Scheme};
 use dtp_selector::SelectorConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::params::{Params, RobotSpec};
+
 /// Which plant the in-process runner drives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PlantKind {
     /// 5 kg point mass under a Cartesian impedance force.
@@ -98,6 +101,7 @@ fn default_delay() -> f64 {
 }
 
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ScenarioError {
     #[error(
         "unknown scenario `{0}` (built in: free, interrupted, quicker; or a .toml/.json5 file)"
@@ -305,6 +309,36 @@ impl Scenario {
         PlannerConfig {
             scheme: self.scheme,
             ..self.planner
+        }
+    }
+
+    /// The peers' parameters for this scenario on the arm: the scenario's
+    /// planner, selector, rates, planner delay, goal (relative to the first
+    /// measured position) and disturbances; the shipped arm at its home pose.
+    pub fn params(&self) -> Params {
+        let dt = 1.0 / self.rates.sim_hz;
+        Params {
+            timing: Timing {
+                dt,
+                selector_hz: self.rates.selector_hz,
+                planner_hz: self.rates.mpc_hz,
+                planner_latency: self.planner_delay,
+            },
+            planner: self.effective_planner(),
+            selector: self.effective_selector(),
+            controller: dtp_controller::ControllerConfig::default(),
+            sim: dtp_sim::SimConfig {
+                dt,
+                ..dtp_sim::SimConfig::with_q0(&dtp_robot::arm6::HOME_Q)
+            },
+            robot: RobotSpec::default(),
+            goals: vec![ScheduledGoal {
+                t: self.goal_time,
+                target: self.target_offset,
+                duration: self.duration,
+                relative: true,
+            }],
+            disturbances: self.disturbances.clone(),
         }
     }
 }

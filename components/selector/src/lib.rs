@@ -258,5 +258,7 @@ fn distance(x: &CartState, p: &[f64; 3]) -> f64 {
     (dx * dx + dy * dy + dz * dz).sqrt()
 }
 
+pub mod peer;
+
 #[cfg(test)]
 mod tests;

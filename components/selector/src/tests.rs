@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 use super::*;
 use dtp_interfaces::HorizonKind;
 use proptest::prelude::*;

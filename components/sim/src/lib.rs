@@ -691,5 +691,7 @@ fn push_factor(elapsed: f64, ramp: f64) -> f64 {
     }
 }
 
+pub mod peer;
+
 #[cfg(test)]
 mod tests;

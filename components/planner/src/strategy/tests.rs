@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::field_reassign_with_default)] // tests: a panic is the failure report
 use super::*;
 
 fn ee_at(t: f64, p: [f64; 3], v: [f64; 3], a: [f64; 3]) -> EeState {
@@ -214,7 +215,7 @@ fn goals_that_cannot_be_met_are_rejected_with_a_reason() {
     ] {
         let r = p.set_goal(0.0, &Goal { target, duration }, &here);
         let e = r.expect_err("the goal must be refused");
-        assert!(e.reason.contains(reason), "{reason}: {}", e.reason);
+        assert!(e.to_string().contains(reason), "{reason}: {e}");
     }
     // Nothing was accepted: the planner is idle.
     let s = p.plan(0.0, &here, &LockState::default());

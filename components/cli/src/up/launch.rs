@@ -1,0 +1,195 @@
+//! Launching: the four peers as child processes of this executable on
+//! loopback, each in its own process group, with explicit
+//! `tcp/127.0.0.1:PORT` endpoints (a full mesh) and multicast scouting off.
+
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use dtp_peer::session::ZenohArgs;
+
+/// The peers in start order.
+pub const PEERS: [&str; 4] = ["planner", "selector", "controller", "sim"];
+
+/// Free loopback TCP ports (bound then released; good enough on one host).
+pub fn free_ports(n: usize) -> Vec<u16> {
+    let listeners: Vec<_> = (0..n)
+        .filter_map(|_| std::net::TcpListener::bind("127.0.0.1:0").ok())
+        .collect();
+    listeners
+        .iter()
+        .filter_map(|l| l.local_addr().ok().map(|a| a.port()))
+        .collect()
+}
+
+/// A spawned peer process.
+pub struct PeerProc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl PeerProc {
+    /// Spawns `exe <name> <args…> --exit-on-stdin-close`, stdout and stderr to `log`.
+    pub fn spawn(exe: &Path, name: &str, args: &[String], log: &Path) -> anyhow::Result<Self> {
+        Self::spawn_program(exe, &[name.to_string()], name, args, log)
+    }
+
+    /// Spawns `program <pre…> <args…> --exit-on-stdin-close` as peer `name`.
+    pub fn spawn_program(
+        program: &Path,
+        pre: &[String],
+        name: &str,
+        args: &[String],
+        log: &Path,
+    ) -> anyhow::Result<Self> {
+        let f = std::fs::File::create(log).with_context(|| log.display().to_string())?;
+        let f2 = f.try_clone()?;
+        // Own process group: a Ctrl-C in the terminal reaches `dtp up`
+        // only; when it dies the peers' stdin closes and each of them exits
+        // cleanly (closing its zenoh session) instead of being killed.
+        use std::os::unix::process::CommandExt;
+        let child = Command::new(program)
+            .args(pre)
+            .args(args)
+            .arg("--exit-on-stdin-close")
+            .process_group(0)
+            .stdin(Stdio::piped())
+            .stdout(f)
+            .stderr(f2)
+            .spawn()
+            .with_context(|| format!("cannot start {name} ({})", program.display()))?;
+        Ok(PeerProc {
+            name: name.to_string(),
+            child,
+            log: log.to_path_buf(),
+        })
+    }
+
+    /// Exit status if it has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Last lines of its log.
+    pub fn log_tail(&self, n: usize) -> String {
+        let Ok(f) = std::fs::File::open(&self.log) else {
+            return String::new();
+        };
+        let lines: Vec<String> = std::io::BufReader::new(f)
+            .lines()
+            .map_while(Result::ok)
+            .collect();
+        lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+
+    /// Closes its stdin (it exits cleanly), waits up to `grace`, then kills.
+    pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
+        drop(self.child.stdin.take());
+        let start = Instant::now();
+        while start.elapsed() < grace {
+            if let Some(s) = self.exited() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        self.child.wait().ok()
+    }
+}
+
+impl Drop for PeerProc {
+    fn drop(&mut self) {
+        if self.exited().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// How the peers are launched.
+pub struct Launch {
+    pub exe: PathBuf,
+    pub ports: Vec<u16>,
+    pub params: PathBuf,
+    pub lockstep: bool,
+    pub epoch: f64,
+    pub until: f64,
+    pub prefix: String,
+    pub robot: String,
+    pub log_dir: PathBuf,
+    /// Another simulator in place of `dtp sim`: program and its first
+    /// arguments (e.g. `.venv/bin/python -m dtp_pysim`); it gets the flags
+    /// of `dtp sim`.
+    pub sim_program: Option<(PathBuf, Vec<String>)>,
+}
+
+impl Launch {
+    /// Port of each participant: `ports[0..3]` the planner, selector and
+    /// controller, `ports[3]` the observer (`dtp up` or a test), `ports[4]`
+    /// the sim.
+    fn port_of(&self, i: usize) -> u16 {
+        if PEERS[i] == "sim" {
+            self.ports[4]
+        } else {
+            self.ports[i]
+        }
+    }
+
+    /// Flags of peer `i` of [`PEERS`]: listen on its own port and connect to
+    /// every other participant's (a full mesh that forms whatever the start
+    /// order: unreachable endpoints are retried in the background).
+    pub fn args(&self, i: usize) -> Vec<String> {
+        let name = PEERS[i];
+        let own = self.port_of(i);
+        let listen = Some(own);
+        let others: Vec<u16> = self.ports.iter().copied().filter(|p| *p != own).collect();
+        let connect = &others[..];
+        let z = ZenohArgs::loopback(listen, connect);
+        let mut v = z.to_flags();
+        v.extend([
+            "--params".into(),
+            self.params.display().to_string(),
+            "--time".into(),
+            if self.lockstep { "sim" } else { "wall" }.into(),
+            "--epoch".into(),
+            format!("{}", self.epoch),
+            "--prefix".into(),
+            self.prefix.clone(),
+            "--robot".into(),
+            self.robot.clone(),
+        ]);
+        if name == "sim" {
+            v.extend([
+                "--wait-for".into(),
+                "controller,selector,planner,up".into(),
+                "--until".into(),
+                format!("{}", self.until),
+            ]);
+        }
+        v
+    }
+
+    pub fn spawn(&self, i: usize) -> anyhow::Result<PeerProc> {
+        let name = PEERS[i];
+        if name == "sim" {
+            if let Some((program, pre)) = &self.sim_program {
+                return PeerProc::spawn_program(
+                    program,
+                    pre,
+                    name,
+                    &self.args(i),
+                    &self.log_dir.join("sim.log"),
+                );
+            }
+        }
+        PeerProc::spawn(
+            &self.exe,
+            name,
+            &self.args(i),
+            &self.log_dir.join(format!("{name}.log")),
+        )
+    }
+}

@@ -1,0 +1,208 @@
+//! Observing: `dtp up`'s own zenoh session records the traffic of the four
+//! peers it launched, shows progress, and notices a dead or stalled peer.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use dtp_interfaces::Keys;
+use dtp_peer::observe::{wait_then_announce, Observer};
+use dtp_peer::session::ZenohArgs;
+use dtp_scenario::{Params, Recording};
+
+use super::launch::{free_ports, Launch, PeerProc, PEERS};
+
+/// How [`run_peers`] runs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// End: simulated time (lockstep) or wall seconds (real time).
+    pub until: f64,
+    /// Parameters, logs and outputs go here.
+    pub out: PathBuf,
+    pub lockstep: bool,
+    /// First of five loopback ports, 0 = free ports.
+    pub base_port: u16,
+    pub prefix: String,
+    pub robot: String,
+    /// Give up when time stops advancing for this long, s.
+    pub stall_timeout: f64,
+    /// Print a progress line.
+    pub progress: bool,
+    /// See [`Launch::sim_program`].
+    pub sim_program: Option<(PathBuf, Vec<String>)>,
+}
+
+/// Outcome of [`run_peers`].
+pub struct RunOutcome {
+    pub recording: Recording,
+    /// Wall time of the run, s.
+    pub wall_seconds: f64,
+}
+
+/// The first peer that has exited, with its status and last log lines.
+fn exited(procs: &mut [PeerProc]) -> Option<String> {
+    procs.iter_mut().find_map(|p| {
+        p.exited().map(|s| {
+            format!(
+                "peer {} exited early with {s}; last log lines:\n{}",
+                p.name,
+                p.log_tail(10)
+            )
+        })
+    })
+}
+
+/// Writes `params.json` (and the robot's URDF) to `o.out`, runs the four
+/// peers until simulated time `until` (lockstep) or for `until` seconds of
+/// wall clock, and returns what the observer recorded; a dead or stalled
+/// peer is an error naming it.
+pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> {
+    let keys = Keys::new(&o.prefix, &o.robot)?;
+    let out = o.out.as_path();
+    std::fs::create_dir_all(out).with_context(|| format!("--out {}", out.display()))?;
+    // The run is self-contained: its parameters and its URDF next to its
+    // outputs (the peers, whatever their language, read both from here).
+    let mut params = params.clone();
+    let dof = params.robot.load()?.dof();
+    params.sim = params.sim_config(dof);
+    if params.robot.urdf.is_none() {
+        let urdf = out.join("robot.urdf");
+        std::fs::write(&urdf, params.robot.urdf_text()?)
+            .with_context(|| urdf.display().to_string())?;
+        params.robot.urdf = Some(urdf.canonicalize().unwrap_or(urdf));
+    }
+    let params_path = out.join("params.json");
+    std::fs::write(&params_path, serde_json::to_string_pretty(&params)?)
+        .with_context(|| params_path.display().to_string())?;
+    let ports = if o.base_port == 0 {
+        free_ports(5)
+    } else {
+        (0..5).map(|i| o.base_port + i).collect()
+    };
+    if ports.len() != 5 {
+        bail!("cannot find free loopback ports");
+    }
+    let launch = Launch {
+        exe: std::env::current_exe().context("current_exe")?,
+        ports: ports.clone(),
+        params: params_path,
+        lockstep: o.lockstep,
+        epoch: dtp_peer::wall_now(0.0),
+        until: o.until,
+        prefix: o.prefix.clone(),
+        robot: o.robot.clone(),
+        log_dir: out.to_path_buf(),
+        sim_program: o.sim_program.clone(),
+    };
+    // Our own session: an observer connected to every listening peer.
+    let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
+    let session = ZenohArgs::loopback(Some(ports[3]), &others).open()?;
+    let observer = Observer::new(&session, &keys)?;
+    if o.progress {
+        eprintln!(
+            "  endpoints: planner tcp/127.0.0.1:{}, selector :{}, controller :{}, sim :{}, dtp up :{}",
+            ports[0], ports[1], ports[2], ports[4], ports[3]
+        );
+    }
+    let mut procs = Vec::new();
+    for i in 0..PEERS.len() {
+        procs.push(launch.spawn(i)?);
+    }
+    // The sim starts once our token is up: declare it when every peer is
+    // up and linked to us, so the observation starts at step 0.
+    let mut early = None;
+    let token = wait_then_announce(
+        &session,
+        &keys,
+        &PEERS,
+        "up",
+        Duration::from_secs(60),
+        || {
+            early = exited(&mut procs);
+            early.is_none()
+        },
+    );
+    if let Some(e) = early {
+        bail!(e);
+    }
+    let _token = token?;
+    let start = Instant::now();
+    let mut last_t = -1.0;
+    let mut last_progress = Instant::now();
+    let mut line_at = Instant::now();
+    let result = loop {
+        std::thread::sleep(Duration::from_millis(50));
+        if let Some(e) = exited(&mut procs) {
+            break Err(anyhow::anyhow!(e));
+        }
+        let t = observer.last_t();
+        let now_t = if o.lockstep {
+            t
+        } else {
+            start.elapsed().as_secs_f64()
+        };
+        if t > last_t {
+            last_t = t;
+            last_progress = Instant::now();
+        } else if last_progress.elapsed().as_secs_f64() > o.stall_timeout {
+            break Err(anyhow::anyhow!(
+                "simulated time stalled at {t:.3} s for {} s (see the logs in {})",
+                o.stall_timeout,
+                out.display()
+            ));
+        }
+        if o.progress && line_at.elapsed() > Duration::from_millis(250) {
+            line_at = Instant::now();
+            eprint!(
+                "\r  t = {now_t:6.2} / {:.2} s   wall {:6.1} s ",
+                o.until,
+                start.elapsed().as_secs_f64()
+            );
+            let _ = std::io::stderr().flush();
+        }
+        if (o.lockstep && t >= o.until - 1e-9) || (!o.lockstep && now_t >= o.until) {
+            break Ok(());
+        }
+    };
+    if o.progress {
+        eprintln!();
+    }
+    let wall_seconds = start.elapsed().as_secs_f64();
+    if result.is_ok() {
+        // Messages of the last instants travel on other links than the
+        // joint state that ended the run: wait for them (lockstep), or a
+        // moment (wall clock, where nothing marks the last one).
+        if o.lockstep {
+            let sched = dtp_interfaces::Schedule::new(&params.timing);
+            let since = Instant::now();
+            while since.elapsed() < Duration::from_secs(5)
+                && !observer
+                    .recording
+                    .lock()
+                    .is_ok_and(|r| r.complete_until(&sched, o.until))
+            {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        } else {
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    }
+    // Stop in reverse order: the plant first.
+    let mut stopped = Vec::new();
+    for p in procs.iter_mut().rev() {
+        let s = p.stop(Duration::from_secs(3));
+        stopped.push((p.name.clone(), s));
+    }
+    result?;
+    for (name, s) in stopped {
+        match s {
+            Some(s) if s.success() => {}
+            other => eprintln!("dtp up: {name} did not stop cleanly ({other:?})"),
+        }
+    }
+    Ok(RunOutcome {
+        recording: observer.snapshot(),
+        wall_seconds,
+    })
+}

@@ -1,0 +1,338 @@
+//! The vocabulary of the **peer machines**: what a shell feeds a machine
+//! ([`Event`]) and what the machine asks the shell to do ([`Action`]).
+//!
+//! A peer machine (`dtp_planner::peer`, `dtp_selector::peer`,
+//! `dtp_controller::peer`, `dtp_sim::peer`) is everything a peer decides —
+//! which messages it accepts, when it runs its core, restarts, resends,
+//! watchdogs — with no transport and no clock: time comes in as the `now`
+//! argument of [`Machine::handle`], messages as decoded [`Msg`]s. The zenoh
+//! shell (`dtp-peer`) and the in-process runner (`dtp-scenario`) both only
+//! deliver events and perform actions, so a run in one process and a run of
+//! four processes are the same machines by construction.
+
+use crate::keys::Keys;
+use crate::msg::*;
+
+/// A put key of dtp, one per message stream (see [`Keys`] for who publishes
+/// and subscribes each).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    Horizon,
+    Reference,
+    Lock,
+    EeState,
+    JointState,
+    Torque,
+    GoalActive,
+    Disturbance,
+    Clock,
+    PlannerStatus,
+}
+
+impl Topic {
+    /// Every topic.
+    pub const ALL: [Topic; 10] = [
+        Topic::Horizon,
+        Topic::Reference,
+        Topic::Lock,
+        Topic::EeState,
+        Topic::JointState,
+        Topic::Torque,
+        Topic::GoalActive,
+        Topic::Disturbance,
+        Topic::Clock,
+        Topic::PlannerStatus,
+    ];
+
+    /// The key expression of this topic.
+    pub fn key(self, keys: &Keys) -> String {
+        match self {
+            Topic::Horizon => keys.horizon(),
+            Topic::Reference => keys.reference(),
+            Topic::Lock => keys.lock(),
+            Topic::EeState => keys.ee_state(),
+            Topic::JointState => keys.joint_state(),
+            Topic::Torque => keys.torque(),
+            Topic::GoalActive => keys.goal_active(),
+            Topic::Disturbance => keys.disturbance(),
+            Topic::Clock => keys.clock(),
+            Topic::PlannerStatus => keys.planner_status(),
+        }
+    }
+
+    /// Index in [`Topic::ALL`] (for tables indexed by topic).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// A message on its topic.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Msg {
+    Horizon(Horizon),
+    Reference(Reference),
+    Lock(LockState),
+    EeState(EeState),
+    JointState(JointState),
+    Torque(TorqueCommand),
+    GoalActive(ActiveGoal),
+    Disturbance(Disturbance),
+    Clock(Clock),
+    PlannerStatus(PlannerStatus),
+}
+
+impl Msg {
+    pub fn topic(&self) -> Topic {
+        match self {
+            Msg::Horizon(_) => Topic::Horizon,
+            Msg::Reference(_) => Topic::Reference,
+            Msg::Lock(_) => Topic::Lock,
+            Msg::EeState(_) => Topic::EeState,
+            Msg::JointState(_) => Topic::JointState,
+            Msg::Torque(_) => Topic::Torque,
+            Msg::GoalActive(_) => Topic::GoalActive,
+            Msg::Disturbance(_) => Topic::Disturbance,
+            Msg::Clock(_) => Topic::Clock,
+            Msg::PlannerStatus(_) => Topic::PlannerStatus,
+        }
+    }
+
+    /// Encodes with the one codec.
+    pub fn encode(&self) -> Result<Vec<u8>, crate::CodecError> {
+        use crate::codec::encode;
+        match self {
+            Msg::Horizon(m) => encode(m),
+            Msg::Reference(m) => encode(m),
+            Msg::Lock(m) => encode(m),
+            Msg::EeState(m) => encode(m),
+            Msg::JointState(m) => encode(m),
+            Msg::Torque(m) => encode(m),
+            Msg::GoalActive(m) => encode(m),
+            Msg::Disturbance(m) => encode(m),
+            Msg::Clock(m) => encode(m),
+            Msg::PlannerStatus(m) => encode(m),
+        }
+    }
+
+    /// Decodes a payload received on `topic`.
+    pub fn decode(topic: Topic, bytes: &[u8]) -> Result<Msg, crate::CodecError> {
+        use crate::codec::decode;
+        Ok(match topic {
+            Topic::Horizon => Msg::Horizon(decode(bytes)?),
+            Topic::Reference => Msg::Reference(decode(bytes)?),
+            Topic::Lock => Msg::Lock(decode(bytes)?),
+            Topic::EeState => Msg::EeState(decode(bytes)?),
+            Topic::JointState => Msg::JointState(decode(bytes)?),
+            Topic::Torque => Msg::Torque(decode(bytes)?),
+            Topic::GoalActive => Msg::GoalActive(decode(bytes)?),
+            Topic::Disturbance => Msg::Disturbance(decode(bytes)?),
+            Topic::Clock => Msg::Clock(decode(bytes)?),
+            Topic::PlannerStatus => Msg::PlannerStatus(decode(bytes)?),
+        })
+    }
+
+    /// Name of the message type (as in `dtp interfaces`).
+    pub fn type_name(topic: Topic) -> &'static str {
+        use crate::codec::Message;
+        match topic {
+            Topic::Horizon => Horizon::NAME,
+            Topic::Reference => Reference::NAME,
+            Topic::Lock => LockState::NAME,
+            Topic::EeState => EeState::NAME,
+            Topic::JointState => JointState::NAME,
+            Topic::Torque => TorqueCommand::NAME,
+            Topic::GoalActive => ActiveGoal::NAME,
+            Topic::Disturbance => Disturbance::NAME,
+            Topic::Clock => Clock::NAME,
+            Topic::PlannerStatus => PlannerStatus::NAME,
+        }
+    }
+}
+
+/// A queryable a machine answers (get/reply).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Service {
+    /// `…/goal`: submit a goal (payload `Goal`) or, without payload, ask for
+    /// the active one; answered with a `GoalReply`. The planner.
+    Goal,
+    /// `…/horizon`: the newest horizon. The planner.
+    NewestHorizon,
+    /// `…/lock`: the newest lock state. The selector.
+    NewestLock,
+    /// `…/goal/active`: the goal being driven to. The selector.
+    ActiveGoal,
+}
+
+impl Service {
+    pub fn key(self, keys: &Keys) -> String {
+        match self {
+            Service::Goal => keys.goal(),
+            Service::NewestHorizon => keys.horizon(),
+            Service::NewestLock => keys.lock(),
+            Service::ActiveGoal => keys.goal_active(),
+        }
+    }
+}
+
+/// A query received on a [`Service`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum Query {
+    /// A goal to adopt, or why its payload did not decode.
+    SubmitGoal(Result<Goal, String>),
+    /// What is the active goal?
+    ShowGoal,
+    NewestHorizon,
+    NewestLock,
+    ActiveGoal,
+}
+
+impl Query {
+    /// The query a shell asks for `service` without payload.
+    pub fn plain(service: Service) -> Query {
+        match service {
+            Service::Goal => Query::ShowGoal,
+            Service::NewestHorizon => Query::NewestHorizon,
+            Service::NewestLock => Query::NewestLock,
+            Service::ActiveGoal => Query::ActiveGoal,
+        }
+    }
+}
+
+/// The answer to a [`Query`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reply {
+    Goal(GoalReply),
+    Horizon(Horizon),
+    Lock(LockState),
+    ActiveGoal(ActiveGoal),
+}
+
+/// Identifies a query in flight (chosen by the shell).
+pub type QueryId = u64;
+
+/// What a shell feeds a machine.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// Once, first, before any other event (the machine may `Ask`).
+    Start,
+    /// A decoded message on one of [`Machine::subscriptions`].
+    Message(Msg),
+    /// A query on one of [`Machine::services`]; answer with `Action::Reply`.
+    Query { id: QueryId, query: Query },
+    /// An answer to this machine's `Action::Ask`.
+    Answer(Reply),
+    /// The periodic timer ([`Machine::tick_period`]).
+    Tick,
+}
+
+/// Severity of a log line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Level {
+    Info,
+    Warn,
+}
+
+/// What a machine asks its shell to do, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Publish on the message's topic.
+    Publish(Msg),
+    /// Answer query `to` (`None`: no answer, the query ends empty).
+    Reply {
+        to: QueryId,
+        reply: Option<Reply>,
+    },
+    /// Ask a service (only while handling `Event::Start`); every answer
+    /// comes back as `Event::Answer` before the next event.
+    Ask(Service),
+    Log {
+        level: Level,
+        text: String,
+    },
+    /// The peer is done: exit with `code`, printing `output` (one line) on
+    /// standard output when given.
+    Exit {
+        code: i32,
+        output: Option<String>,
+    },
+}
+
+impl Action {
+    /// The message of a `Publish`.
+    pub fn published(&self) -> Option<&Msg> {
+        match self {
+            Action::Publish(m) => Some(m),
+            _ => None,
+        }
+    }
+
+    pub fn info(text: impl Into<String>) -> Action {
+        Action::Log {
+            level: Level::Info,
+            text: text.into(),
+        }
+    }
+
+    pub fn warn(text: impl Into<String>) -> Action {
+        Action::Log {
+            level: Level::Warn,
+            text: text.into(),
+        }
+    }
+}
+
+/// A peer's logic, pure: events and time in, actions out.
+///
+/// `now` is the shell's clock in seconds: the active wall clock
+/// (`unix_time − epoch`) in real time; in lockstep a monotonic clock used
+/// only for timers (simulated time comes from the messages themselves).
+pub trait Machine: Send {
+    /// Peer name: `planner`, `selector`, `controller`, `sim`.
+    fn name(&self) -> &'static str;
+    /// Topics this machine receives.
+    fn subscriptions(&self) -> &'static [Topic];
+    /// Topics this machine publishes (never one of its subscriptions).
+    fn publications(&self) -> &'static [Topic];
+    /// Queryables this machine answers.
+    fn services(&self) -> &'static [Service] {
+        &[]
+    }
+    /// Period of [`Event::Tick`], s; `None` for no timer.
+    fn tick_period(&self) -> Option<f64>;
+    /// Handles one event; appends the actions to perform to `out`.
+    fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>);
+    /// Called right after the actions of a `Tick` were performed, with the
+    /// shell's clock then (the planner measures its computation time, eq.
+    /// 15, as the time from the tick until its horizon was out).
+    fn after_tick(&mut self, _now: f64, _out: &mut Vec<Action>) {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topics_map_to_distinct_keys_and_indices() {
+        let k = Keys::default();
+        let mut keys: Vec<String> = Topic::ALL.iter().map(|t| t.key(&k)).collect();
+        for (i, t) in Topic::ALL.iter().enumerate() {
+            assert_eq!(t.index(), i);
+        }
+        keys.sort();
+        keys.dedup();
+        assert_eq!(keys.len(), Topic::ALL.len());
+        let described: Vec<String> = k.describe().into_iter().map(|d| d.key).collect();
+        for key in keys {
+            assert!(described.contains(&key), "{key} not in Keys::describe");
+        }
+    }
+
+    #[test]
+    fn messages_round_trip_through_their_topic() {
+        let m = Msg::Clock(Clock { t: 1.5 });
+        let b = m.encode().expect("encode");
+        assert_eq!(Msg::decode(Topic::Clock, &b), Ok(m));
+        assert!(Msg::decode(Topic::EeState, &b).is_err());
+        assert_eq!(Msg::type_name(Topic::Torque), "TorqueCommand");
+    }
+}

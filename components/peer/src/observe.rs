@@ -1,0 +1,108 @@
+//! An observer: a session that records a run's traffic into a
+//! [`Recording`] (what `dtp up` and the zenoh tests summarise a run from).
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use dtp_interfaces::{Keys, Topic};
+use dtp_scenario::Recording;
+
+use crate::link::{peers_alive, ready_token, subscribe};
+use crate::PeerError;
+
+/// The topics a trace is rebuilt from.
+pub const RECORDED: [Topic; 6] = [
+    Topic::JointState,
+    Topic::EeState,
+    Topic::Reference,
+    Topic::Lock,
+    Topic::Horizon,
+    Topic::PlannerStatus,
+];
+
+/// The shared recording and the subscribers filling it (keep them alive).
+pub struct Observer {
+    pub recording: Arc<Mutex<Recording>>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Observer {
+    /// Subscribes `session` to the [`RECORDED`] topics.
+    pub fn new(session: &zenoh::Session, keys: &Keys) -> Result<Self, PeerError> {
+        let recording = Arc::new(Mutex::new(Recording::default()));
+        let mut subs = Vec::new();
+        for t in RECORDED {
+            let r = recording.clone();
+            subs.push(subscribe(session, keys, t, move |m| {
+                if let Ok(mut r) = r.lock() {
+                    r.record(&m);
+                }
+            })?);
+        }
+        Ok(Observer {
+            recording,
+            _subscribers: subs,
+        })
+    }
+
+    /// Time of the newest joint state seen.
+    pub fn last_t(&self) -> f64 {
+        self.recording.lock().map(|r| r.last_t()).unwrap_or(0.0)
+    }
+
+    /// A copy of everything recorded so far.
+    pub fn snapshot(&self) -> Recording {
+        self.recording.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+}
+
+/// Why [`wait_then_announce`] gave up.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum WaitError {
+    #[error("peers not ready after {timeout:?} (alive: {alive:?}, linked: {linked})")]
+    NotReady {
+        timeout: Duration,
+        alive: Vec<String>,
+        linked: usize,
+    },
+    #[error("aborted while waiting for the peers")]
+    Aborted,
+    #[error(transparent)]
+    Peer(#[from] PeerError),
+}
+
+/// Waits until `peers` are alive and directly linked to `session` (while
+/// `keep_waiting` says so, up to `timeout`), then declares the observer's
+/// liveliness token `…/ready/<name>` (a lockstep sim waiting for it starts
+/// then, so the observation starts at step 0).
+pub fn wait_then_announce(
+    session: &zenoh::Session,
+    keys: &Keys,
+    peers: &[&str],
+    name: &str,
+    timeout: Duration,
+    mut keep_waiting: impl FnMut() -> bool,
+) -> Result<zenoh::liveliness::LivelinessToken, WaitError> {
+    use zenoh::Wait;
+    let start = Instant::now();
+    loop {
+        if !keep_waiting() {
+            return Err(WaitError::Aborted);
+        }
+        let alive = peers_alive(session, keys, Duration::from_millis(300));
+        let linked = session.info().peers_zid().wait().count();
+        if peers.iter().all(|p| alive.iter().any(|a| a == p)) && linked >= peers.len() {
+            break;
+        }
+        if start.elapsed() > timeout {
+            return Err(WaitError::NotReady {
+                timeout,
+                alive,
+                linked,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(ready_token(session, keys, name)?)
+}

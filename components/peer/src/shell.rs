@@ -1,0 +1,377 @@
+//! The one loop of every peer: it feeds a [`Machine`] and performs its
+//! actions. Nothing here decides anything about planning, selecting,
+//! controlling or simulating.
+//!
+//! Start-up, in order: publishers; subscribers and queryables (events that
+//! arrive before the machine has started are kept, in order); the liveliness
+//! token `…/ready/<peer>`; for a peer with `wait_for`, the wait until those
+//! peers are alive and linked; then `Event::Start`, whose `Ask`s are answered
+//! by `get`s on the services (before any other event is delivered); then the
+//! kept events. After that, messages and queries are handled in zenoh's
+//! callbacks (the fastest path: no thread hop on the 1 kHz loop) and timer
+//! ticks in this thread, with absolute deadlines. Every event is handled
+//! with the machine locked, and its actions performed in order before the
+//! next event.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use dtp_interfaces::{
+    codec, Action, Event, Goal, Keys, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic,
+};
+use zenoh::bytes::Encoding;
+use zenoh::Wait;
+
+use crate::link::{decode_sample, peers_alive, publisher, put, ready_token};
+use crate::{PeerError, TimeMode};
+
+/// The shell's clock (`now` of every event): the active wall clock in real
+/// time, a monotonic clock from start-up in lockstep (timers only).
+#[derive(Debug, Clone, Copy)]
+pub struct Clock {
+    mode: TimeMode,
+    epoch: f64,
+    origin: Instant,
+}
+
+impl Clock {
+    pub fn new(mode: TimeMode, epoch: f64) -> Self {
+        Clock {
+            mode,
+            epoch,
+            origin: Instant::now(),
+        }
+    }
+
+    pub fn now(&self) -> f64 {
+        match self.mode {
+            TimeMode::Wall => crate::wall_now(self.epoch),
+            TimeMode::Sim => self.origin.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// Set when the peer must stop (stdin closed, or the machine exited).
+#[derive(Clone, Default)]
+pub struct Stop(Arc<AtomicBool>);
+
+impl Stop {
+    /// A stop flag; with `exit_on_stdin_close` it is set when standard
+    /// input closes (`dtp up` holds its peers' stdin).
+    pub fn new(exit_on_stdin_close: bool) -> Self {
+        let s = Stop::default();
+        if exit_on_stdin_close {
+            let s2 = s.clone();
+            std::thread::spawn(move || {
+                use std::io::Read;
+                let mut buf = [0u8; 64];
+                let mut stdin = std::io::stdin();
+                while matches!(stdin.read(&mut buf), Ok(n) if n > 0) {}
+                s2.set();
+            });
+        }
+        s
+    }
+    pub fn set(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+    pub fn is_set(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// How a shell runs besides its machine.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Peers whose liveliness tokens must be up (and linked) before
+    /// `Event::Start` (the lockstep sim waits for everyone it steps with).
+    pub wait_for: Vec<String>,
+    /// How long `Ask`s wait for answers.
+    pub ask_timeout: Option<Duration>,
+}
+
+/// What the callbacks and the timer share.
+struct Core<M> {
+    machine: M,
+    name: &'static str,
+    publishers: HashMap<Topic, zenoh::pubsub::Publisher<'static>>,
+    queries: HashMap<QueryId, zenoh::query::Query>,
+    next_query: QueryId,
+    /// Events that arrived before the machine started.
+    early: Option<VecDeque<Event>>,
+    out: Vec<Action>,
+    exit: Option<i32>,
+    clock: Clock,
+}
+
+impl<M: Machine> Core<M> {
+    fn handle(&mut self, event: Event) {
+        if let Some(early) = &mut self.early {
+            early.push_back(event);
+            return;
+        }
+        let now = self.clock.now();
+        let mut out = std::mem::take(&mut self.out);
+        self.machine.handle(now, event, &mut out);
+        self.perform(&mut out);
+        self.out = out;
+    }
+
+    fn tick(&mut self) {
+        let mut out = std::mem::take(&mut self.out);
+        self.machine.handle(self.clock.now(), Event::Tick, &mut out);
+        self.perform(&mut out);
+        self.machine.after_tick(self.clock.now(), &mut out);
+        self.perform(&mut out);
+        self.out = out;
+    }
+
+    /// Performs and drains `out` (`Ask`s are only answered at start).
+    fn perform(&mut self, out: &mut Vec<Action>) {
+        for a in out.drain(..) {
+            match a {
+                Action::Publish(m) => match self.publishers.get(&m.topic()) {
+                    Some(p) => put(p, &m),
+                    None => tracing::warn!(
+                        "{}: no publisher for {:?} (not in its publications)",
+                        self.name,
+                        m.topic()
+                    ),
+                },
+                Action::Reply { to, reply } => {
+                    if let Some(q) = self.queries.remove(&to) {
+                        if let Some(r) = reply {
+                            send_reply(&q, &r);
+                        }
+                    }
+                }
+                Action::Ask(s) => {
+                    tracing::warn!("{}: ask for {s:?} outside start ignored", self.name)
+                }
+                Action::Log { level, text } => match level {
+                    Level::Info => tracing::info!("{}: {text}", self.name),
+                    Level::Warn => tracing::warn!("{}: {text}", self.name),
+                },
+                Action::Exit { code, output } => {
+                    if let Some(line) = output {
+                        println!("{line}");
+                    }
+                    self.exit = Some(code);
+                }
+            }
+        }
+    }
+}
+
+fn send_reply(q: &zenoh::query::Query, r: &Reply) {
+    let bytes = match r {
+        Reply::Goal(m) => codec::encode(m),
+        Reply::Horizon(m) => codec::encode(m),
+        Reply::Lock(m) => codec::encode(m),
+        Reply::ActiveGoal(m) => codec::encode(m),
+    };
+    match bytes {
+        Ok(b) => {
+            if let Err(e) = q
+                .reply(q.key_expr().clone(), b)
+                .encoding(Encoding::APPLICATION_JSON)
+                .wait()
+            {
+                tracing::warn!("reply on {} failed: {e}", q.key_expr());
+            }
+        }
+        Err(e) => tracing::warn!("not replying with an invalid message: {e}"),
+    }
+}
+
+/// The query a sample on a service's key carries.
+fn parse_query(service: Service, q: &zenoh::query::Query) -> Query {
+    match (service, q.payload()) {
+        (Service::Goal, Some(p)) => {
+            Query::SubmitGoal(codec::decode::<Goal>(&p.to_bytes()).map_err(|e| e.to_string()))
+        }
+        (s, _) => Query::plain(s),
+    }
+}
+
+/// One `get` on a service: its decoded answers.
+fn ask(session: &zenoh::Session, keys: &Keys, s: Service, timeout: Duration) -> Vec<Reply> {
+    let key = s.key(keys);
+    let Ok(replies) = session.get(&key).timeout(timeout).wait() else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    while let Ok(r) = replies.recv() {
+        let Ok(sample) = r.result() else { continue };
+        let topic = match s {
+            Service::NewestHorizon => Topic::Horizon,
+            Service::NewestLock => Topic::Lock,
+            Service::ActiveGoal => Topic::GoalActive,
+            Service::Goal => continue, // never asked by a machine
+        };
+        match decode_sample(topic, sample) {
+            Some(Msg::Horizon(h)) => out.push(Reply::Horizon(h)),
+            Some(Msg::Lock(l)) => out.push(Reply::Lock(l)),
+            Some(Msg::GoalActive(g)) => out.push(Reply::ActiveGoal(g)),
+            _ => {}
+        }
+    }
+    out
+}
+
+fn wait_for_peers(session: &zenoh::Session, keys: &Keys, wait_for: &[String], stop: &Stop) {
+    let mut last_log = Instant::now();
+    while !stop.is_set() {
+        let alive = peers_alive(session, keys, Duration::from_millis(500));
+        let missing: Vec<&String> = wait_for.iter().filter(|p| !alive.contains(p)).collect();
+        // Direct links too, so the first message finds every subscriber (a
+        // lost one is re-sent anyway); behind a router, the router is the
+        // one link that matters.
+        let linked = session.info().peers_zid().wait().count();
+        let routed = session.info().routers_zid().wait().count() > 0;
+        if missing.is_empty() && (routed || linked >= wait_for.len()) {
+            return;
+        }
+        if last_log.elapsed() > Duration::from_secs(2) {
+            tracing::warn!("waiting for {missing:?}");
+            last_log = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Runs `machine` on `session` until `stop` is set or the machine exits;
+/// returns the exit code (0 when stopped).
+pub fn run<M: Machine + 'static>(
+    machine: M,
+    session: &zenoh::Session,
+    keys: &Keys,
+    clock: Clock,
+    stop: &Stop,
+    opts: &Options,
+) -> Result<i32, PeerError> {
+    let name = machine.name();
+    let mut publishers = HashMap::new();
+    for &t in machine.publications() {
+        debug_assert!(!machine.subscriptions().contains(&t));
+        publishers.insert(t, publisher(session, keys, t)?);
+    }
+    let subscriptions = machine.subscriptions();
+    let services = machine.services();
+    let period = machine.tick_period();
+    let core = Arc::new(Mutex::new(Core {
+        machine,
+        name,
+        publishers,
+        queries: HashMap::new(),
+        next_query: 1,
+        early: Some(VecDeque::new()),
+        out: Vec::with_capacity(64),
+        exit: None,
+        clock,
+    }));
+    let mut subscribers = Vec::new();
+    for &topic in subscriptions {
+        let c = core.clone();
+        subscribers.push(crate::link::subscribe(session, keys, topic, move |m| {
+            if let Ok(mut c) = c.lock() {
+                c.handle(Event::Message(m))
+            }
+        })?);
+    }
+    let mut queryables = Vec::new();
+    for &service in services {
+        let c = core.clone();
+        let key = service.key(keys);
+        let q = session
+            .declare_queryable(key.clone())
+            .callback(move |q| {
+                let query = parse_query(service, &q);
+                if let Ok(mut c) = c.lock() {
+                    let id = c.next_query;
+                    c.next_query += 1;
+                    c.queries.insert(id, q);
+                    c.handle(Event::Query { id, query });
+                }
+            })
+            .wait()
+            .map_err(|source| PeerError::Declare {
+                what: "a queryable",
+                key,
+                source,
+            })?;
+        queryables.push(q);
+    }
+    let _token = ready_token(session, keys, name)?;
+    if !opts.wait_for.is_empty() {
+        wait_for_peers(session, keys, &opts.wait_for, stop);
+    }
+    // Start: the machine's asks are answered before anything else reaches it.
+    let asks = {
+        let mut c = core.lock().map_err(|_| poisoned())?;
+        let mut out = Vec::new();
+        c.machine.handle(clock.now(), Event::Start, &mut out);
+        let (asks, mut rest): (Vec<Action>, Vec<Action>) =
+            out.into_iter().partition(|a| matches!(a, Action::Ask(_)));
+        c.perform(&mut rest);
+        asks
+    };
+    let timeout = opts.ask_timeout.unwrap_or(Duration::from_millis(500));
+    for a in asks {
+        if let Action::Ask(s) = a {
+            for reply in ask(session, keys, s, timeout) {
+                let mut c = core.lock().map_err(|_| poisoned())?;
+                let mut out = Vec::new();
+                c.machine
+                    .handle(clock.now(), Event::Answer(reply), &mut out);
+                c.perform(&mut out);
+            }
+        }
+    }
+    {
+        let mut c = core.lock().map_err(|_| poisoned())?;
+        if let Some(early) = c.early.take() {
+            for ev in early {
+                c.handle(ev);
+            }
+        }
+    }
+    let exit_code = |core: &Arc<Mutex<Core<M>>>| core.lock().ok().and_then(|c| c.exit);
+    match period {
+        Some(p) => {
+            let period = Duration::from_secs_f64(p);
+            let mut next = Instant::now();
+            while !stop.is_set() {
+                if let Ok(mut c) = core.lock() {
+                    c.tick();
+                }
+                if let Some(code) = exit_code(&core) {
+                    return Ok(code);
+                }
+                next += period;
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                } else if now - next > period {
+                    next = now; // more than one period late: skip ticks
+                }
+            }
+        }
+        None => {
+            while !stop.is_set() {
+                if let Some(code) = exit_code(&core) {
+                    return Ok(code);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    }
+    drop((subscribers, queryables));
+    Ok(0)
+}
+
+fn poisoned() -> PeerError {
+    PeerError::Poisoned
+}

@@ -1,0 +1,567 @@
+//! The planner's peer machine: everything the planner peer decides, with no
+//! transport and no clock (see `dtp_interfaces::machine`).
+//!
+//! - **Goals**: scripted goals ([`ScheduledGoal`]) are adopted at their time;
+//!   goal queries are answered accepted (with the id) or rejected with the
+//!   reason; a goal query that arrives before the first EE state waits for it.
+//!   Every accepted goal is published on `goal/active`.
+//! - **Lockstep** (`TimeMode::Sim`): on EE state `k` the machine runs, in
+//!   order, the scripted goals and the MPC instants of window `k`
+//!   ([`Schedule`]); each run waits for the lock state of the last selector
+//!   tick at or before it. EE states of later windows that arrive meanwhile
+//!   are kept and processed in order. A repeated EE state `k` (the chain is
+//!   repeating a step) gets the window's outcomes again. Every MPC instant
+//!   gets one `planner_status`: `no_goal` before the first goal, and, when
+//!   the machine joins late, `missed` for every instant before it, so the
+//!   selector never waits for an outcome that will not come. The
+//!   computation time of a run is `timing.planner_latency` by definition.
+//! - **Wall clock**: at each tick (`planner_hz`) one run on the newest EE and
+//!   lock states; its computation time is measured from the tick to the
+//!   moment its horizon is out ([`Machine::after_tick`]).
+//! - **Restart**: at start the machine asks the selector for its newest
+//!   lock state and the active goal. Horizon ids then continue after the
+//!   selector's newest one, and the active goal is resumed with its final
+//!   time (same id), so a restarted planner carries on the motion.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use dtp_interfaces::schedule::{secs, us};
+use dtp_interfaces::{
+    Action, ActiveGoal, EeState, Event, Goal, GoalReply, Horizon, LockState, Machine, Msg,
+    PlannerStatus, Query, QueryId, Reply, RunStatus, Schedule, Service, TimeMode, Timing, Topic,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::strategy::{GoalRejection, Planner};
+
+/// A goal the planner adopts at the first step at or after `t` (scripted
+/// runs; people send goals with `dtp goal`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduledGoal {
+    pub t: f64,
+    pub target: [f64; 3],
+    pub duration: f64,
+    /// `target` is an offset from the first measured EE position (as a
+    /// scenario's `target_offset`). Default false.
+    #[serde(default)]
+    pub relative: bool,
+}
+
+impl ScheduledGoal {
+    /// The goal, with a relative target resolved against `start`.
+    pub fn goal(&self, start: [f64; 3]) -> Goal {
+        let mut target = self.target;
+        if self.relative {
+            for (t, s) in target.iter_mut().zip(start) {
+                *t += s;
+            }
+        }
+        Goal {
+            target,
+            duration: self.duration,
+        }
+    }
+}
+
+/// What a run published: its horizon, if any, and its status.
+type Outcome = (Option<Horizon>, PlannerStatus);
+
+/// One thing to do at an instant of a window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Job {
+    /// Adopt scripted goal `i` (before a run at the same instant).
+    Goal(usize),
+    Plan,
+}
+
+/// A lockstep window in progress.
+struct Work {
+    k: u64,
+    ee: EeState,
+    jobs: VecDeque<(u64, Job)>,
+    out: Vec<Outcome>,
+}
+
+/// A wall-clock run whose status waits for its computation time.
+struct Pending {
+    t: f64,
+    status: PlannerStatus,
+    solved: bool,
+}
+
+/// The planner peer machine.
+pub struct PlannerMachine {
+    core: Planner,
+    sched: Schedule,
+    mode: TimeMode,
+    planner_hz: f64,
+    goals: Vec<ScheduledGoal>,
+    goal_done: Vec<bool>,
+    /// A goal has been adopted at least once (runs happen from then on).
+    goal_sent: bool,
+    active: Option<(u64, Goal)>,
+    /// First measured EE position (relative goals are offsets from it).
+    start: Option<[f64; 3]>,
+    /// Goal queries waiting for a first EE state.
+    waiting: Vec<(Goal, QueryId)>,
+    latest_ee: Option<EeState>,
+    latest_lock: LockState,
+    /// Lockstep: lock states by selector tick (µs).
+    locks: BTreeMap<u64, LockState>,
+    joined: Option<u64>,
+    work: Option<Work>,
+    /// EE states of later windows that arrived while a run waited for its
+    /// lock state (the chain does not wait for the planner when the
+    /// planner latency spans several steps).
+    backlog: VecDeque<EeState>,
+    done: Option<(u64, Vec<Outcome>)>,
+    newest: Option<Horizon>,
+    /// After a restart: published ids continue after the selector's newest
+    /// horizon, and the resumed goal keeps its id (the core counts from 1).
+    id_offset: u64,
+    goal_offset: u64,
+    /// After a restart: the goal to resume at the first EE state.
+    resume: Option<ActiveGoal>,
+    pending: Option<Pending>,
+}
+
+/// Lock states kept for the runs to come (only recent ticks are needed).
+const LOCKS_KEPT: usize = 256;
+
+impl PlannerMachine {
+    /// A machine around `core`; scripted goals are sorted by time.
+    pub fn new(core: Planner, timing: &Timing, mode: TimeMode, goals: &[ScheduledGoal]) -> Self {
+        let mut goals = goals.to_vec();
+        goals.sort_by(|x, y| x.t.total_cmp(&y.t));
+        PlannerMachine {
+            core,
+            sched: Schedule::new(timing),
+            mode,
+            planner_hz: timing.planner_hz,
+            goal_done: vec![false; goals.len()],
+            goals,
+            goal_sent: false,
+            active: None,
+            start: None,
+            waiting: Vec::new(),
+            latest_ee: None,
+            latest_lock: LockState::default(),
+            locks: BTreeMap::new(),
+            joined: None,
+            work: None,
+            backlog: VecDeque::new(),
+            done: None,
+            newest: None,
+            id_offset: 0,
+            goal_offset: 0,
+            resume: None,
+            pending: None,
+        }
+    }
+
+    fn lockstep(&self) -> bool {
+        self.mode.lockstep()
+    }
+
+    fn publish(out: &mut Vec<Action>, m: Msg) {
+        out.push(Action::Publish(m));
+    }
+
+    fn set_goal(&mut self, t: f64, g: &Goal, ee: &EeState, out: &mut Vec<Action>) -> GoalReply {
+        match self.core.set_goal(t, g, ee) {
+            Ok(id) => {
+                let id = id + self.goal_offset;
+                out.push(Action::info(format!(
+                    "goal {id} accepted at t = {t}: {g:?}"
+                )));
+                self.active = Some((id, *g));
+                self.goal_sent = true;
+                Self::publish(
+                    out,
+                    Msg::GoalActive(ActiveGoal {
+                        goal_id: id,
+                        goal: *g,
+                        t_accepted: t,
+                    }),
+                );
+                GoalReply {
+                    accepted: true,
+                    goal_id: id,
+                    reason: String::new(),
+                    goal: Some(*g),
+                }
+            }
+            Err(e) => {
+                out.push(Action::warn(format!("goal rejected at t = {t}: {e}")));
+                rejected(&e, Some(*g))
+            }
+        }
+    }
+
+    /// Goal queries that waited for a first EE state.
+    fn answer_waiting(&mut self, t: f64, ee: &EeState, out: &mut Vec<Action>) {
+        for (g, id) in std::mem::take(&mut self.waiting) {
+            let r = self.set_goal(t, &g, ee, out);
+            out.push(Action::Reply {
+                to: id,
+                reply: Some(Reply::Goal(r)),
+            });
+        }
+    }
+
+    fn on_query(&mut self, now: f64, id: QueryId, q: Query, out: &mut Vec<Action>) {
+        let reply = match q {
+            Query::SubmitGoal(Err(e)) => Some(Reply::Goal(GoalReply {
+                accepted: false,
+                goal_id: 0,
+                reason: format!("malformed: {e}"),
+                goal: None,
+            })),
+            Query::SubmitGoal(Ok(g)) => match self.latest_ee {
+                Some(ee) => {
+                    let t = if self.lockstep() { ee.t } else { now };
+                    Some(Reply::Goal(self.set_goal(t, &g, &ee, out)))
+                }
+                None => {
+                    self.waiting.push((g, id));
+                    return;
+                }
+            },
+            Query::ShowGoal => {
+                let current = self.core.goal_id().map(|c| c + self.goal_offset);
+                let r = match (self.active, current) {
+                    (Some((gid, g)), Some(cur)) if gid == cur => GoalReply {
+                        accepted: true,
+                        goal_id: gid,
+                        reason: String::new(),
+                        goal: Some(g),
+                    },
+                    _ => GoalReply {
+                        accepted: false,
+                        goal_id: 0,
+                        reason: "no active goal".into(),
+                        goal: None,
+                    },
+                };
+                Some(Reply::Goal(r))
+            }
+            Query::NewestHorizon => self.newest.clone().map(Reply::Horizon),
+            Query::NewestLock | Query::ActiveGoal => None,
+        };
+        out.push(Action::Reply { to: id, reply });
+    }
+
+    fn on_answer(&mut self, r: Reply, out: &mut Vec<Action>) {
+        match r {
+            Reply::Lock(l) => self.id_offset = self.id_offset.max(l.horizon_id),
+            Reply::ActiveGoal(a) => {
+                if self.resume.is_none_or(|r| a.goal_id > r.goal_id) {
+                    out.push(Action::info(format!(
+                        "restart: resuming goal {} (horizon ids after {})",
+                        a.goal_id, self.id_offset
+                    )));
+                    self.goal_offset = a.goal_id.saturating_sub(1);
+                    self.resume = Some(a);
+                }
+            }
+            Reply::Goal(_) | Reply::Horizon(_) => {}
+        }
+    }
+
+    /// After a restart: resume the goal the selector kept, with its final
+    /// time, and skip the scripted goals already behind us.
+    fn resume_goal(&mut self, t: f64, t_us_end: u64, ee: &EeState, out: &mut Vec<Action>) {
+        let Some(a) = self.resume.take() else {
+            return;
+        };
+        for (i, g) in self.goals.iter().enumerate() {
+            if us(g.t) <= t_us_end || g.t <= t {
+                self.goal_done[i] = true;
+            }
+        }
+        let remaining = a.t_accepted + a.goal.duration - t;
+        let g = Goal {
+            target: a.goal.target,
+            duration: remaining,
+        };
+        match self.core.set_goal(t, &g, ee) {
+            Ok(_) => {
+                out.push(Action::info(format!(
+                    "resumed goal {} at t = {t}, {remaining} s left",
+                    a.goal_id
+                )));
+                self.active = Some((a.goal_id, a.goal));
+                self.goal_sent = true;
+                Self::publish(out, Msg::GoalActive(a));
+            }
+            Err(e) => out.push(Action::warn(format!(
+                "cannot resume goal {}: {e}",
+                a.goal_id
+            ))),
+        }
+    }
+
+    /// Real time: scripted goals whose time has come.
+    fn wall_goals(&mut self, t: f64, ee: &EeState, out: &mut Vec<Action>) {
+        let start = *self.start.get_or_insert(ee.position);
+        for i in 0..self.goals.len() {
+            if !self.goal_done[i] && self.goals[i].t <= t {
+                self.goal_done[i] = true;
+                let g = self.goals[i].goal(start);
+                self.set_goal(t, &g, ee, out);
+            }
+        }
+    }
+
+    fn status(&self, t: f64, status: RunStatus) -> PlannerStatus {
+        PlannerStatus {
+            t,
+            goal_id: 0,
+            horizon_id: 0,
+            status,
+            locked: false,
+            estimated_ct: self.core.estimated_computation_time(),
+            computation_time: 0.0,
+            t_cum_used: 0.0,
+        }
+    }
+
+    fn on_ee(&mut self, now: f64, ee: EeState, out: &mut Vec<Action>) {
+        self.latest_ee = Some(ee);
+        if !self.lockstep() {
+            self.resume_goal(now, 0, &ee, out);
+            self.wall_goals(now, &ee, out);
+            self.answer_waiting(now, &ee, out);
+            return;
+        }
+        self.start.get_or_insert(ee.position);
+        let k = self.sched.step_of(ee.t);
+        let lo = self.sched.window_start(k);
+        let hi = lo + self.sched.sim_us;
+        if self.joined.is_none() && k > 0 {
+            // We missed the first windows (started late, restarted, or lost
+            // EE state 0): say so for every MPC instant before us, so the
+            // selector does not wait for their outcomes.
+            let mut p = 0;
+            while p < lo {
+                Self::publish(
+                    out,
+                    Msg::PlannerStatus(self.status(secs(p), RunStatus::Missed)),
+                );
+                p += self.sched.mpc_us;
+            }
+        }
+        self.joined.get_or_insert(lo);
+        if let Some((d, outcomes)) = &self.done {
+            if k <= *d {
+                if k == *d {
+                    // The chain repeats this step: resend the outcomes.
+                    for (h, st) in outcomes {
+                        if let Some(h) = h {
+                            out.push(Action::Publish(Msg::Horizon(h.clone())));
+                        }
+                        out.push(Action::Publish(Msg::PlannerStatus(st.clone())));
+                    }
+                }
+                return;
+            }
+        }
+        if let Some(w) = &self.work {
+            if k > w.k {
+                self.backlog.push_back(ee);
+            }
+            return;
+        }
+        self.resume_goal(ee.t, hi, &ee, out);
+        self.answer_waiting(ee.t, &ee, out);
+        let mut jobs: Vec<(u64, Job)> = Vec::new();
+        for (i, g) in self.goals.iter().enumerate() {
+            let g_us = us(g.t);
+            if !self.goal_done[i] && g_us <= hi {
+                // At its instant; a goal from before we joined at once.
+                jobs.push((g_us.max(if k == 0 { 0 } else { lo + 1 }), Job::Goal(i)));
+            }
+        }
+        self.sched
+            .each_planner_instant(k, |p| jobs.push((p, Job::Plan)));
+        jobs.sort();
+        self.work = Some(Work {
+            k,
+            ee,
+            jobs: jobs.into(),
+            out: Vec::new(),
+        });
+        self.advance(now, out);
+    }
+
+    fn on_lock(&mut self, now: f64, l: LockState, out: &mut Vec<Action>) {
+        self.latest_lock = l;
+        if self.lockstep() {
+            self.locks.insert(us(l.t), l);
+            while self.locks.len() > LOCKS_KEPT {
+                self.locks.pop_first();
+            }
+            self.advance(now, out);
+        }
+    }
+
+    /// Lockstep: runs the jobs of the current window; a run waits for the
+    /// lock state of the last selector tick at or before it.
+    fn advance(&mut self, now: f64, out: &mut Vec<Action>) {
+        let Some(mut w) = self.work.take() else {
+            return;
+        };
+        while let Some(&(t_us, job)) = w.jobs.front() {
+            let ee = w.ee;
+            match job {
+                Job::Goal(i) => {
+                    self.goal_done[i] = true;
+                    let start = self.start.unwrap_or(ee.position);
+                    let g = self.goals[i].goal(start);
+                    self.set_goal(secs(t_us), &g, &ee, out);
+                }
+                Job::Plan => {
+                    let tick = self.sched.last_selector_tick(t_us);
+                    let lock = match self.locks.get(&tick) {
+                        Some(l) => *l,
+                        None if tick < self.joined.unwrap_or(0) => self.latest_lock,
+                        None => {
+                            self.work = Some(w);
+                            return;
+                        }
+                    };
+                    let (horizon, mut status, solved) = self.run(secs(t_us), &ee, &lock, out);
+                    if solved {
+                        let ct = self.sched.planner_latency();
+                        self.core.record_computation_time(ct);
+                        status.computation_time = ct;
+                    }
+                    out.push(Action::Publish(Msg::PlannerStatus(status.clone())));
+                    w.out.push((horizon, status));
+                }
+            }
+            w.jobs.pop_front();
+        }
+        self.done = Some((w.k, w.out));
+        while self.work.is_none() {
+            let Some(ee) = self.backlog.pop_front() else {
+                break;
+            };
+            self.on_ee(now, ee, out);
+        }
+    }
+
+    /// One MPC run (or a `no_goal` status before the first goal): publishes
+    /// the horizon, if any, and returns the status to publish once the
+    /// computation time is known, and whether a QP was solved.
+    fn run(
+        &mut self,
+        t: f64,
+        ee: &EeState,
+        lock: &LockState,
+        out: &mut Vec<Action>,
+    ) -> (Option<Horizon>, PlannerStatus, bool) {
+        if !self.goal_sent {
+            return (None, self.status(t, RunStatus::NoGoal), false);
+        }
+        // The core knows its own horizon ids only.
+        let mut lock = *lock;
+        lock.horizon_id = lock.horizon_id.saturating_sub(self.id_offset);
+        let step = self.core.plan(t, ee, &lock);
+        let horizon = step.horizon.map(|mut h| {
+            h.id += self.id_offset;
+            h.goal_id += self.goal_offset;
+            h
+        });
+        if let Some(h) = &horizon {
+            out.push(Action::Publish(Msg::Horizon(h.clone())));
+            self.newest = Some(h.clone());
+        }
+        let status = PlannerStatus {
+            t,
+            goal_id: self.core.goal_id().map_or(0, |g| g + self.goal_offset),
+            horizon_id: horizon.as_ref().map_or(0, |h| h.id),
+            status: step.status,
+            locked: step.locked,
+            estimated_ct: step.estimated_ct,
+            computation_time: 0.0,
+            t_cum_used: step.t_cum_used,
+        };
+        (horizon, status, step.status.solved_a_qp())
+    }
+}
+
+/// The reply to a rejected goal.
+fn rejected(e: &GoalRejection, goal: Option<Goal>) -> GoalReply {
+    GoalReply {
+        accepted: false,
+        goal_id: 0,
+        reason: e.to_string(),
+        goal,
+    }
+}
+
+impl Machine for PlannerMachine {
+    fn name(&self) -> &'static str {
+        "planner"
+    }
+
+    fn subscriptions(&self) -> &'static [Topic] {
+        &[Topic::EeState, Topic::Lock]
+    }
+
+    fn publications(&self) -> &'static [Topic] {
+        &[Topic::Horizon, Topic::PlannerStatus, Topic::GoalActive]
+    }
+
+    fn services(&self) -> &'static [Service] {
+        &[Service::Goal, Service::NewestHorizon]
+    }
+
+    fn tick_period(&self) -> Option<f64> {
+        (!self.lockstep()).then(|| 1.0 / self.planner_hz)
+    }
+
+    fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
+        match event {
+            Event::Start => {
+                out.push(Action::Ask(Service::NewestLock));
+                out.push(Action::Ask(Service::ActiveGoal));
+            }
+            Event::Message(Msg::EeState(ee)) => self.on_ee(now, ee, out),
+            Event::Message(Msg::Lock(l)) => self.on_lock(now, l, out),
+            Event::Message(_) => {}
+            Event::Query { id, query } => self.on_query(now, id, query, out),
+            Event::Answer(r) => self.on_answer(r, out),
+            Event::Tick => {
+                if self.lockstep() {
+                    return;
+                }
+                if let Some(ee) = self.latest_ee {
+                    let lock = self.latest_lock;
+                    let (_, status, solved) = self.run(now, &ee, &lock, out);
+                    self.pending = Some(Pending {
+                        t: now,
+                        status,
+                        solved,
+                    });
+                }
+            }
+        }
+    }
+
+    fn after_tick(&mut self, now: f64, out: &mut Vec<Action>) {
+        if let Some(mut p) = self.pending.take() {
+            if p.solved {
+                let ct = (now - p.t).max(0.0);
+                self.core.record_computation_time(ct);
+                p.status.computation_time = ct;
+            }
+            out.push(Action::Publish(Msg::PlannerStatus(p.status)));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

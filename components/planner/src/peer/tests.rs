@@ -1,0 +1,303 @@
+//! The planner machine driven with message sequences, no zenoh: goals,
+//! lockstep windows and what they wait for, repeats, late joins, restarts,
+//! and the wall-clock computation time.
+
+use super::*;
+use crate::PlannerConfig;
+
+fn timing() -> Timing {
+    Timing {
+        planner_latency: 0.015,
+        ..Timing::default()
+    }
+}
+
+const GOAL: ScheduledGoal = ScheduledGoal {
+    t: 0.0,
+    target: [0.2, -0.2, 0.05],
+    duration: 10.0,
+    relative: true,
+};
+
+fn machine(mode: TimeMode, goals: &[ScheduledGoal]) -> PlannerMachine {
+    let core = Planner::new(&PlannerConfig::default()).expect("planner");
+    PlannerMachine::new(core, &timing(), mode, goals)
+}
+
+fn ee(k: u64) -> EeState {
+    EeState {
+        t: k as f64 * 1e-3,
+        position: [0.0; 3],
+        velocity: [0.0; 3],
+        acceleration: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    }
+}
+
+fn lock(t_us: u64, horizon_id: u64) -> LockState {
+    LockState {
+        t: secs(t_us),
+        horizon_id,
+        locked: false,
+        t_cum: 0.0,
+    }
+}
+
+fn handle(m: &mut PlannerMachine, now: f64, ev: Event) -> Vec<Action> {
+    let mut out = Vec::new();
+    m.handle(now, ev, &mut out);
+    out
+}
+
+fn feed(m: &mut PlannerMachine, msg: Msg) -> Vec<Msg> {
+    handle(m, 0.0, Event::Message(msg))
+        .iter()
+        .filter_map(|a| a.published().cloned())
+        .collect()
+}
+
+fn statuses(out: &[Msg]) -> Vec<PlannerStatus> {
+    out.iter()
+        .filter_map(|m| match m {
+            Msg::PlannerStatus(s) => Some(s.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+fn horizons(out: &[Msg]) -> Vec<Horizon> {
+    out.iter()
+        .filter_map(|m| match m {
+            Msg::Horizon(h) => Some(h.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn start_asks_the_selector_for_its_lock_state_and_the_active_goal() {
+    let mut m = machine(TimeMode::Sim, &[]);
+    let out = handle(&mut m, 0.0, Event::Start);
+    assert_eq!(
+        out,
+        vec![
+            Action::Ask(Service::NewestLock),
+            Action::Ask(Service::ActiveGoal)
+        ]
+    );
+}
+
+#[test]
+fn lockstep_reports_no_goal_at_every_instant_before_the_first_goal() {
+    let mut m = machine(TimeMode::Sim, &[]);
+    // The run at 0 waits for the lock state of tick 0.
+    assert!(feed(&mut m, Msg::EeState(ee(0))).is_empty());
+    let st = statuses(&feed(&mut m, Msg::Lock(lock(0, 0))));
+    assert_eq!(st.len(), 1);
+    assert_eq!((st[0].t, st[0].status), (0.0, RunStatus::NoGoal));
+    // No instant in windows 1..199; the next at 0.2 s (window 199).
+    for k in 1..199 {
+        assert!(feed(&mut m, Msg::EeState(ee(k))).is_empty(), "window {k}");
+    }
+    feed(&mut m, Msg::Lock(lock(200_000, 0)));
+    let st = statuses(&feed(&mut m, Msg::EeState(ee(199))));
+    assert_eq!((us(st[0].t), st[0].status), (200_000, RunStatus::NoGoal));
+}
+
+#[test]
+fn a_scripted_goal_is_adopted_and_planned_once_the_lock_state_is_here() {
+    let mut m = machine(TimeMode::Sim, &[GOAL]);
+    let out = feed(&mut m, Msg::EeState(ee(0)));
+    // The goal is adopted at once (relative to the first position) ...
+    match out.as_slice() {
+        [Msg::GoalActive(a)] => {
+            assert_eq!(a.goal_id, 1);
+            assert_eq!(a.goal.target, GOAL.target);
+        }
+        other => panic!("{other:?}"),
+    }
+    // ... and the run at 0 goes out with the lock state of tick 0.
+    let out = feed(&mut m, Msg::Lock(lock(0, 0)));
+    let (h, st) = (horizons(&out), statuses(&out));
+    assert_eq!(h.len(), 1);
+    assert_eq!((h[0].id, h[0].goal_id), (1, 1));
+    assert_eq!(st[0].status, RunStatus::Solved);
+    assert_eq!(st[0].horizon_id, 1);
+    assert_eq!(
+        st[0].computation_time, 0.015,
+        "lockstep: the modelled latency"
+    );
+    assert!(
+        matches!(out.as_slice(), [Msg::Horizon(_), Msg::PlannerStatus(_)]),
+        "the horizon goes out before its status"
+    );
+    // A repeat of window 0 gets the same outcome again; an older one nothing.
+    assert_eq!(feed(&mut m, Msg::EeState(ee(0))), out);
+}
+
+#[test]
+fn later_windows_wait_behind_a_run_and_are_processed_in_order() {
+    let mut m = machine(TimeMode::Sim, &[GOAL]);
+    feed(&mut m, Msg::EeState(ee(0)));
+    // EE states of later windows arrive while the run at 0 waits.
+    for k in 1..5 {
+        assert!(feed(&mut m, Msg::EeState(ee(k))).is_empty());
+    }
+    let out = feed(&mut m, Msg::Lock(lock(0, 0)));
+    assert_eq!(statuses(&out).len(), 1, "windows 1..4 hold no MPC instant");
+    // Window 199 (holding the instant 0.2 s) runs with the tick at 0.2 s.
+    for k in 5..199 {
+        feed(&mut m, Msg::EeState(ee(k)));
+    }
+    assert!(feed(&mut m, Msg::EeState(ee(199))).is_empty());
+    let out = feed(&mut m, Msg::Lock(lock(200_000, 1)));
+    let st = statuses(&out);
+    assert_eq!(
+        (us(st[0].t), st[0].status, st[0].horizon_id),
+        (200_000, RunStatus::Solved, 2)
+    );
+}
+
+#[test]
+fn a_planner_that_joins_late_reports_the_instants_it_missed() {
+    let mut m = machine(TimeMode::Sim, &[]);
+    let st = statuses(&feed(&mut m, Msg::EeState(ee(1000))));
+    let missed: Vec<u64> = st
+        .iter()
+        .filter(|s| s.status == RunStatus::Missed)
+        .map(|s| us(s.t))
+        .collect();
+    assert_eq!(missed, vec![0, 200_000, 400_000, 600_000, 800_000]);
+}
+
+#[test]
+fn a_restarted_planner_resumes_the_goal_and_continues_the_horizon_ids() {
+    let mut m = machine(TimeMode::Sim, &[GOAL]);
+    handle(&mut m, 0.0, Event::Start);
+    handle(&mut m, 0.0, Event::Answer(Reply::Lock(lock(2_996_875, 14))));
+    let active = ActiveGoal {
+        goal_id: 3,
+        goal: Goal {
+            target: [0.2, -0.2, 0.05],
+            duration: 10.0,
+        },
+        t_accepted: 0.5,
+    };
+    handle(&mut m, 0.0, Event::Answer(Reply::ActiveGoal(active)));
+    // Back in at 3 s: the goal is resumed (same id, same final time) and
+    // the scripted goal from t = 0 is not adopted again.
+    let out = feed(&mut m, Msg::EeState(ee(2999)));
+    let goals: Vec<&Msg> = out
+        .iter()
+        .filter(|m| matches!(m, Msg::GoalActive(_)))
+        .collect();
+    assert_eq!(goals, vec![&Msg::GoalActive(active)]);
+    let out = feed(&mut m, Msg::Lock(lock(3_000_000, 14)));
+    let h = horizons(&out);
+    assert_eq!((h[0].id, h[0].goal_id), (15, 3));
+    assert!(
+        (h[0].t.last().copied().unwrap_or(0.0) - 10.5).abs() < 1e-9,
+        "t_f kept"
+    );
+}
+
+#[test]
+fn goal_queries_wait_for_a_state_and_are_answered_with_a_reason() {
+    let mut m = machine(TimeMode::Sim, &[]);
+    let goal = Goal {
+        target: [0.1, 0.0, 0.0],
+        duration: 5.0,
+    };
+    let q = |id, g: Result<Goal, String>| Event::Query {
+        id,
+        query: Query::SubmitGoal(g),
+    };
+    let out = handle(&mut m, 0.0, q(1, Ok(goal)));
+    assert!(out.is_empty(), "no EE state yet: the query waits");
+    let out = handle(&mut m, 0.0, Event::Message(Msg::EeState(ee(0))));
+    let reply = out.iter().find_map(|a| match a {
+        Action::Reply {
+            to: 1,
+            reply: Some(Reply::Goal(r)),
+        } => Some(r.clone()),
+        _ => None,
+    });
+    assert!(reply.is_some_and(|r| r.accepted && r.goal_id == 1));
+    let out = handle(&mut m, 0.0, q(2, Err("target: missing".into())));
+    assert!(
+        matches!(out.as_slice(), [Action::Reply { to: 2, reply: Some(Reply::Goal(r)) }]
+        if !r.accepted && r.reason == "malformed: target: missing")
+    );
+    let far = Goal {
+        target: [1.0, 0.0, 0.0],
+        duration: 0.5,
+    };
+    let out = handle(&mut m, 0.0, q(3, Ok(far)));
+    let r = out.iter().find_map(|a| match a {
+        Action::Reply {
+            to: 3,
+            reply: Some(Reply::Goal(r)),
+        } => Some(r.clone()),
+        _ => None,
+    });
+    assert!(r.is_some_and(|r| !r.accepted && r.reason.starts_with("unreachable in time")));
+    let out = handle(
+        &mut m,
+        0.0,
+        Event::Query {
+            id: 4,
+            query: Query::ShowGoal,
+        },
+    );
+    assert!(
+        matches!(out.as_slice(), [Action::Reply { to: 4, reply: Some(Reply::Goal(r)) }]
+        if r.accepted && r.goal_id == 1 && r.goal == Some(goal))
+    );
+}
+
+#[test]
+fn wall_clock_measures_the_computation_time_from_tick_to_horizon() {
+    let mut m = machine(TimeMode::Wall, &[GOAL]);
+    assert_eq!(m.tick_period(), Some(0.2));
+    feed(&mut m, Msg::EeState(ee(0)));
+    let out = handle(&mut m, 0.1, Event::Tick);
+    assert_eq!(
+        horizons(
+            &out.iter()
+                .filter_map(|a| a.published().cloned())
+                .collect::<Vec<_>>()
+        )
+        .len(),
+        1
+    );
+    assert!(
+        statuses(
+            &out.iter()
+                .filter_map(|a| a.published().cloned())
+                .collect::<Vec<_>>()
+        )
+        .is_empty(),
+        "the status waits for the computation time"
+    );
+    let mut out = Vec::new();
+    m.after_tick(0.104, &mut out);
+    match out.as_slice() {
+        [Action::Publish(Msg::PlannerStatus(s))] => {
+            assert!((s.computation_time - 0.004).abs() < 1e-9);
+            assert_eq!(s.estimated_ct, 0.03, "the run assumed the initial estimate");
+        }
+        other => panic!("{other:?}"),
+    }
+    handle(&mut m, 0.3, Event::Tick);
+    let mut out = Vec::new();
+    m.after_tick(0.3, &mut out);
+    match out.as_slice() {
+        [Action::Publish(Msg::PlannerStatus(s))] => {
+            assert!(
+                (s.estimated_ct - 0.004).abs() < 1e-9,
+                "the estimate learnt it"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+}

@@ -1,0 +1,59 @@
+//! The four peer machines built from one [`Params`]: the zenoh shells
+//! (`dtp planner|selector|controller|sim`) and the in-process runner build
+//! them here, so both run the same machines with the same settings.
+
+use dtp_controller::peer::ControllerMachine;
+use dtp_controller::Controller;
+use dtp_interfaces::TimeMode;
+use dtp_planner::peer::PlannerMachine;
+use dtp_planner::Planner;
+use dtp_selector::peer::SelectorMachine;
+use dtp_selector::Selector;
+use dtp_sim::peer::{SimMachine, SimPeerConfig};
+use dtp_sim::Sim;
+
+use crate::params::{Params, ParamsError};
+
+/// Why a machine could not be built (a bad parameter, named).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum BuildError {
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error("planner: {0}")]
+    Planner(#[from] dtp_planner::PlannerError),
+    #[error("selector: {0}")]
+    Selector(#[from] dtp_selector::SelectorError),
+    #[error("controller: {0}")]
+    Controller(#[from] dtp_controller::ControllerError),
+    #[error("sim: {0}")]
+    Sim(#[from] dtp_sim::SimError),
+    #[error("disturbances: {0}")]
+    Disturbances(dtp_sim::SimError),
+}
+
+pub fn planner(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError> {
+    let core = Planner::new(&p.planner)?;
+    Ok(PlannerMachine::new(core, &p.timing, mode, &p.goals))
+}
+
+pub fn selector(p: &Params, mode: TimeMode) -> Result<SelectorMachine, BuildError> {
+    let core = Selector::new(&p.selector, p.planner.n + 1)?;
+    Ok(SelectorMachine::new(core, &p.timing, mode))
+}
+
+pub fn controller(p: &Params, mode: TimeMode) -> Result<ControllerMachine, BuildError> {
+    let core = Controller::new(&p.controller, p.robot.load()?)?;
+    Ok(ControllerMachine::new(core, &p.timing, mode))
+}
+
+/// The simulator machine; `peer.mode` is the clock.
+pub fn sim(p: &Params, peer: SimPeerConfig) -> Result<SimMachine, BuildError> {
+    let model = p.robot.load()?;
+    let cfg = p.sim_config(model.dof());
+    let mut core = Sim::new(&cfg, model)?;
+    // Refuse a bad script now (bad input), not at start.
+    core.set_disturbances(&p.disturbances)
+        .map_err(BuildError::Disturbances)?;
+    Ok(SimMachine::new(core, peer, &p.disturbances))
+}

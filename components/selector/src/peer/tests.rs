@@ -1,0 +1,244 @@
+//! The selector machine driven with message sequences, no zenoh: which
+//! ticks run when, what they wait for, and what they publish.
+
+use super::*;
+use crate::SelectorConfig;
+use dtp_interfaces::{Action, HorizonKind, RunStatus, STATE_DIM};
+
+/// The paper's rates with a 15 ms modelled planner latency.
+fn timing() -> Timing {
+    Timing {
+        planner_latency: 0.015,
+        ..Timing::default()
+    }
+}
+
+fn machine(mode: TimeMode) -> SelectorMachine {
+    let core = Selector::new(&SelectorConfig::default(), 12).expect("selector");
+    SelectorMachine::new(core, &timing(), mode)
+}
+
+fn ee(k: u64) -> EeState {
+    EeState {
+        t: k as f64 * 1e-3,
+        position: [0.0; 3],
+        velocity: [0.0; 3],
+        acceleration: [0.0; 3],
+        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+    }
+}
+
+/// A horizon moving along x from 0 to 0.1 m over 1 s from `t0`.
+fn horizon(id: u64, t0: f64) -> Horizon {
+    let t: Vec<f64> = (0..12).map(|i| t0 + i as f64 / 11.0).collect();
+    let x = t
+        .iter()
+        .map(|ti| {
+            let mut s = [0.0; STATE_DIM];
+            s[0] = 0.1 * (ti - t0);
+            s[1] = 0.1;
+            s
+        })
+        .collect();
+    Horizon {
+        id,
+        goal_id: 1,
+        kind: HorizonKind::Plan,
+        t,
+        x,
+    }
+}
+
+fn status(t: f64, horizon_id: u64) -> PlannerStatus {
+    PlannerStatus {
+        t,
+        goal_id: 1,
+        horizon_id,
+        status: if horizon_id == 0 {
+            RunStatus::NoGoal
+        } else {
+            RunStatus::Solved
+        },
+        locked: false,
+        estimated_ct: 0.03,
+        computation_time: 0.015,
+        t_cum_used: 0.0,
+    }
+}
+
+fn feed(m: &mut SelectorMachine, msg: Msg) -> Vec<Msg> {
+    let mut out = Vec::new();
+    m.handle(0.0, Event::Message(msg), &mut out);
+    out.iter().filter_map(|a| a.published().cloned()).collect()
+}
+
+fn refs(out: &[Msg]) -> Vec<Reference> {
+    out.iter()
+        .filter_map(|m| match m {
+            Msg::Reference(r) => Some(*r),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn each_tick_publishes_the_lock_state_then_the_reference() {
+    let mut m = machine(TimeMode::Sim);
+    let out = feed(&mut m, Msg::EeState(ee(0)));
+    assert!(
+        matches!(out.as_slice(), [Msg::Lock(l), Msg::Reference(r)] if l.t == 0.0 && r.t == 0.0),
+        "{out:?}"
+    );
+    // Windows 1 and 2 hold no tick (3125 µs is in window 3).
+    assert!(feed(&mut m, Msg::EeState(ee(1))).is_empty());
+    assert!(feed(&mut m, Msg::EeState(ee(2))).is_empty());
+    let r = refs(&feed(&mut m, Msg::EeState(ee(3))));
+    assert_eq!(r.len(), 1);
+    assert!((r[0].t - 0.003125).abs() < 1e-12);
+}
+
+/// The tick at 15.625 ms is the first that must see the run at 0 (released
+/// at 15 ms): it waits for that run's status and horizon, in either order.
+#[test]
+fn a_tick_waits_for_the_planner_outcome_it_must_see_in_any_order() {
+    for status_first in [true, false] {
+        let mut m = machine(TimeMode::Sim);
+        for k in 0..15 {
+            feed(&mut m, Msg::EeState(ee(k)));
+        }
+        assert!(feed(&mut m, Msg::EeState(ee(15))).is_empty(), "must wait");
+        let h = horizon(1, 0.03);
+        let (a, b) = if status_first {
+            (Msg::PlannerStatus(status(0.0, 1)), Msg::Horizon(h))
+        } else {
+            (Msg::Horizon(h), Msg::PlannerStatus(status(0.0, 1)))
+        };
+        assert!(
+            feed(&mut m, a).is_empty(),
+            "status and horizon are both needed"
+        );
+        let r = refs(&feed(&mut m, b));
+        assert_eq!(r.len(), 1, "the tick ran");
+        assert_eq!(r[0].horizon_id, 1, "with the horizon adopted");
+        // An EE state of a later window while nothing is missing: runs.
+        assert!(feed(&mut m, Msg::EeState(ee(16))).is_empty());
+        assert_eq!(refs(&feed(&mut m, Msg::EeState(ee(18)))).len(), 1);
+    }
+}
+
+#[test]
+fn a_run_without_horizon_releases_the_tick_and_a_repeat_is_answered_again() {
+    let mut m = machine(TimeMode::Sim);
+    for k in 0..15 {
+        feed(&mut m, Msg::EeState(ee(k)));
+    }
+    feed(&mut m, Msg::EeState(ee(15)));
+    let out = feed(&mut m, Msg::PlannerStatus(status(0.0, 0)));
+    assert_eq!(refs(&out).len(), 1);
+    assert_eq!(refs(&out)[0].horizon_id, 0, "no horizon yet: holding");
+    // The chain repeats step 15: the same lock state and reference again.
+    assert_eq!(feed(&mut m, Msg::EeState(ee(15))), out);
+    // An older window is not answered.
+    assert!(feed(&mut m, Msg::EeState(ee(3))).is_empty());
+}
+
+#[test]
+fn a_selector_that_joins_late_does_not_wait_for_runs_before_it() {
+    let mut m = machine(TimeMode::Sim);
+    // First EE state at 1.015 s: the tick at 1.015625 s needs the run at
+    // 1.0 s, released 15 ms later — from before we joined.
+    let out = feed(&mut m, Msg::EeState(ee(1015)));
+    assert_eq!(refs(&out).len(), 1, "{out:?}");
+}
+
+#[test]
+fn it_answers_lock_and_active_goal_queries_and_adopts_the_horizon_it_picked_up() {
+    let mut m = machine(TimeMode::Sim);
+    let mut out = Vec::new();
+    m.handle(0.0, Event::Start, &mut out);
+    assert_eq!(out, vec![Action::Ask(Service::NewestHorizon)]);
+    out.clear();
+    m.handle(
+        0.0,
+        Event::Answer(Reply::Horizon(horizon(7, 0.0))),
+        &mut out,
+    );
+    out.clear();
+    m.handle(
+        0.0,
+        Event::Query {
+            id: 3,
+            query: Query::ActiveGoal,
+        },
+        &mut out,
+    );
+    assert_eq!(out, vec![Action::Reply { to: 3, reply: None }]);
+    let g = ActiveGoal {
+        goal_id: 2,
+        goal: dtp_interfaces::Goal {
+            target: [0.1, 0.0, 0.0],
+            duration: 1.0,
+        },
+        t_accepted: 0.0,
+    };
+    feed(&mut m, Msg::GoalActive(g));
+    out.clear();
+    m.handle(
+        0.0,
+        Event::Query {
+            id: 4,
+            query: Query::ActiveGoal,
+        },
+        &mut out,
+    );
+    assert_eq!(
+        out,
+        vec![Action::Reply {
+            to: 4,
+            reply: Some(Reply::ActiveGoal(g))
+        }]
+    );
+    out.clear();
+    m.handle(
+        0.0,
+        Event::Query {
+            id: 5,
+            query: Query::NewestLock,
+        },
+        &mut out,
+    );
+    match out.as_slice() {
+        [Action::Reply {
+            to: 5,
+            reply: Some(Reply::Lock(l)),
+        }] => assert_eq!(l.horizon_id, 7),
+        other => panic!("{other:?}"),
+    }
+    let r = refs(&feed(&mut m, Msg::EeState(ee(0))));
+    assert_eq!(r[0].horizon_id, 7);
+}
+
+#[test]
+fn wall_clock_ticks_on_the_newest_state_and_adopts_horizons_on_arrival() {
+    let mut m = machine(TimeMode::Wall);
+    let mut out = Vec::new();
+    m.handle(5.0, Event::Tick, &mut out);
+    assert!(out.is_empty(), "no EE state yet: nothing to do");
+    feed(&mut m, Msg::EeState(ee(5000)));
+    feed(&mut m, Msg::Horizon(horizon(1, 5.0)));
+    m.handle(5.4, Event::Tick, &mut out);
+    let r: Vec<Reference> = out
+        .iter()
+        .filter_map(|a| match a.published() {
+            Some(Msg::Reference(r)) => Some(*r),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(r.len(), 1);
+    assert_eq!((r[0].t, r[0].horizon_id), (5.4, 1));
+    assert!(
+        (r[0].position[0] - 0.04).abs() < 1e-12,
+        "{:?}",
+        r[0].position
+    );
+}
