@@ -3,6 +3,8 @@
 //! jerk (no scaling, no Clarabel), an active-set KKT certificate when bounds
 //! are active, and fixed-seed property tests of the constraints.
 
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, SolveStatus, Weights};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;

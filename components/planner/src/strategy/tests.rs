@@ -1,3 +1,5 @@
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 use super::*;
 
 fn ee_at(t: f64, p: [f64; 3], v: [f64; 3], a: [f64; 3]) -> EeState {
