@@ -235,13 +235,17 @@ fn goals_that_cannot_be_met_are_rejected_with_a_reason() {
 
 #[test]
 fn bad_configs_are_refused_naming_the_field() {
-    let mut c = PlannerConfig::default();
-    c.eta = -1.0;
+    let c = PlannerConfig {
+        eta: -1.0,
+        ..PlannerConfig::default()
+    };
     assert!(Planner::new(&c).unwrap_err().to_string().contains("eta"));
     let mut c = PlannerConfig::default();
     c.limits.v_max[1] = 0.0;
     assert!(Planner::new(&c).unwrap_err().to_string().contains("v_max"));
-    let mut c = PlannerConfig::default();
-    c.n = 1;
+    let c = PlannerConfig {
+        n: 1,
+        ..PlannerConfig::default()
+    };
     assert!(Planner::new(&c).is_err());
 }
