@@ -3,6 +3,8 @@
 //! data in place and solve; `warm_clarabel_only`: with the fast path off.
 //! Percentiles: see `horizon_latency.rs`.
 
+#![allow(clippy::unwrap_used)] // benches: a panic is the failure report
+
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use dtp_planner::{HorizonSolver, Limits, Weights};
 

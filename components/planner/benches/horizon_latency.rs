@@ -2,6 +2,8 @@
 //! solves, for the cases of `common.rs`.
 //! Run: `cargo bench -p dtp-planner --bench horizon_latency`.
 
+#![allow(clippy::unwrap_used)] // benches: a panic is the failure report
+
 use std::time::Instant;
 
 use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, Weights};
