@@ -3,7 +3,10 @@
 //! jerk (no scaling, no Clarabel), an active-set KKT certificate when bounds
 //! are active, and fixed-seed property tests of the constraints.
 
-#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+#![allow(clippy::unwrap_used)]
+// tests: a panic is the failure report
+// Index loops mirror the equations (x_i[c], axis ax), as in the crate.
+#![allow(clippy::needless_range_loop)]
 
 use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, SolveStatus, Weights};
 use nalgebra::{DMatrix, DVector};
