@@ -6,11 +6,12 @@
 //! it is also the optimum of the full QP (it is feasible for it, and no
 //! feasible point of the full QP can do better than the relaxed optimum), so
 //! Clarabel is only needed when a bound would be active. Far from the limits —
-//! most of a motion — this takes microseconds.
+//! most of a motion — this takes about a microsecond per axis.
 //!
 //! Works in the same scaled units as [`crate::qp`]: h̃ = 1/N, so the affine
 //! maps `x̃_i = Φ̃^i x̃_0 + S_i ũ` are built once.
 
+use crate::dense;
 use crate::model::Foh;
 
 #[derive(Debug, Clone)]
@@ -22,13 +23,20 @@ pub(crate) struct Condensed {
     s: Vec<f64>,
     /// Σ_{i=1}^{N−1} S_{c,i}ᵀ S_{c,i} per component, dense nu×nu.
     gram: [Vec<f64>; 3],
-    kkt: Vec<f64>,
-    rhs: Vec<f64>,
+    /// Condensed cost of the current axis (see [`Condensed::prepare`]).
+    hess: Vec<f64>,
+    grad: Vec<f64>,
+    // Scratch of `solve_equality`: L, Y = L⁻¹Eᵀ (by columns), w = L⁻¹g.
+    chol: Vec<f64>,
+    y: Vec<f64>,
+    w: Vec<f64>,
     free: Vec<[f64; 3]>,
 }
 
 impl Condensed {
-    pub(crate) fn new(n: usize, foh: &Foh) -> Self {
+    /// The maps for N = `n` intervals of `foh`; Gram matrices only for the
+    /// `weighted` components (the others have weight 0 in every solve).
+    pub(crate) fn new(n: usize, foh: &Foh, weighted: [bool; 3]) -> Self {
         let nu = n + 1;
         let mut phi_pow = vec![[[0.0; 3]; 3]; nu];
         phi_pow[0] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
@@ -59,51 +67,49 @@ impl Condensed {
         }
         let mut gram = [vec![0.0; nu * nu], vec![0.0; nu * nu], vec![0.0; nu * nu]];
         for (c, g) in gram.iter_mut().enumerate() {
+            if !weighted[c] {
+                continue;
+            }
             for i in 1..n {
                 let row = &s[(i * 3 + c) * nu..(i * 3 + c + 1) * nu];
                 for a in 0..nu {
-                    for b in 0..nu {
+                    for b in 0..=a {
                         g[a * nu + b] += row[a] * row[b];
                     }
                 }
             }
+            for a in 0..nu {
+                for b in 0..a {
+                    g[b * nu + a] = g[a * nu + b];
+                }
+            }
         }
-        let dim = nu + 3;
         Condensed {
             n,
             nu,
             phi_pow,
             s,
             gram,
-            kkt: vec![0.0; dim * dim],
-            rhs: vec![0.0; dim],
+            hess: vec![0.0; nu * nu],
+            grad: vec![0.0; nu],
+            chol: vec![0.0; nu * nu],
+            y: vec![0.0; 3 * nu],
+            w: vec![0.0; nu],
             free: vec![[0.0; 3]; nu],
         }
     }
 
-    /// Equality-constrained optimum of one axis: minimises
-    /// `Σ_{i=1}^{N−1} Σ_c wc[c] (x̃_i[c] + off[c])² + wu Σ ũ_j²` subject to
-    /// `x̃_N = xt_target`, writing ũ into `u`. Returns `false` if the KKT
-    /// matrix is singular (then the caller uses Clarabel).
-    pub(crate) fn solve_axis(
-        &mut self,
-        xt0: [f64; 3],
-        xt_target: [f64; 3],
-        wc: [f64; 3],
-        wu: f64,
-        off: [f64; 3],
-        u: &mut [f64],
-    ) -> bool {
+    /// Sets the data of one axis: the free response `Φ̃^i x̃_0` and the
+    /// condensed cost `½ũᵀHũ + gᵀũ` of
+    /// `Σ_{i=1}^{N−1} Σ_c wc[c] (x̃_i[c] + off[c])² + wu Σ ũ_j²` (halved: the
+    /// common factor 2 of H and g does not move the minimiser).
+    pub(crate) fn prepare(&mut self, xt0: [f64; 3], wc: [f64; 3], wu: f64, off: [f64; 3]) {
         let (n, nu) = (self.n, self.nu);
-        let dim = nu + 3;
         for i in 0..nu {
             for r in 0..3 {
                 self.free[i][r] = (0..3).map(|k| self.phi_pow[i][r][k] * xt0[k]).sum();
             }
         }
-        // [H Eᵀ; E 0] [ũ; λ] = [−g; r] with H = Σ wc G_c + wu I (the common
-        // factor 2 of H and g cancels), E = S_N.
-        self.kkt.iter_mut().for_each(|v| *v = 0.0);
         for a in 0..nu {
             for b in 0..nu {
                 let mut v = if a == b { wu } else { 0.0 };
@@ -112,7 +118,7 @@ impl Condensed {
                         v += wc[c] * self.gram[c][a * nu + b];
                     }
                 }
-                self.kkt[a * dim + b] = v;
+                self.hess[a * nu + b] = v;
             }
             let mut g = 0.0;
             for c in 0..3 {
@@ -122,72 +128,66 @@ impl Condensed {
                     }
                 }
             }
-            self.rhs[a] = -g;
+            self.grad[a] = g;
+        }
+    }
+
+    /// Equality-constrained optimum of the axis set by [`Condensed::prepare`]:
+    /// minimises its cost subject to `x̃_N = xt_target`, writing ũ into `u`.
+    /// Returns `false` if H is not positive definite or the terminal rows are
+    /// dependent (then the caller uses another method).
+    ///
+    /// Range-space form of the KKT system `[H Eᵀ; E 0][ũ; −λ] = [−g; r]`
+    /// (E = S_N): with `H = LLᵀ`, `Y = L⁻¹Eᵀ`, `w = L⁻¹g`, the multipliers
+    /// solve the 3 × 3 system `YᵀY λ = r + Yᵀw` and `ũ = L⁻ᵀ(Yλ − w)`.
+    pub(crate) fn solve_equality(&mut self, xt_target: [f64; 3], u: &mut [f64]) -> bool {
+        let (n, nu) = (self.n, self.nu);
+        if !dense::cholesky(&self.hess, &mut self.chol, nu) {
+            return false;
         }
         for c in 0..3 {
-            for j in 0..nu {
-                let e = self.s[(n * 3 + c) * nu + j];
-                self.kkt[(nu + c) * dim + j] = e;
-                self.kkt[j * dim + nu + c] = e;
-            }
-            self.rhs[nu + c] = xt_target[c] - self.free[n][c];
+            let y = &mut self.y[c * nu..(c + 1) * nu];
+            y.copy_from_slice(&self.s[(n * 3 + c) * nu..(n * 3 + c + 1) * nu]);
+            dense::forward(&self.chol, y, nu);
         }
-        if !gauss_solve(&mut self.kkt, &mut self.rhs, dim) {
+        self.w.copy_from_slice(&self.grad);
+        dense::forward(&self.chol, &mut self.w, nu);
+        let mut schur = [0.0; 9];
+        let mut lam = [0.0; 3];
+        for a in 0..3 {
+            let ya = &self.y[a * nu..(a + 1) * nu];
+            for b in 0..3 {
+                schur[a * 3 + b] = dense::dot(ya, &self.y[b * nu..(b + 1) * nu]);
+            }
+            lam[a] = xt_target[a] - self.free[n][a] + dense::dot(ya, &self.w);
+        }
+        let mut l3 = [0.0; 9];
+        if !dense::cholesky(&schur, &mut l3, 3) {
             return false;
         }
-        u[..nu].copy_from_slice(&self.rhs[..nu]);
-        true
+        dense::forward(&l3, &mut lam, 3);
+        dense::backward(&l3, &mut lam, 3);
+        let out = &mut u[..nu];
+        for j in 0..nu {
+            out[j] = (0..3).map(|c| self.y[c * nu + j] * lam[c]).sum::<f64>() - self.w[j];
+        }
+        dense::backward(&self.chol, out, nu);
+        out.iter().all(|v| v.is_finite())
     }
 
-    /// x̃_i[c] for jerks `u` (from the last `solve_axis` initial state).
+    /// Row `S_{c,i}`: the effect of each ũ_j on x̃_i[c].
+    pub(crate) fn row(&self, i: usize, c: usize) -> &[f64] {
+        &self.s[(i * 3 + c) * self.nu..(i * 3 + c + 1) * self.nu]
+    }
+
+    /// x̃_i[c] for jerks `u` (from the last [`Condensed::prepare`] initial state).
     pub(crate) fn state(&self, i: usize, c: usize, u: &[f64]) -> f64 {
-        let row = &self.s[(i * 3 + c) * self.nu..(i * 3 + c + 1) * self.nu];
-        self.free[i][c] + row.iter().zip(u).map(|(a, b)| a * b).sum::<f64>()
+        self.free[i][c]
+            + self
+                .row(i, c)
+                .iter()
+                .zip(u)
+                .map(|(a, b)| a * b)
+                .sum::<f64>()
     }
-}
-
-/// Solves `A x = b` in place (row-major `dim × dim`), Gaussian elimination
-/// with partial pivoting; the solution overwrites `b`. `false` if singular.
-fn gauss_solve(a: &mut [f64], b: &mut [f64], dim: usize) -> bool {
-    let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    if scale == 0.0 || !scale.is_finite() {
-        return false;
-    }
-    for k in 0..dim {
-        let (mut p, mut best) = (k, a[k * dim + k].abs());
-        for r in k + 1..dim {
-            let v = a[r * dim + k].abs();
-            if v > best {
-                p = r;
-                best = v;
-            }
-        }
-        if best <= 1e-14 * scale {
-            return false;
-        }
-        if p != k {
-            for c in 0..dim {
-                a.swap(k * dim + c, p * dim + c);
-            }
-            b.swap(k, p);
-        }
-        let piv = a[k * dim + k];
-        for r in k + 1..dim {
-            let f = a[r * dim + k] / piv;
-            if f != 0.0 {
-                for c in k..dim {
-                    a[r * dim + c] -= f * a[k * dim + c];
-                }
-                b[r] -= f * b[k];
-            }
-        }
-    }
-    for k in (0..dim).rev() {
-        let mut v = b[k];
-        for c in k + 1..dim {
-            v -= a[k * dim + c] * b[c];
-        }
-        b[k] = v / a[k * dim + k];
-    }
-    b.iter().all(|v| v.is_finite())
 }

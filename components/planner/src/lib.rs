@@ -11,6 +11,7 @@
 // Index loops mirror the equations (x_i[c], axis ax) in this numeric code.
 #![allow(clippy::needless_range_loop)]
 
+mod dense;
 pub mod kkt;
 pub mod model;
 pub mod qp;

@@ -436,7 +436,15 @@ impl HorizonSolver {
             nu,
             weights,
             limits,
-            condensed: Condensed::new(n, &foh),
+            condensed: Condensed::new(
+                n,
+                &foh,
+                [
+                    weights.q_pos > 0.0,
+                    weights.q_vel > 0.0,
+                    weights.q_acc > 0.0,
+                ],
+            ),
             fast_path: true,
             scaled_u: vec![0.0; 3 * nu],
             foh,
@@ -608,14 +616,9 @@ impl HorizonSolver {
             if fast_ok {
                 let wcn = [wc[0] / norm, wc[1] / norm, wc[2] / norm];
                 let u = &mut self.scaled_u[ax * nu..(ax + 1) * nu];
-                fast_ok = self.condensed.solve_axis(
-                    xt0,
-                    xt_target,
-                    wcn,
-                    wu / norm,
-                    [p0 / l, 0.0, 0.0],
-                    u,
-                );
+                self.condensed
+                    .prepare(xt0, wcn, wu / norm, [p0 / l, 0.0, 0.0]);
+                fast_ok = self.condensed.solve_equality(xt_target, u);
                 // Accept only if every bound of the full QP holds.
                 let cd = &self.condensed;
                 let vb = lim.v_max[ax] * big_t / l;
