@@ -5,8 +5,9 @@
 //! solved directly from its KKT system. If that optimum satisfies every bound
 //! it is also the optimum of the full QP (it is feasible for it, and no
 //! feasible point of the full QP can do better than the relaxed optimum), so
-//! Clarabel is only needed when a bound would be active. Far from the limits —
-//! most of a motion — this takes about a microsecond per axis.
+//! the active-set method ([`crate::active_set`]) or Clarabel is only needed
+//! when a bound would be active. Far from the limits — most of a motion — this
+//! takes about a microsecond per axis.
 //!
 //! Works in the same scaled units as [`crate::qp`]: h̃ = 1/N, so the affine
 //! maps `x̃_i = Φ̃^i x̃_0 + S_i ũ` are built once.
@@ -175,9 +176,24 @@ impl Condensed {
         out.iter().all(|v| v.is_finite())
     }
 
+    /// H of the last [`Condensed::prepare`], `nu × nu` row-major.
+    pub(crate) fn hess(&self) -> &[f64] {
+        &self.hess
+    }
+
+    /// g of the last [`Condensed::prepare`].
+    pub(crate) fn grad(&self) -> &[f64] {
+        &self.grad
+    }
+
     /// Row `S_{c,i}`: the effect of each ũ_j on x̃_i[c].
     pub(crate) fn row(&self, i: usize, c: usize) -> &[f64] {
         &self.s[(i * 3 + c) * self.nu..(i * 3 + c + 1) * self.nu]
+    }
+
+    /// Free response x̃_i[c] (ũ = 0) of the last [`Condensed::prepare`].
+    pub(crate) fn free(&self, i: usize, c: usize) -> f64 {
+        self.free[i][c]
     }
 
     /// x̃_i[c] for jerks `u` (from the last [`Condensed::prepare`] initial state).

@@ -1,8 +1,11 @@
 //! MPC planner core of dtp (paper Secs. III and IV-B), transport-free.
 //!
 //! - [`model`]: the first-order-hold triple integrator (eqs. 1–4);
-//! - [`qp`]: the fixed-final-time horizon QP (eqs. 5–10), solved with Clarabel;
+//! - [`qp`]: the fixed-final-time horizon QP (eqs. 5–10), solved per axis by
+//!   the first of these methods that succeeds, Clarabel last;
 //! - [`kkt`]: its exact fast path when no bound is active;
+//! - [`active_set`]: the exact dual active-set method (with its KKT
+//!   certificate) that answers when bounds are active;
 //! - [`strategy`]: the planning strategy (eqs. 15–20), the computation-time
 //!   estimator and the paper's baseline scheme.
 //!
@@ -11,6 +14,7 @@
 // Index loops mirror the equations (x_i[c], axis ax) in this numeric code.
 #![allow(clippy::needless_range_loop)]
 
+pub mod active_set;
 mod dense;
 pub mod kkt;
 pub mod model;
@@ -18,7 +22,8 @@ pub mod qp;
 pub mod strategy;
 
 pub use qp::{
-    HorizonProblem, HorizonSolver, Limits, QpError, SolveMethod, SolveReport, SolveStatus, Weights,
+    HorizonProblem, HorizonSolver, Limits, Methods, QpError, SolveMethod, SolveReport, SolveStatus,
+    Weights,
 };
 pub use strategy::{
     ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep, Planner, PlannerConfig,

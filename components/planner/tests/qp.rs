@@ -8,124 +8,13 @@
 // Index loops mirror the equations (x_i[c], axis ax), as in the crate.
 #![allow(clippy::needless_range_loop)]
 
-use dtp_planner::{HorizonProblem, HorizonSolver, Limits, SolveMethod, SolveStatus, Weights};
-use nalgebra::{DMatrix, DVector};
+use dtp_planner::{
+    HorizonProblem, HorizonSolver, Limits, Methods, SolveMethod, SolveStatus, Weights,
+};
 use proptest::prelude::*;
 
-const N: usize = 11;
-
-/// Exact state after `s` under jerk `j0 + s·dj` (Taylor series of a quartic).
-fn exact(x: [f64; 3], j0: f64, dj: f64, s: f64) -> [f64; 3] {
-    let [p, v, a] = x;
-    [
-        p + v * s + a * s * s / 2.0 + j0 * s.powi(3) / 6.0 + dj * s.powi(4) / 24.0,
-        v + a * s + j0 * s * s / 2.0 + dj * s.powi(3) / 6.0,
-        a + j0 * s + dj * s * s / 2.0,
-    ]
-}
-
-fn propagate(x0: [f64; 3], u: &[f64], h: f64) -> Vec<[f64; 3]> {
-    let mut xs = vec![x0];
-    for i in 0..u.len() - 1 {
-        let next = exact(xs[i], u[i], (u[i + 1] - u[i]) / h, h);
-        xs.push(next);
-    }
-    xs
-}
-
-/// Affine map u ↦ x_i[c] = base[i][c] + Σ_j m[i][c][j] u_j for one axis, by
-/// propagating unit jerk vectors exactly.
-struct Affine {
-    base: Vec<[f64; 3]>,
-    m: Vec<[Vec<f64>; 3]>,
-}
-
-fn affine(x0: [f64; 3], h: f64) -> Affine {
-    let zeros = vec![0.0; N + 1];
-    let base = propagate(x0, &zeros, h);
-    let mut m: Vec<[Vec<f64>; 3]> = (0..=N)
-        .map(|_| [vec![0.0; N + 1], vec![0.0; N + 1], vec![0.0; N + 1]])
-        .collect();
-    for j in 0..=N {
-        let mut e = zeros.clone();
-        e[j] = 1.0;
-        let xs = propagate([0.0; 3], &e, h);
-        for i in 0..=N {
-            for c in 0..3 {
-                m[i][c][j] = xs[i][c];
-            }
-        }
-    }
-    Affine { base, m }
-}
-
-/// One axis: minimise Σ_{i=1}^{N-1} (q_v v_i² + q_a a_i²) + r Σ u_i² subject to
-/// x_N = [target, 0, 0] and the rows in `active` (each `(i, c, sign)`:
-/// sign · x_i[c] = bound). Returns u and the multipliers of `active`.
-fn kkt_axis(
-    x0: [f64; 3],
-    target: f64,
-    h: f64,
-    w: &Weights,
-    active: &[(usize, usize, f64, f64)],
-) -> (DVector<f64>, DVector<f64>) {
-    let af = affine(x0, h);
-    let nu = N + 1;
-    let mut hess = DMatrix::<f64>::identity(nu, nu) * (2.0 * w.r);
-    let mut grad = DVector::<f64>::zeros(nu);
-    let qw = [w.q_pos, w.q_vel, w.q_acc];
-    for i in 1..N {
-        for c in 0..3 {
-            if qw[c] == 0.0 {
-                continue;
-            }
-            let row = DVector::from_vec(af.m[i][c].clone());
-            hess += &row * row.transpose() * (2.0 * qw[c]);
-            grad += &row * (2.0 * qw[c] * af.base[i][c]);
-        }
-    }
-    let n_eq = 3 + active.len();
-    let mut e = DMatrix::<f64>::zeros(n_eq, nu);
-    let mut rhs = DVector::<f64>::zeros(n_eq);
-    let goal = [target, 0.0, 0.0];
-    for c in 0..3 {
-        for j in 0..nu {
-            e[(c, j)] = af.m[N][c][j];
-        }
-        rhs[c] = goal[c] - af.base[N][c];
-    }
-    for (k, &(i, c, sign, bound)) in active.iter().enumerate() {
-        for j in 0..nu {
-            e[(3 + k, j)] = if c == 3 {
-                if j == i {
-                    sign
-                } else {
-                    0.0
-                }
-            } else {
-                sign * af.m[i][c][j]
-            };
-        }
-        rhs[3 + k] = if c == 3 {
-            bound
-        } else {
-            bound - sign * af.base[i][c]
-        };
-    }
-    let dim = nu + n_eq;
-    let mut k = DMatrix::<f64>::zeros(dim, dim);
-    k.slice_mut((0, 0), (nu, nu)).copy_from(&hess);
-    k.slice_mut((nu, 0), (n_eq, nu)).copy_from(&e);
-    k.slice_mut((0, nu), (nu, n_eq)).copy_from(&e.transpose());
-    let mut b = DVector::<f64>::zeros(dim);
-    b.rows_mut(0, nu).copy_from(&(-&grad));
-    b.rows_mut(nu, n_eq).copy_from(&rhs);
-    let sol = k.lu().solve(&b).expect("KKT matrix is regular");
-    (
-        sol.rows(0, nu).into_owned(),
-        sol.rows(nu + 3, active.len()).into_owned(),
-    )
-}
+mod support;
+use support::{active_rows, kkt_axis, propagate, N};
 
 fn solve(pb: &HorizonProblem, limits: Limits) -> (SolveStatus, Vec<[f64; 3]>, Vec<[f64; 9]>) {
     let mut s = HorizonSolver::new(N, Weights::default(), limits).unwrap();
@@ -177,7 +66,7 @@ fn without_active_bounds_the_qp_matches_a_direct_kkt_solve_in_physical_units() {
         let h = (t_n - t0) / N as f64;
         for ax in 0..3 {
             let xa = [x0[3 * ax], x0[3 * ax + 1], x0[3 * ax + 2]];
-            let (u_ref, _) = kkt_axis(xa, target[ax], h, &Weights::default(), &[]);
+            let (u_ref, _) = kkt_axis(xa, target[ax], h, &Weights::default(), &[]).unwrap();
             let scale = u_ref.amax().max(1e-12);
             for j in 0..=N {
                 assert!(
@@ -198,26 +87,6 @@ fn without_active_bounds_the_qp_matches_a_direct_kkt_solve_in_physical_units() {
             }
         }
     }
-}
-
-/// Rows of one axis at the solution that sit on a bound: (i, component, sign,
-/// bound); component 3 means the jerk u_i.
-fn active_rows(u: &[f64], xs: &[[f64; 3]], l: &Limits, ax: usize) -> Vec<(usize, usize, f64, f64)> {
-    let mut rows = Vec::new();
-    let near = |v: f64, b: f64| (v.abs() - b).abs() <= 1e-5 * b;
-    for i in 1..N {
-        for (c, b) in [(1, l.v_max[ax]), (2, l.a_max[ax])] {
-            if near(xs[i][c], b) {
-                rows.push((i, c, xs[i][c].signum(), b));
-            }
-        }
-    }
-    for (j, &uj) in u.iter().enumerate() {
-        if near(uj, l.j_max[ax]) {
-            rows.push((j, 3, uj.signum(), l.j_max[ax]));
-        }
-    }
-    rows
 }
 
 #[test]
@@ -257,10 +126,10 @@ fn with_active_bounds_the_solution_satisfies_an_independent_active_set_kkt_certi
         let h = big_t / N as f64;
         for ax in 0..3 {
             let ua: Vec<f64> = u.iter().map(|v| v[ax]).collect();
-            let xs = propagate([0.0; 3], &ua, h);
-            let active = active_rows(&ua, &xs, &limits, ax);
+            let active = active_rows([0.0; 3], h, &ua, &limits, ax, 1e-5);
             saw_active += active.len();
-            let (u_kkt, lambda) = kkt_axis([0.0; 3], target[ax], h, &Weights::default(), &active);
+            let (u_kkt, lambda) =
+                kkt_axis([0.0; 3], target[ax], h, &Weights::default(), &active).unwrap();
             let scale = u_kkt.amax().max(1e-12);
             for j in 0..=N {
                 assert!(
@@ -432,7 +301,7 @@ proptest! {
 }
 
 #[test]
-fn the_equality_kkt_fast_path_and_clarabel_agree_and_clarabel_takes_active_bounds() {
+fn the_equality_kkt_fast_path_and_clarabel_agree_and_active_bounds_go_past_the_fast_path() {
     let free = [
         HorizonProblem {
             x0: [0.0; 9],
@@ -475,7 +344,8 @@ fn the_equality_kkt_fast_path_and_clarabel_agree_and_clarabel_takes_active_bound
         }
         assert!((rf.cost - ri.cost).abs() <= 1e-6 * rf.cost);
     }
-    // A velocity-limited horizon cannot take the fast path.
+    // A velocity-limited horizon cannot take the fast path: the active set
+    // answers its X and Y axes, or Clarabel without it.
     let pb = HorizonProblem {
         x0: [0.0; 9],
         t0: 0.0,
@@ -486,6 +356,27 @@ fn the_equality_kkt_fast_path_and_clarabel_agree_and_clarabel_takes_active_bound
     let r = s.solve(&pb).unwrap();
     assert_eq!(
         (r.status, r.method),
+        (SolveStatus::Solved, SolveMethod::ActiveSet)
+    );
+    assert_eq!(
+        r.axis_methods,
+        [
+            Some(SolveMethod::ActiveSet),
+            Some(SolveMethod::ActiveSet),
+            Some(SolveMethod::EqualityKkt)
+        ]
+    );
+    s.set_methods(Methods {
+        active_set: false,
+        ..Methods::default()
+    });
+    let r = s.solve(&pb).unwrap();
+    assert_eq!(
+        (r.status, r.method),
         (SolveStatus::Solved, SolveMethod::Clarabel)
     );
+    // Without the active set, a free horizon after a bound-active one still
+    // takes the fast path.
+    let r = s.solve(&free[0]).unwrap();
+    assert_eq!(r.axis_methods, [Some(SolveMethod::EqualityKkt); 3]);
 }
