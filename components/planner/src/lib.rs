@@ -6,6 +6,7 @@
 //! - [`kkt`]: its exact fast path when no bound is active;
 //! - [`active_set`]: the exact dual active-set method (with its KKT
 //!   certificate) that answers when bounds are active;
+//! - [`cases`]: the standard benchmark problems, one set per kind of bound;
 //! - [`strategy`]: the planning strategy (eqs. 15–20), the computation-time
 //!   estimator and the paper's baseline scheme.
 //!
@@ -15,6 +16,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod active_set;
+pub mod cases;
 mod dense;
 pub mod kkt;
 pub mod model;
