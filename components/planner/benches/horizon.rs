@@ -1,30 +1,40 @@
-//! One horizon solve (N = 11, three axes) with the paper's limits.
-//! `cold`: build the QP structure and solve; `warm`: reuse the solver, update
-//! data in place and solve; `warm_clarabel_only`: with the fast path off.
+//! One horizon solve (N = 11, three axes) per case set of
+//! [`dtp_planner::cases`], one criterion sample being a pass over the set.
+//! `warm`: one solver re-planning the set in order; `cold`: a new solver per
+//! horizon; `warm_clarabel_only`: every axis through Clarabel.
 //! Percentiles: see `horizon_latency.rs`.
 
-#![allow(clippy::unwrap_used)] // benches: a panic is the failure report
-
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use dtp_planner::{HorizonSolver, Limits, Weights};
-
-mod common;
+use dtp_planner::cases::{self, N};
+use dtp_planner::{HorizonSolver, Methods, SolveMethod, Weights};
 
 fn bench(c: &mut Criterion) {
-    let mut g = c.benchmark_group("horizon_solve");
-    for (name, pb) in common::problems() {
-        g.bench_function(format!("cold {name}"), |b| {
+    let mut g = c.benchmark_group("horizon_pass");
+    for set in cases::all() {
+        let new = || HorizonSolver::new(N, Weights::default(), set.limits).expect("valid limits");
+        g.bench_function(format!("cold {}", set.name), |b| {
             b.iter(|| {
-                let mut s = HorizonSolver::new(11, Weights::default(), Limits::default()).unwrap();
-                black_box(s.solve(black_box(&pb)).unwrap())
+                for pb in &set.problems {
+                    black_box(new().solve(black_box(pb)).ok());
+                }
             })
         });
-        for fast in [true, false] {
-            let mut s = HorizonSolver::new(11, Weights::default(), Limits::default()).unwrap();
-            s.set_fast_path(fast);
-            let label = if fast { "warm" } else { "warm_clarabel_only" };
-            g.bench_function(format!("{label} {name}"), |b| {
-                b.iter(|| black_box(s.solve(black_box(&pb)).unwrap()))
+        for clarabel in [false, true] {
+            let mut s = new();
+            if clarabel {
+                s.set_methods(Methods::only(SolveMethod::Clarabel));
+            }
+            let label = if clarabel {
+                "warm_clarabel_only"
+            } else {
+                "warm"
+            };
+            g.bench_function(format!("{label} {}", set.name), |b| {
+                b.iter(|| {
+                    for pb in &set.problems {
+                        black_box(s.solve(black_box(pb)).ok());
+                    }
+                })
             });
         }
     }
