@@ -43,6 +43,7 @@ fn measure(set: &CaseSet, mode: Mode, solves: usize) {
     // Axes answered per method (equality KKT, active set, Clarabel), failures.
     let mut share = [0usize; 3];
     let mut unsolved = 0;
+    let mut steps = 0u64;
     for k in 0..solves {
         let pb = &set.problems[k % set.problems.len()];
         let t = Instant::now();
@@ -55,6 +56,7 @@ fn measure(set: &CaseSet, mode: Mode, solves: usize) {
         times.push(t.elapsed().as_secs_f64() * 1e6);
         match r {
             Ok(r) if r.status == SolveStatus::Solved => {
+                steps += u64::from(r.active_set_steps);
                 for m in r.axis_methods.iter().flatten() {
                     share[*m as usize] += 1;
                 }
@@ -66,7 +68,7 @@ fn measure(set: &CaseSet, mode: Mode, solves: usize) {
     let axes = (3 * solves) as f64;
     let pct = |n: usize| 100.0 * n as f64 / axes;
     println!(
-        "{:<21} {:<8} p50 {p50:7.1} µs  p99 {p99:7.1} µs  max {max:8.1} µs   axes: kkt {:5.1} %  active set {:5.1} %  clarabel {:5.1} %{}",
+        "{:<21} {:<8} p50 {p50:6.1} µs  p99 {p99:6.1} µs  max {max:7.1} µs  axes: kkt {:5.1} %  active set {:5.1} %  clarabel {:5.1} %  ({:.1} active-set steps/solve){}",
         set.name,
         match mode {
             Mode::Warm => "warm",
@@ -76,6 +78,7 @@ fn measure(set: &CaseSet, mode: Mode, solves: usize) {
         pct(share[0]),
         pct(share[1]),
         pct(share[2]),
+        steps as f64 / solves as f64,
         if unsolved > 0 {
             format!("  ({unsolved} not solved)")
         } else {

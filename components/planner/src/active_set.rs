@@ -25,7 +25,7 @@
 //! directly, and rows with a negative multiplier are dropped until the point
 //! is dual feasible, which is a valid start for the method above.
 //!
-//! **Certificate.** [`certify`] checks the KKT conditions of the answer
+//! **Certificate.** `certify` checks the KKT conditions of the answer
 //! against the problem data, not the factorisation: primal feasibility of
 //! every row, stationarity `Hũ + g = Eᵀλ + Σ σ_k μ_k c_k`, multiplier signs
 //! `μ_k ≥ 0` and complementarity (rows with a multiplier are on their bound).

@@ -337,7 +337,7 @@ impl Layout {
 ///
 /// The axes are independent, so each is its own QP, answered by the first
 /// method of [`Methods`] that succeeds (see the module docs). Clarabel's QP
-/// layout of one axis, see [`Layout`]: equality rows are the model
+/// layout of one axis (`Layout`): equality rows are the model
 /// `x̃_{i+1} − Φ̃x̃_i − b̃₀ũ_i − b̃₁ũ_{i+1} = 0` and the terminal state;
 /// inequality rows are `±v, ±a (±p)` at i = 1…N−1 and `±u` at i = 0…N, one
 /// non-zero each. Keeping the states as variables keeps the KKT system banded
