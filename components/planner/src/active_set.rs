@@ -156,9 +156,13 @@ pub(crate) struct DualActiveSet {
     /// `J = L⁻ᵀQ` by columns: `jt[k * n + r] = J[r][k]`, so that the basis
     /// vectors (columns of J) are contiguous for dot products and rotations.
     jt: Vec<f64>,
+    /// `L⁻ᵀ` (J with no row in the working set), to restart from.
+    jt0: Vec<f64>,
     /// Upper-triangular R of `JᵀN = [R; 0]`, `rr[i * n + k]`, first q columns.
     rr: Vec<f64>,
     act: Vec<Row>,
+    /// The final active rows in canonical order (scratch).
+    canon: Vec<Bound>,
     mult: Vec<f64>,
     x: Vec<f64>,
     // Scratch.
@@ -179,8 +183,10 @@ impl DualActiveSet {
             n,
             l: vec![0.0; n * n],
             jt: vec![0.0; n * n],
+            jt0: vec![0.0; n * n],
             rr: vec![0.0; n * n],
             act: Vec::with_capacity(n),
+            canon: Vec::with_capacity(n),
             mult: vec![0.0; n],
             x: vec![0.0; n],
             np: vec![0.0; n],
@@ -223,25 +229,19 @@ impl DualActiveSet {
     }
 
     /// Solves `qp` from the working set `warm` (may be empty or stale).
+    ///
+    /// The answer is then recomputed from the final active rows alone, put
+    /// into a fresh factorisation in the order of their row numbers, so that
+    /// it does not depend on the path (warm start, order of adds and drops):
+    /// the same problem gives the same bits whatever was solved before.
     pub(crate) fn solve(&mut self, qp: &AxisQp, warm: &[Bound]) -> Outcome {
         debug_assert_eq!(qp.n, self.n);
         self.steps = 0;
-        self.act.clear();
         if !self.factor(&qp.h) {
             return Outcome::Singular;
         }
-        for i in 0..qp.neq {
-            self.load(qp, Row::Eq(i as u32));
-            if !self.add(Row::Eq(i as u32), 0.0) {
-                return Outcome::Singular;
-            }
-        }
-        for &b in warm {
-            if (b.k as usize) < qp.m && self.act.len() < self.n {
-                // A row dependent on those already in is skipped.
-                self.load(qp, Row::Ineq(b));
-                self.add(Row::Ineq(b), 0.0);
-            }
+        if !self.start(qp, warm.iter().copied()) {
+            return Outcome::Singular;
         }
         // Optimum on the working set; drop rows until it is dual feasible.
         loop {
@@ -257,7 +257,46 @@ impl DualActiveSet {
                 None => break,
             }
         }
-        self.iterate(qp)
+        let outcome = self.iterate(qp);
+        if outcome == Outcome::Optimal {
+            // Canonical order: the inequality rows sorted (equalities first,
+            // as they were).
+            let neq = qp.neq;
+            self.act[neq..].sort_unstable_by_key(|r| match r {
+                Row::Ineq(b) => (b.k, b.upper),
+                Row::Eq(i) => (*i, false),
+            });
+            let mut rows = std::mem::take(&mut self.canon);
+            self.active_into(&mut rows);
+            self.jt.copy_from_slice(&self.jt0);
+            let ok = self.start(qp, rows.iter().copied());
+            self.canon = rows;
+            if !ok {
+                return Outcome::Singular;
+            }
+            self.optimum_on_working_set(qp);
+        }
+        outcome
+    }
+
+    /// Empties the working set (J must be `L⁻ᵀ`), then adds the equalities
+    /// and the rows of `warm` that are independent of those before them.
+    /// `false` if the equalities are dependent.
+    fn start(&mut self, qp: &AxisQp, warm: impl Iterator<Item = Bound>) -> bool {
+        self.act.clear();
+        for i in 0..qp.neq {
+            self.load(qp, Row::Eq(i as u32));
+            if !self.add(Row::Eq(i as u32), 0.0) {
+                return false;
+            }
+        }
+        for b in warm {
+            if (b.k as usize) < qp.m && self.act.len() < self.n {
+                self.load(qp, Row::Ineq(b));
+                self.add(Row::Ineq(b), 0.0);
+            }
+        }
+        true
     }
 
     /// The primal-dual iterations of Goldfarb–Idnani from a dual-feasible
@@ -408,6 +447,7 @@ impl DualActiveSet {
             col[k] = 1.0;
             dense::backward(&self.l, col, n);
         }
+        self.jt0.copy_from_slice(&self.jt);
         self.jt.iter().all(|v| v.is_finite())
     }
 

@@ -732,7 +732,17 @@ impl HorizonSolver {
                 let (ok, s) = self.active_set(ax, &d);
                 steps += s;
                 if ok {
-                    axis_methods[ax] = Some(SolveMethod::ActiveSet);
+                    // No bound active in the end (a stale warm start): the
+                    // fast path gives that point, and so the same bits as
+                    // without the warm start.
+                    let free = self.warm[ax].is_empty() && methods.equality_kkt;
+                    axis_methods[ax] = Some(if free && self.equality_kkt(ax, &d) {
+                        SolveMethod::EqualityKkt
+                    } else {
+                        let nu = self.nu;
+                        self.scaled_u[ax * nu..(ax + 1) * nu].copy_from_slice(self.dual.x());
+                        SolveMethod::ActiveSet
+                    });
                     continue;
                 }
             }

@@ -229,20 +229,25 @@ fn run_reference(set: &CaseSet) -> Vec<Answer> {
 }
 
 #[test]
-fn warm_starts_give_the_cold_answer() {
-    // Warm from the previous horizon of the sequence, and from a stale set
-    // (the catalogue's other problems in reverse order).
+fn warm_starts_give_the_cold_answer_bit_for_bit() {
+    // Warm from the next horizon of the sequence (the catalogue in reverse
+    // order): a stale active set, and free axes after bound-active ones.
     for set in cases::all() {
         let cold = run(&set, Methods::default(), false);
         let mut s = solver(set.limits, Methods::default());
         for (k, pb) in set.problems.iter().enumerate().rev() {
             let got = answer(&mut s, pb);
             assert_eq!(got.0.status, SolveStatus::Solved);
-            let d = jerk_rel_diff(&got.1, &cold[k].1);
-            assert!(
-                d <= 1e-9,
-                "{} #{k}: warm and cold differ by {d:.1e}",
+            assert_eq!(
+                got.0.axis_methods, cold[k].0.axis_methods,
+                "{} #{k}",
                 set.name
+            );
+            assert!(
+                got.1 == cold[k].1,
+                "{} #{k}: warm and cold differ by {:.1e}",
+                set.name,
+                jerk_rel_diff(&got.1, &cold[k].1)
             );
         }
     }
