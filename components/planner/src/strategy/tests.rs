@@ -1,4 +1,5 @@
-#![allow(clippy::unwrap_used, clippy::field_reassign_with_default)] // tests: a panic is the failure report
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
 use super::*;
 
 fn ee_at(t: f64, p: [f64; 3], v: [f64; 3], a: [f64; 3]) -> EeState {
@@ -234,13 +235,17 @@ fn goals_that_cannot_be_met_are_rejected_with_a_reason() {
 
 #[test]
 fn bad_configs_are_refused_naming_the_field() {
-    let mut c = PlannerConfig::default();
-    c.eta = -1.0;
+    let c = PlannerConfig {
+        eta: -1.0,
+        ..PlannerConfig::default()
+    };
     assert!(Planner::new(&c).unwrap_err().to_string().contains("eta"));
     let mut c = PlannerConfig::default();
     c.limits.v_max[1] = 0.0;
     assert!(Planner::new(&c).unwrap_err().to_string().contains("v_max"));
-    let mut c = PlannerConfig::default();
-    c.n = 1;
+    let c = PlannerConfig {
+        n: 1,
+        ..PlannerConfig::default()
+    };
     assert!(Planner::new(&c).is_err());
 }
