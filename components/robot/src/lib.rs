@@ -15,7 +15,10 @@
 pub use k::nalgebra as na;
 
 mod chain;
+mod inertial;
 pub mod linalg;
+
+pub use inertial::Inertial;
 
 use na::{Matrix3, Matrix6, Vector3, Vector6};
 use std::ops::AddAssign;
@@ -87,6 +90,9 @@ pub enum RobotError {
     },
     #[error("{what}[{index}] is not finite")]
     NonFinite { what: &'static str, index: usize },
+    /// Mass properties that do not describe a physical body (payload, scale).
+    #[error("invalid inertial field `{field}`: {reason}")]
+    InvalidInertial { field: String, reason: String },
 }
 
 /// One moving body of the chain.

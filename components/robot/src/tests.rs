@@ -665,3 +665,167 @@ fn arm6_home_pose_and_inertias_are_valid() {
     }
     assert_eq!(n_inertial, 7);
 }
+
+// ------------------------------------------------- payload and scaled bodies
+
+/// The shipped URDF, parsed, for editing inertials.
+fn arm6_robot() -> urdf_rs::Robot {
+    urdf_rs::read_file(arm6::urdf_abs_path()).expect("urdf")
+}
+
+fn from_robot(robot: &urdf_rs::Robot) -> RobotModel {
+    let xml = urdf_rs::write_to_string(robot).expect("write");
+    RobotModel::from_urdf_str(&xml, arm6::BASE_LINK, arm6::TIP_LINK).expect("model")
+}
+
+/// M, g and h of two models agree at random states.
+fn assert_same_dynamics(a: &RobotModel, b: &RobotModel, tol: f64, what: &str) {
+    let (mut da, mut db) = (a.new_data(), b.new_data());
+    let mut rng = Rng(0x5ca1_ab1e);
+    for _ in 0..20 {
+        let q = rng.vec(6, -3.0, 3.0);
+        let qd = rng.vec(6, -2.0, 2.0);
+        let tau = rng.vec(6, -20.0, 20.0);
+        let (ma, ha) = a.mass_matrix_and_nle(&mut da, &q, &qd).expect("a");
+        let (ma, ha) = (ma.clone(), ha.clone());
+        let (mb, hb) = b.mass_matrix_and_nle(&mut db, &q, &qd).expect("b");
+        assert_mat_close(&ma, mb, tol, &format!("{what}: M"));
+        assert_mat_close(&ha, hb, tol, &format!("{what}: h"));
+        let qa = a
+            .forward_dynamics(&mut da, &q, &qd, &tau)
+            .expect("a")
+            .clone();
+        let qb = b.forward_dynamics(&mut db, &q, &qd, &tau).expect("b");
+        assert_mat_close(&qa, qb, tol, &format!("{what}: qdd"));
+    }
+}
+
+#[test]
+fn tip_payload_equals_a_urdf_with_the_payload_on_the_tip_link() {
+    let payload = Inertial {
+        mass: 1.3,
+        com: [0.02, -0.01, 0.06],
+        inertia: [0.004, 0.0002, -0.0003, 0.005, 0.0001, 0.003],
+    };
+    let mut robot = arm6_robot();
+    let tool = robot
+        .links
+        .iter_mut()
+        .find(|l| l.name == arm6::TIP_LINK)
+        .expect("tool0");
+    tool.inertial.mass.value = payload.mass;
+    tool.inertial.origin.xyz = urdf_rs::Vec3(payload.com);
+    let [ixx, ixy, ixz, iyy, iyz, izz] = payload.inertia;
+    tool.inertial.inertia = urdf_rs::Inertia {
+        ixx,
+        ixy,
+        ixz,
+        iyy,
+        iyz,
+        izz,
+    };
+    let truth = from_robot(&robot);
+    let with = arm().with_tip_payload(&payload).expect("payload");
+    assert_same_dynamics(&with, &truth, 1e-12, "payload");
+    assert_close(
+        with.body_mass(5).expect("m"),
+        0.365 + payload.mass,
+        1e-15,
+        "lumped mass",
+    );
+    // Zero payload: an exact copy.
+    let same = arm().with_tip_payload(&Inertial::default()).expect("zero");
+    assert_same_dynamics(&same, &arm(), 0.0, "zero payload");
+}
+
+#[test]
+fn scaled_body_equals_a_urdf_with_scaled_inertials() {
+    // Every body of the shipped arm is one URDF link, so scaling body i is
+    // scaling link i's <mass> and <inertia> (centre of mass unchanged).
+    let scales = [
+        (1.1, 1.1),
+        (0.9, 1.2),
+        (1.0, 1.0),
+        (1.25, 0.8),
+        (0.7, 0.7),
+        (1.5, 2.0),
+    ];
+    let mut robot = arm6_robot();
+    let mut model = arm();
+    let names: Vec<String> = model.link_names().to_vec();
+    for (i, (sm, si)) in scales.iter().enumerate() {
+        let l = robot
+            .links
+            .iter_mut()
+            .find(|l| l.name == names[i])
+            .expect("link");
+        l.inertial.mass.value *= sm;
+        let it = &mut l.inertial.inertia;
+        for v in [
+            &mut it.ixx,
+            &mut it.ixy,
+            &mut it.ixz,
+            &mut it.iyy,
+            &mut it.iyz,
+            &mut it.izz,
+        ] {
+            *v *= si;
+        }
+        model = model.with_scaled_body(i, *sm, *si).expect("scale");
+    }
+    assert_same_dynamics(&model, &from_robot(&robot), 1e-12, "scaled");
+    // The lumped inertial reads back as the URDF's (forearm: body 2).
+    let b = arm().body_inertial(2).expect("body");
+    assert_close(b.mass, 2.846, 1e-15, "mass");
+    for (k, want) in [-0.2422, 0.0, 0.0265].iter().enumerate() {
+        assert_close(b.com[k], *want, 1e-14, "com");
+    }
+    for (k, want) in [0.0022768, 0.0, 0.0, 0.0375823787, 0.0, 0.0375823787]
+        .iter()
+        .enumerate()
+    {
+        assert_close(b.inertia[k], *want, 1e-14, "inertia");
+    }
+}
+
+#[test]
+fn bad_payloads_and_scales_are_refused_naming_the_field() {
+    let field_of = |r: Result<RobotModel, RobotError>| match r {
+        Err(RobotError::InvalidInertial { field, .. }) => field,
+        other => panic!("unexpected {other:?}"),
+    };
+    let m = arm();
+    let p = |mass: f64, com: [f64; 3], inertia: [f64; 6]| Inertial { mass, com, inertia };
+    let ok_i = [0.01, 0.0, 0.0, 0.01, 0.0, 0.01];
+    let cases = [
+        (p(-1.0, [0.0; 3], ok_i), "mass"),
+        (p(f64::NAN, [0.0; 3], ok_i), "mass"),
+        (p(1.0, [0.0, f64::INFINITY, 0.0], ok_i), "com[1]"),
+        (
+            p(1.0, [0.0; 3], [0.01, 0.0, 0.0, 0.01, f64::NAN, 0.01]),
+            "inertia[4]",
+        ),
+        // eigenvalues 0.02 and 0 from the off-diagonal: fine; −0.01: not PSD
+        (
+            p(1.0, [0.0; 3], [-0.01, 0.0, 0.0, 0.01, 0.0, 0.01]),
+            "inertia",
+        ),
+        // principal moments 1, 1, 3: 3 > 1 + 1
+        (p(1.0, [0.0; 3], [1.0, 0.0, 0.0, 1.0, 0.0, 3.0]), "inertia"),
+    ];
+    for (payload, want) in cases {
+        assert_eq!(field_of(m.with_tip_payload(&payload)), want, "{payload:?}");
+    }
+    // A point mass (zero inertia) is physical.
+    m.with_tip_payload(&p(0.5, [0.0, 0.0, 0.1], [0.0; 6]))
+        .expect("point mass");
+    assert_eq!(field_of(m.with_scaled_body(0, 0.0, 1.0)), "mass_scale");
+    assert_eq!(
+        field_of(m.with_scaled_body(0, 1.0, f64::NAN)),
+        "inertia_scale"
+    );
+    assert!(matches!(
+        m.with_scaled_body(6, 1.0, 1.0),
+        Err(RobotError::SizeMismatch { .. })
+    ));
+}
