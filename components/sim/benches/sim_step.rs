@@ -87,6 +87,35 @@ fn bench(c: &mut Criterion) {
         black_box(sim.step(black_box(&g)).map(|s| s.q[0]).ok());
     });
 
+    // Every mismatch on: payload and scales are baked into the plant model;
+    // Coulomb friction adds a tanh per joint and stage.
+    let cfg = SimConfig {
+        payload: dtp_robot::Inertial {
+            mass: 0.8,
+            com: [0.01, -0.02, 0.05],
+            inertia: [0.002, 0.0001, 0.0, 0.003, -0.0002, 0.0015],
+        },
+        link_mass_scale: vec![1.0, 1.1, 0.9, 1.2, 1.0, 0.8],
+        link_inertia_scale: vec![1.0, 1.2, 0.9, 1.0, 1.1, 1.0],
+        coulomb_friction: vec![1.0, 1.5, 0.8, 0.1, 0.1, 0.03],
+        ..SimConfig::with_q0(&arm6::HOME_Q)
+    };
+    let mut sim = Sim::new(&cfg, model.clone()).expect("sim");
+    let plant = sim.model().clone();
+    let mut dp = plant.new_data();
+    let gp: Vec<f64> = plant
+        .gravity_torques(&mut dp, &arm6::HOME_Q)
+        .expect("g")
+        .iter()
+        .copied()
+        .collect();
+    c.bench_function("sim_step_mismatch", |b| {
+        b.iter(|| sim.step(black_box(&gp)).map(|s| s.q[0]).ok())
+    });
+    latency_report("sim_step_mismatch (rk4)", || {
+        black_box(sim.step(black_box(&gp)).map(|s| s.q[0]).ok());
+    });
+
     let mut sim = Sim::new(&SimConfig::with_q0(&arm6::HOME_Q), model).expect("sim");
     sim.set_disturbances(&[Disturbance {
         t_start: 0.0,

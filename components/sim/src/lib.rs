@@ -3,7 +3,7 @@
 //! [`Sim`] integrates the joint-space dynamics of a URDF serial arm
 //!
 //! ```text
-//! M(q) q̈ + h(q, q̇) = τ_sat + J_tipᵀ F_ext − B q̇
+//! M(q) q̈ + h(q, q̇) = τ_sat + J_tipᵀ F_ext − B q̇ − τ_c ⊙ tanh(q̇ / v_s)
 //! ```
 //!
 //! with a fixed step `dt` (default 1 ms) advanced by [`Sim::step`]. Time is the
@@ -52,6 +52,38 @@
 //! environment applies on the tip at the state's time, evaluated from that
 //! state with the laws above (the arm pushes the holder with its negative).
 //!
+//! # A plant that is not the model
+//!
+//! The arm simulated is the `RobotModel` handed to [`Sim::new`], which the
+//! controller may share; [`SimConfig`] makes the plant differ from it, so a
+//! controller or observer built on the nominal model meets model error:
+//! * `plant_urdf`: another URDF (file or text) for the plant, same base and
+//!   tip link names and the same number of joints; gravity is the given
+//!   model's. It is the only file the core reads, once, in `new`.
+//! * `link_mass_scale`, `link_inertia_scale`: per moving body, the lumped
+//!   mass (centre of mass fixed) and the rotational inertia about the centre
+//!   of mass are multiplied by these ([`RobotModel::with_scaled_body`]).
+//! * `payload`: mass, centre of mass and central inertia in the tip frame,
+//!   rigidly attached to the last body, exactly as an `<inertial>` on the tip
+//!   link ([`RobotModel::with_tip_payload`]); applied after the scales.
+//! * Friction: viscous `B q̇` (as before) plus Coulomb friction made smooth,
+//!   `τ_c tanh(q̇ / v_s)` (`coulomb_friction`, `coulomb_velocity` = v_s). It is
+//!   within 1 % of `τ_c sgn(q̇)` for |q̇| > 2.65 v_s, and has slope `τ_c / v_s`
+//!   at rest: a stiff term. With an effective inertia I the linearised pole is
+//!   `λ = τ_c / (v_s I)`, and `h λ` (h = dt / substeps) must stay below the
+//!   integrator's limit or the friction chatters instead of sticking (the
+//!   velocity overshoots zero every step). `new` refuses a config with
+//!   `h λ_max > 2.5` for RK4 (λ from `M(q0)⁻¹ diag(B + τ_c / v_s)`; RK4's real
+//!   stability limit is 2.785) or `> 5` for the semi-implicit Euler (λ from
+//!   the Coulomb slope only: that scheme linearises the friction and takes it
+//!   implicitly, and a scalar analysis of its map shows a 2-cycle from
+//!   `h λ ≈ 6`). Raise `coulomb_velocity` or `substeps`, or use the
+//!   semi-implicit scheme.
+//!
+//! Scales and payload are baked into the plant model in `new`, so they cost
+//! nothing per step; Coulomb friction costs one `tanh` per joint and stage.
+//! With every field at its default the simulator is bit for bit what it was.
+//!
 //! # Limits
 //! * Commanded torques are saturated at the URDF effort limits (a limit that is
 //!   not finite or not positive means "no limit").
@@ -66,13 +98,19 @@
 
 use dtp_interfaces::{Disturbance, DisturbanceKind, JointState};
 use dtp_robot::linalg::{cholesky_in_place, cholesky_substitute};
-use dtp_robot::{na, JointKind, RobotData, RobotError, RobotModel};
+use dtp_robot::{na, Inertial, JointKind, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};
 
 /// Default step of the simulator, s (1 kHz).
 pub const DEFAULT_DT: f64 = 0.001;
 /// Default viscous joint friction, N·m·s/rad (or N·s/m for prismatic joints).
 pub const DEFAULT_VISCOUS_FRICTION: f64 = 0.05;
+/// Default velocity scale v_s of the smooth Coulomb friction, rad/s (m/s).
+pub const DEFAULT_COULOMB_VELOCITY: f64 = 0.05;
+/// Largest `h λ` of the friction accepted with RK4 (stability limit 2.785).
+pub const RK4_FRICTION_LIMIT: f64 = 2.5;
+/// Largest `h λ` of the Coulomb friction accepted with the semi-implicit Euler.
+pub const EULER_FRICTION_LIMIT: f64 = 5.0;
 /// Tolerance used when comparing the simulated time with scripted times, s.
 pub const TIME_TOLERANCE: f64 = 1e-9;
 
@@ -137,6 +175,28 @@ pub struct SimConfig {
     pub qd0: Vec<f64>,
     /// Enforce the URDF joint position limits as inelastic stops. Default true.
     pub enforce_joint_limits: bool,
+    /// Coulomb friction per joint, N·m (N for prismatic joints), applied as
+    /// `τ_c tanh(q̇ / v_s)`; empty = none. Must be finite and ≥ 0.
+    pub coulomb_friction: Vec<f64>,
+    /// v_s of the smooth Coulomb friction, rad/s (m/s). Default
+    /// [`DEFAULT_COULOMB_VELOCITY`] = 0.05. Must be finite and > 0; see the
+    /// crate docs for the stability condition `new` checks.
+    pub coulomb_velocity: f64,
+    /// Payload rigidly attached at the tip: mass (kg), `com` (m) and `inertia`
+    /// about it (`[ixx, ixy, ixz, iyy, iyz, izz]`, kg·m²), tip frame.
+    /// Default none (all zero).
+    pub payload: Inertial,
+    /// Plant / model mass of each moving body (centre of mass fixed); empty =
+    /// 1 each. Must be finite and > 0.
+    pub link_mass_scale: Vec<f64>,
+    /// Plant / model rotational inertia about each moving body's centre of
+    /// mass; empty = 1 each. Must be finite and > 0.
+    pub link_inertia_scale: Vec<f64>,
+    /// URDF of the plant instead of the model given to [`Sim::new`]: a file
+    /// path (relative: from the working directory, then the repository root)
+    /// or URDF text (starts with `<`). Same base and tip links, same number of
+    /// joints. Default empty = the given model.
+    pub plant_urdf: String,
 }
 
 impl Default for SimConfig {
@@ -149,6 +209,12 @@ impl Default for SimConfig {
             q0: Vec::new(),
             qd0: Vec::new(),
             enforce_joint_limits: true,
+            coulomb_friction: Vec::new(),
+            coulomb_velocity: DEFAULT_COULOMB_VELOCITY,
+            payload: Inertial::default(),
+            link_mass_scale: Vec::new(),
+            link_inertia_scale: Vec::new(),
+            plant_urdf: String::new(),
         }
     }
 }
@@ -178,6 +244,9 @@ impl SimConfig {
             ("viscous_friction", &self.viscous_friction),
             ("q0", &self.q0),
             ("qd0", &self.qd0),
+            ("coulomb_friction", &self.coulomb_friction),
+            ("link_mass_scale", &self.link_mass_scale),
+            ("link_inertia_scale", &self.link_inertia_scale),
         ] {
             if !v.is_empty() && v.len() != dof {
                 return Err(bad(
@@ -189,12 +258,65 @@ impl SimConfig {
                 if !x.is_finite() {
                     return Err(bad(format!("{name}[{i}]"), "must be finite"));
                 }
-                if name == "viscous_friction" && *x < 0.0 {
-                    return Err(bad(format!("{name}[{i}]"), "must be >= 0"));
+                match name {
+                    "viscous_friction" | "coulomb_friction" if *x < 0.0 => {
+                        return Err(bad(format!("{name}[{i}]"), "must be >= 0"));
+                    }
+                    "link_mass_scale" | "link_inertia_scale" if *x <= 0.0 => {
+                        return Err(bad(format!("{name}[{i}]"), "must be > 0"));
+                    }
+                    _ => {}
                 }
             }
         }
+        if !(self.coulomb_velocity.is_finite() && self.coulomb_velocity > 0.0) {
+            return Err(bad("coulomb_velocity".into(), "must be finite and > 0"));
+        }
+        self.payload.validate().map_err(|e| match e {
+            RobotError::InvalidInertial { field, reason } => SimError::InvalidConfig {
+                field: format!("payload.{field}"),
+                reason,
+            },
+            other => SimError::Robot(other),
+        })?;
         Ok(())
+    }
+
+    /// The plant: `nominal` (or `plant_urdf`, with `nominal`'s links and
+    /// gravity) with the link scales and then the payload applied.
+    /// `validate` must have passed.
+    fn plant_model(&self, nominal: RobotModel) -> Result<RobotModel, SimError> {
+        let mut plant = if self.plant_urdf.is_empty() {
+            nominal
+        } else {
+            let bad = |reason: String| SimError::InvalidConfig {
+                field: "plant_urdf".into(),
+                reason,
+            };
+            let (base, tip) = (nominal.base_link(), nominal.tip_link());
+            let text = self.plant_urdf.trim_start();
+            let loaded = if text.starts_with('<') {
+                RobotModel::from_urdf_str(text, base, tip)
+            } else {
+                RobotModel::from_urdf_file(resolve_path(&self.plant_urdf), base, tip)
+            };
+            let mut plant = loaded.map_err(|e| bad(e.to_string()))?;
+            if plant.dof() != nominal.dof() {
+                return Err(bad(format!(
+                    "has {} joints between '{base}' and '{tip}', the model {}",
+                    plant.dof(),
+                    nominal.dof()
+                )));
+            }
+            plant.set_gravity(nominal.gravity());
+            plant
+        };
+        for i in 0..plant.dof() {
+            let sm = self.link_mass_scale.get(i).copied().unwrap_or(1.0);
+            let si = self.link_inertia_scale.get(i).copied().unwrap_or(1.0);
+            plant = plant.with_scaled_body(i, sm, si)?;
+        }
+        Ok(plant.with_tip_payload(&self.payload)?)
     }
 }
 
@@ -224,6 +346,10 @@ pub struct Sim {
     dt: f64,
     substeps: u32,
     friction: Vec<f64>,
+    /// Coulomb friction τ_c per joint and 1 / v_s; `coulomb_on` = any τ_c > 0.
+    coulomb: Vec<f64>,
+    inv_vs: f64,
+    coulomb_on: bool,
     /// Effort limit per joint (∞ = none).
     effort: Vec<f64>,
     /// Position limits per joint (±∞ = none).
@@ -253,9 +379,14 @@ pub struct Sim {
 
 impl Sim {
     /// Builds a simulator for `model` from `cfg` (validated; `q0` must respect the joint limits).
+    ///
+    /// `model` is the plant unless `cfg.plant_urdf` names another URDF; the
+    /// link scales and the payload of `cfg` are then applied to it (see the
+    /// crate docs). [`Sim::model`] returns the plant actually simulated.
     pub fn new(cfg: &SimConfig, model: RobotModel) -> Result<Self, SimError> {
         let n = model.dof();
         cfg.validate(n)?;
+        let model = cfg.plant_model(model)?;
         let fill = |v: &Vec<f64>, default: f64| {
             if v.is_empty() {
                 vec![default; n]
@@ -264,6 +395,8 @@ impl Sim {
             }
         };
         let friction = fill(&cfg.viscous_friction, DEFAULT_VISCOUS_FRICTION);
+        let coulomb = fill(&cfg.coulomb_friction, 0.0);
+        let coulomb_on = coulomb.iter().any(|c| *c > 0.0);
         let q0 = fill(&cfg.q0, 0.0);
         let qd0 = fill(&cfg.qd0, 0.0);
         let mut effort = Vec::with_capacity(n);
@@ -294,12 +427,18 @@ impl Sim {
                 });
             }
         }
-        let data = model.new_data();
+        let mut data = model.new_data();
+        if coulomb_on {
+            check_friction_stiffness(cfg, &model, &mut data, &q0, &friction, &coulomb)?;
+        }
         let mut sim = Self {
             data,
             dt: cfg.dt,
             substeps: cfg.substeps,
             friction,
+            coulomb,
+            inv_vs: 1.0 / cfg.coulomb_velocity,
+            coulomb_on,
             effort,
             lower,
             upper,
@@ -487,6 +626,11 @@ impl Sim {
         for i in 0..n {
             self.tau_eff[i] = self.tau_sat[i] - self.friction[i] * qd[i];
         }
+        if self.coulomb_on {
+            for i in 0..n {
+                self.tau_eff[i] -= self.coulomb[i] * (qd[i] * self.inv_vs).tanh();
+            }
+        }
         if self.any_active {
             let pose = self.model.tip_pose(&mut self.data, q)?;
             let p = pose.translation.vector;
@@ -589,6 +733,15 @@ impl Sim {
             self.rhs[i] += h * (self.tau_sat[i] - nle[i]);
             self.a[(i, i)] += h * self.friction[i];
         }
+        if self.coulomb_on {
+            // τ_c tanh(q̇⁺/v_s) linearised at q̇: f + f' (q̇⁺ − q̇), f' taken implicitly.
+            for i in 0..n {
+                let th = (self.qd_new[i] * self.inv_vs).tanh();
+                let slope = self.coulomb[i] * self.inv_vs * (1.0 - th * th);
+                self.rhs[i] += h * (slope * self.qd_new[i] - self.coulomb[i] * th);
+                self.a[(i, i)] += h * slope;
+            }
+        }
         if self.any_active {
             let c = h * (ext.d + h * ext.k);
             for i in 0..n {
@@ -679,6 +832,69 @@ impl Sim {
     /// Anchor of scripted disturbance `index` if it is a hold that has started.
     pub fn hold_anchor(&self, index: usize) -> Option<[f64; 3]> {
         self.script.get(index).and_then(|s| s.anchor)
+    }
+}
+
+/// Refuses friction too stiff for the integrator at `q0` (see the crate docs):
+/// `h λ_max` with λ the eigenvalues of `M(q0)⁻¹ D`, `D = diag(B + τ_c / v_s)`
+/// for RK4 and `diag(τ_c / v_s)` for the semi-implicit Euler (viscous
+/// friction is implicit there). Runs once in `new`; it allocates.
+fn check_friction_stiffness(
+    cfg: &SimConfig,
+    model: &RobotModel,
+    data: &mut RobotData,
+    q0: &[f64],
+    viscous: &[f64],
+    coulomb: &[f64],
+) -> Result<(), SimError> {
+    let n = q0.len();
+    let h = cfg.dt / f64::from(cfg.substeps);
+    let (limit, with_viscous) = match cfg.integrator {
+        Integrator::Rk4 => (RK4_FRICTION_LIMIT, 1.0),
+        Integrator::SemiImplicitEuler => (EULER_FRICTION_LIMIT, 0.0),
+    };
+    let m = model.mass_matrix(data, q0)?.clone();
+    let l = m.cholesky().ok_or(SimError::Singular { t: 0.0 })?.l();
+    let linv = l.try_inverse().ok_or(SimError::Singular { t: 0.0 })?;
+    let d = na::DMatrix::from_diagonal(&na::DVector::from_iterator(
+        n,
+        (0..n).map(|i| with_viscous * viscous[i] + coulomb[i] / cfg.coulomb_velocity),
+    ));
+    let a = &linv * d * linv.transpose();
+    let lambda = na::SymmetricEigen::new((&a + a.transpose()) * 0.5)
+        .eigenvalues
+        .max();
+    if h * lambda > limit {
+        return Err(SimError::InvalidConfig {
+            field: "coulomb_velocity".into(),
+            reason: format!(
+                "{} is too small for this coulomb_friction: the friction would chatter \
+                 (h λ_max = {:.2} > {limit} at q0, λ_max = {lambda:.0} 1/s, h = dt / substeps = {h} s); \
+                 raise coulomb_velocity, or substeps to at least {}{}",
+                cfg.coulomb_velocity,
+                h * lambda,
+                (f64::from(cfg.substeps) * h * lambda / limit).ceil(),
+                if cfg.integrator == Integrator::Rk4 {
+                    ", or use the semi_implicit_euler integrator"
+                } else {
+                    ""
+                }
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// A relative path that does not exist from the working directory is taken
+/// from the repository root (as the peers resolve `robot.urdf`).
+fn resolve_path(p: &str) -> std::path::PathBuf {
+    let path = std::path::Path::new(p);
+    if path.is_relative() && !path.exists() {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(path)
+    } else {
+        path.to_path_buf()
     }
 }
 

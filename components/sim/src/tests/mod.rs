@@ -928,3 +928,5 @@ mod props {
         }
     }
 }
+
+mod plant;
