@@ -8,6 +8,11 @@ sections it uses (``timing``, ``sim``, ``robot``, ``disturbances``) as the
 Rust code does and refuses unknown top-level sections; ``planner``,
 ``selector``, ``controller`` and ``goals`` belong to the other peers, which
 check them.
+
+The ``sim`` section carries the plant mismatch too (``payload``,
+``link_mass_scale``, ``link_inertia_scale``, ``coulomb_friction``,
+``coulomb_velocity``, ``plant_urdf``), read by :class:`SimConfig` with the
+names and meaning of the Rust ``dtp_sim::SimConfig``.
 """
 
 import json

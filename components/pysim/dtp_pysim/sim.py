@@ -4,7 +4,7 @@ Mirror of the Rust core ``components/sim/src/lib.rs`` (read its docs for the
 reasons); same model, same integrators, same disturbance semantics, so runs
 with either simulator agree to round-off:
 
-    M(q) q'' + h(q, q') = tau_sat + J_tip^T F_ext - B q'
+    M(q) q'' + h(q, q') = tau_sat + J_tip^T F_ext - B q' - tau_c tanh(q' / v_s)
 
 * Fixed step ``dt`` (default 1 ms); ``t = seq * dt``; nothing here reads a clock.
 * Integrator: classical RK4 on (q, q') with the command held over the step
@@ -21,6 +21,16 @@ with either simulator agree to round-off:
   tip at the state's time, evaluated from that state with those laws.
 * Torques saturate at the URDF effort limits; finite position limits are
   inelastic stops (clamp, zero the velocity into the limit).
+* A plant that is not the model (same fields and meaning as the Rust
+  ``SimConfig``): ``plant_urdf`` (another URDF, path or text, same base/tip
+  links and joint count, the given model's gravity), ``link_mass_scale`` /
+  ``link_inertia_scale`` per moving body (mass with the centre of mass fixed;
+  inertia about the centre of mass), then ``payload`` (mass, com, inertia
+  about the com, tip frame) rigidly attached at the tip, all applied once to a
+  copy of the model; smooth Coulomb friction ``tau_c tanh(q' / v_s)``
+  (``coulomb_friction``, ``coulomb_velocity`` = v_s), refused when
+  ``h lambda_max`` exceeds 2.5 (RK4, lambda of ``M(q0)^-1 diag(B + tau_c/v_s)``)
+  or 5 (semi-implicit Euler, Coulomb slope only, linearised and implicit).
 * A wrong-size or non-finite command raises and leaves the state unchanged;
   so does a step whose result is not finite (:class:`Diverged`).
 
@@ -30,6 +40,7 @@ off the path locked at zero, exactly what dtp-robot extracts), with gravity
 the base frame.
 """
 
+import copy
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +50,11 @@ import pinocchio as pin
 
 DEFAULT_DT = 0.001
 DEFAULT_VISCOUS_FRICTION = 0.05
+DEFAULT_COULOMB_VELOCITY = 0.05
+#: Largest h * lambda of the friction accepted with RK4 (stability limit 2.785).
+RK4_FRICTION_LIMIT = 2.5
+#: Largest h * lambda of the Coulomb friction accepted with the semi-implicit Euler.
+EULER_FRICTION_LIMIT = 5.0
 TIME_TOLERANCE = 1e-9
 GRAVITY_BASE = (0.0, 0.0, -9.81)
 
@@ -104,6 +120,68 @@ INTEGRATORS = ("rk4", "semi_implicit_euler")
 
 
 @dataclass
+class Inertial:
+    """Mass properties in a given frame: mass (kg), centre of mass (m) and the
+    inertia about it ``[ixx, ixy, ixz, iyy, iyz, izz]`` (kg m^2). All zero = nothing."""
+
+    mass: float = 0.0
+    com: tuple = (0.0, 0.0, 0.0)
+    inertia: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    FIELDS = ("mass", "com", "inertia")
+
+    @classmethod
+    def from_dict(cls, d, prefix="payload"):
+        if not isinstance(d, dict):
+            raise InvalidConfig(prefix, "must be a table/object")
+        p = cls()
+        for k, v in d.items():
+            if k not in cls.FIELDS:
+                raise InvalidConfig(f"{prefix}.{k}", f"unknown field, expected one of {', '.join(cls.FIELDS)}")
+            if k == "mass":
+                if not _is_num(v):
+                    raise InvalidConfig(f"{prefix}.{k}", "must be a number")
+                p.mass = float(v)
+            else:
+                size = 3 if k == "com" else 6
+                if not (isinstance(v, (list, tuple)) and len(v) == size and all(_is_num(x) for x in v)):
+                    raise InvalidConfig(f"{prefix}.{k}", f"must be a list of {size} numbers")
+                setattr(p, k, tuple(float(x) for x in v))
+        return p
+
+    def is_zero(self):
+        return self.mass == 0.0 and all(x == 0.0 for x in self.inertia)
+
+    def inertia_matrix(self):
+        ixx, ixy, ixz, iyy, iyz, izz = self.inertia
+        return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]], float)
+
+    def validate(self, prefix="payload"):
+        """Finite, mass >= 0, inertia positive semi-definite with the triangle
+        inequality of its principal moments; the error names the field."""
+        if not (math.isfinite(self.mass) and self.mass >= 0.0):
+            raise InvalidConfig(f"{prefix}.mass", "must be finite and >= 0")
+        if len(self.com) != 3:
+            raise InvalidConfig(f"{prefix}.com", "must have 3 values")
+        if len(self.inertia) != 6:
+            raise InvalidConfig(f"{prefix}.inertia", "must have 6 values")
+        for name in ("com", "inertia"):
+            for i, x in enumerate(getattr(self, name)):
+                if not math.isfinite(x):
+                    raise InvalidConfig(f"{prefix}.{name}[{i}]", "must be finite")
+        e = np.linalg.eigvalsh(self.inertia_matrix())
+        tol = 1e-12 * (1.0 + np.abs(e).max())
+        if e.min() < -tol:
+            raise InvalidConfig(f"{prefix}.inertia", "must be positive semi-definite (principal moments >= 0)")
+        for k in range(3):
+            if e[k] > e[(k + 1) % 3] + e[(k + 2) % 3] + tol:
+                raise InvalidConfig(f"{prefix}.inertia", "principal moments violate the triangle inequality")
+
+    def to_dict(self):
+        return {"mass": self.mass, "com": list(self.com), "inertia": list(self.inertia)}
+
+
+@dataclass
 class SimConfig:
     """Simulator settings (the ``sim`` section of the parameter file); empty
     vectors take their per-joint default."""
@@ -115,8 +193,29 @@ class SimConfig:
     q0: list = field(default_factory=list)
     qd0: list = field(default_factory=list)
     enforce_joint_limits: bool = True
+    coulomb_friction: list = field(default_factory=list)
+    coulomb_velocity: float = DEFAULT_COULOMB_VELOCITY
+    payload: Inertial = field(default_factory=Inertial)
+    link_mass_scale: list = field(default_factory=list)
+    link_inertia_scale: list = field(default_factory=list)
+    plant_urdf: str = ""
 
-    FIELDS = ("dt", "integrator", "substeps", "viscous_friction", "q0", "qd0", "enforce_joint_limits")
+    FIELDS = (
+        "dt",
+        "integrator",
+        "substeps",
+        "viscous_friction",
+        "q0",
+        "qd0",
+        "enforce_joint_limits",
+        "coulomb_friction",
+        "coulomb_velocity",
+        "payload",
+        "link_mass_scale",
+        "link_inertia_scale",
+        "plant_urdf",
+    )
+    VECTORS = ("viscous_friction", "q0", "qd0", "coulomb_friction", "link_mass_scale", "link_inertia_scale")
 
     @classmethod
     def from_dict(cls, d: dict) -> "SimConfig":
@@ -136,10 +235,15 @@ class SimConfig:
             elif k == "enforce_joint_limits":
                 if not isinstance(v, bool):
                     raise InvalidConfig(k, "must be true or false")
-            elif k == "dt":
+            elif k in ("dt", "coulomb_velocity"):
                 if not _is_num(v):
                     raise InvalidConfig(k, "must be a number")
                 v = float(v)
+            elif k == "payload":
+                v = Inertial.from_dict(v)
+            elif k == "plant_urdf":
+                if not isinstance(v, str):
+                    raise InvalidConfig(k, "must be a string (a path or URDF text)")
             else:
                 if not isinstance(v, list) or not all(_is_num(x) for x in v):
                     raise InvalidConfig(k, "must be a list of numbers")
@@ -155,15 +259,46 @@ class SimConfig:
             raise InvalidConfig("substeps", "must be in 1..=1000")
         if self.integrator not in INTEGRATORS:
             raise InvalidConfig("integrator", f"must be one of {', '.join(INTEGRATORS)}")
-        for name in ("viscous_friction", "q0", "qd0"):
+        for name in self.VECTORS:
             v = getattr(self, name)
             if v and len(v) != dof:
                 raise InvalidConfig(name, f"has {len(v)} values, expected {dof} (or none)")
             for i, x in enumerate(v):
                 if not math.isfinite(x):
                     raise InvalidConfig(f"{name}[{i}]", "must be finite")
-                if name == "viscous_friction" and x < 0.0:
+                if name in ("viscous_friction", "coulomb_friction") and x < 0.0:
                     raise InvalidConfig(f"{name}[{i}]", "must be >= 0")
+                if name in ("link_mass_scale", "link_inertia_scale") and x <= 0.0:
+                    raise InvalidConfig(f"{name}[{i}]", "must be > 0")
+        if not (math.isfinite(self.coulomb_velocity) and self.coulomb_velocity > 0.0):
+            raise InvalidConfig("coulomb_velocity", "must be finite and > 0")
+        self.payload.validate()
+
+    def plant_model(self, nominal: "RobotModel") -> "RobotModel":
+        """The plant: ``nominal`` (or ``plant_urdf`` with its links and
+        gravity) with the link scales and then the payload applied (a copy)."""
+        if self.plant_urdf:
+            text = self.plant_urdf.lstrip()
+            try:
+                if text.startswith("<"):
+                    plant = RobotModel.from_xml(text, nominal.base_link, nominal.tip_link, nominal.gravity)
+                else:
+                    plant = RobotModel(find_urdf(self.plant_urdf), nominal.base_link, nominal.tip_link, nominal.gravity)
+            except RobotError as e:
+                raise InvalidConfig("plant_urdf", str(e)) from None
+            if plant.dof != nominal.dof:
+                raise InvalidConfig(
+                    "plant_urdf",
+                    f"has {plant.dof} joints between '{nominal.base_link}' and '{nominal.tip_link}', "
+                    f"the model {nominal.dof}",
+                )
+        else:
+            plant = nominal
+        sm = self.link_mass_scale or [1.0] * plant.dof
+        si = self.link_inertia_scale or [1.0] * plant.dof
+        if any(x != 1.0 for x in sm) or any(x != 1.0 for x in si) or not self.payload.is_zero():
+            plant = plant.with_mismatch(sm, si, self.payload)
+        return plant
 
 
 def _is_num(v):
@@ -254,6 +389,20 @@ class RobotModel:
             full = pin.buildModelFromUrdf(str(urdf))
         except Exception as e:  # Pinocchio raises plain RuntimeError/ValueError
             raise RobotError(f"{urdf}: {e}") from None
+        self._build(full, base, tip, gravity)
+
+    @classmethod
+    def from_xml(cls, xml: str, base: str, tip: str, gravity=GRAVITY_BASE) -> "RobotModel":
+        """The same from URDF text."""
+        try:
+            full = pin.buildModelFromXML(xml)
+        except Exception as e:
+            raise RobotError(f"URDF text: {e}") from None
+        self = cls.__new__(cls)
+        self._build(full, base, tip, gravity)
+        return self
+
+    def _build(self, full, base, tip, gravity):
         fb = full.getFrameId(base, pin.BODY)
         ft = full.getFrameId(tip, pin.BODY)
         if fb >= len(full.frames):
@@ -283,6 +432,7 @@ class RobotModel:
         self._p_ob = ob.translation.copy()
         self._r_bo = self._r_ob.T.copy()
         # Gravity is given in the base frame (as dtp-robot); Pinocchio wants it in the world.
+        self.gravity = tuple(float(g) for g in gravity)
         self.model.gravity.linear = self._r_ob @ np.asarray(gravity, float)
         self._continuous = []
         self.joints = []
@@ -300,6 +450,27 @@ class RobotModel:
             self.joints.append(JointInfo(self.model.names[i], kind, lo, hi, float(self.model.effortLimit[iv])))
         self._simple = not self._continuous
         self._qp = pin.neutral(self.model)
+
+    def with_mismatch(self, mass_scale, inertia_scale, payload: Inertial) -> "RobotModel":
+        """A copy whose body ``i`` (Pinocchio joint ``i + 1``, its lumped
+        inertia) has its mass times ``mass_scale[i]`` (centre of mass fixed) and
+        its inertia about the centre of mass times ``inertia_scale[i]``, then
+        ``payload`` (tip frame) added to the last body."""
+        out = copy.copy(self)
+        out.model = self.model.copy()
+        m = out.model
+        for i in range(self.dof):
+            if mass_scale[i] != 1.0 or inertia_scale[i] != 1.0:
+                y = m.inertias[i + 1]
+                m.inertias[i + 1] = pin.Inertia(
+                    y.mass * mass_scale[i], y.lever.copy(), y.inertia.copy() * inertia_scale[i]
+                )
+        if not payload.is_zero():
+            f = m.frames[self.tip_f]
+            y = pin.Inertia(payload.mass, np.asarray(payload.com, float), payload.inertia_matrix())
+            m.inertias[f.parentJoint] = m.inertias[f.parentJoint] + f.placement.act(y)
+        out.data = m.createData()
+        return out
 
     def q_pin(self, q):
         """dtp joint positions -> Pinocchio configuration (continuous joints are (cos, sin))."""
@@ -399,11 +570,15 @@ class Sim:
     def __init__(self, cfg: SimConfig, model: RobotModel):
         n = model.dof
         cfg.validate(n)
+        model = cfg.plant_model(model)
         self.model = model
         self.dt = float(cfg.dt)
         self.substeps = int(cfg.substeps)
         self.integrator = cfg.integrator
         self.friction = np.array(cfg.viscous_friction or [DEFAULT_VISCOUS_FRICTION] * n, float)
+        self.coulomb = np.array(cfg.coulomb_friction or [0.0] * n, float)
+        self.coulomb_on = bool((self.coulomb > 0.0).any())
+        self.inv_vs = 1.0 / cfg.coulomb_velocity
         q0 = np.array(cfg.q0 or [0.0] * n, float)
         qd0 = np.array(cfg.qd0 or [0.0] * n, float)
         self.effort = np.array(
@@ -426,6 +601,8 @@ class Sim:
                 raise InvalidConfig(
                     f"q0[{i}]", f"{q0[i]} is outside the joint limits [{self.lower[i]}, {self.upper[i]}]"
                 )
+        if self.coulomb_on:
+            self._check_friction_stiffness(cfg, q0)
         self.script = []
         self.active = []
         self.any_active = False
@@ -519,6 +696,25 @@ class Sim:
 
     # -- internals ---------------------------------------------------------
 
+    def _check_friction_stiffness(self, cfg, q0):
+        """Refuses friction too stiff for the integrator at q0 (module docs)."""
+        h = cfg.dt / cfg.substeps
+        rk4 = cfg.integrator == "rk4"
+        limit = RK4_FRICTION_LIMIT if rk4 else EULER_FRICTION_LIMIT
+        d = (self.friction if rk4 else 0.0) + self.coulomb / cfg.coulomb_velocity
+        linv = np.linalg.inv(np.linalg.cholesky(self.model.mass_matrix(q0)))
+        a = linv @ np.diag(d) @ linv.T
+        lam = float(np.linalg.eigvalsh(0.5 * (a + a.T)).max())
+        if h * lam > limit:
+            raise InvalidConfig(
+                "coulomb_velocity",
+                f"{cfg.coulomb_velocity} is too small for this coulomb_friction: the friction would chatter "
+                f"(h lambda_max = {h * lam:.2f} > {limit} at q0, lambda_max = {lam:.0f} 1/s, "
+                f"h = dt / substeps = {h} s); "
+                f"raise coulomb_velocity, or substeps to at least {math.ceil(cfg.substeps * h * lam / limit)}"
+                + (", or use the semi_implicit_euler integrator" if rk4 else ""),
+            )
+
     def _joint_stops(self, q, qd):
         hi = q > self.upper
         lo = q < self.lower
@@ -545,6 +741,8 @@ class Sim:
 
     def _accel(self, t, q, qd):
         tau_eff = self._tau_sat - self.friction * qd
+        if self.coulomb_on:
+            tau_eff = tau_eff - self.coulomb * np.tanh(qd * self.inv_vs)
         if self.any_active:
             p, jac = self.model.tip_position_and_jacobian(q)
             _, dmp, f = self._ext_terms(t, p)
@@ -580,6 +778,12 @@ class Sim:
         a = self.model.mass_matrix(q)
         rhs = a @ qd + h * (self._tau_sat - self.model.nonlinear_effects(q, qd))
         a = a + np.diag(h * self.friction)
+        if self.coulomb_on:
+            # tau_c tanh(q'+ / v_s) linearised at q': f + f' (q'+ - q'), f' implicit.
+            th = np.tanh(qd * self.inv_vs)
+            slope = self.coulomb * self.inv_vs * (1.0 - th * th)
+            rhs = rhs + h * (slope * qd - self.coulomb * th)
+            a = a + np.diag(h * slope)
         if self.any_active:
             c = h * (dmp + h * k)
             rhs = rhs + h * (jac.T @ f_explicit)

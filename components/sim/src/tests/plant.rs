@@ -243,7 +243,6 @@ fn torque_below_coulomb_level_creeps_at_the_smooth_models_velocity() {
             integrator,
             coulomb_friction: vec![tc],
             coulomb_velocity: vs,
-            qd0: vec![1.0],
             ..frictionless(&[0.0])
         };
         let mut sim = Sim::new(&cfg, model).expect("sim");
@@ -253,7 +252,7 @@ fn torque_below_coulomb_level_creeps_at_the_smooth_models_velocity() {
         let want = vs * (tau / tc).atanh();
         let got = sim.state().qd[0];
         assert!(
-            (got - want).abs() < 1e-9 * (1.0 + want),
+            (got - want).abs() < 1e-12 * want,
             "{integrator:?} v_s {vs}: {got} vs {want}"
         );
     }
@@ -560,6 +559,6 @@ fn cross_check_numbers_shared_with_the_python_simulator() {
     };
     let s = run(&cfg, arm(), 200);
     eprintln!("cross check: q {:?}\n qd {:?}", s.q, s.qd);
-    assert!(max_diff(&s.q, &CROSS_CHECK_Q) < 1e-10, "{:?}", s.q);
-    assert!(max_diff(&s.qd, &CROSS_CHECK_QD) < 1e-9, "{:?}", s.qd);
+    assert!(max_diff(&s.q, &CROSS_CHECK_Q) < 1e-12, "{:?}", s.q);
+    assert!(max_diff(&s.qd, &CROSS_CHECK_QD) < 1e-11, "{:?}", s.qd);
 }
