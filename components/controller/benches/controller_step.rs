@@ -1,7 +1,7 @@
 //! Controller step (FK, J, M, Λ⁻¹, double diagonalisation, h(q, q̇)) and
 //! measurement alone, on the shipped arm near home.
 use criterion::{criterion_group, criterion_main, Criterion};
-use dtp_controller::{Controller, ControllerConfig};
+use dtp_controller::{Controller, ControllerConfig, MomentumObserver, ObserverConfig};
 use dtp_interfaces::{JointState, Reference};
 use dtp_robot::{arm6, RobotModel};
 use std::hint::black_box;
@@ -30,7 +30,7 @@ const ARM_URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../urdf/dtp_arm6
 
 fn bench(c: &mut Criterion) {
     let model = RobotModel::from_urdf_file(ARM_URDF, arm6::BASE_LINK, arm6::TIP_LINK).expect("arm");
-    let mut ctl = Controller::new(&ControllerConfig::default(), model).expect("ctl");
+    let mut ctl = Controller::new(&ControllerConfig::default(), model.clone()).expect("ctl");
     let mut js = JointState {
         t: 0.0,
         seq: 0,
@@ -71,6 +71,44 @@ fn bench(c: &mut Criterion) {
             js.t += 0.001;
             ctl.measure(black_box(&js)).map(|e| e.position[0]).ok()
         })
+    });
+
+    // The same step with the reference feed-forward (an accelerating reference).
+    let cfg = ControllerConfig {
+        feed_forward: true,
+        ..ControllerConfig::default()
+    };
+    let mut ctl_ff = Controller::new(&cfg, model.clone()).expect("ctl");
+    let moving = Reference {
+        acceleration: [0.5, -0.2, 0.3],
+        ..reference
+    };
+    c.bench_function("controller_step_feed_forward", |b| {
+        b.iter(|| {
+            js.t += 0.001;
+            ctl_ff
+                .step(black_box(&js), black_box(&moving), &mut tau)
+                .map(|e| e.position[0])
+                .ok()
+        })
+    });
+    latency_report("controller_step_feed_forward", || {
+        js.t += 0.001;
+        black_box(
+            ctl_ff
+                .step(black_box(&js), black_box(&moving), &mut tau)
+                .ok(),
+        );
+    });
+
+    // Momentum observer update (M twice more for Ṁ q̇, RNEA, J, the 3 × 3 solve).
+    let mut obs = MomentumObserver::new(&ObserverConfig::default(), model).expect("observer");
+    obs.update(&js, &tau, 0.001).expect("init");
+    c.bench_function("observer_update", |b| {
+        b.iter(|| obs.update(black_box(&js), black_box(&tau), 0.001).ok())
+    });
+    latency_report("observer_update", || {
+        black_box(obs.update(black_box(&js), black_box(&tau), 0.001).ok());
     });
 }
 

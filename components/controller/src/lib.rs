@@ -36,6 +36,29 @@
 //! A model-based estimate from the applied torque would be wrong during a hold
 //! (it does not see the external force); the filtered difference is not.
 //!
+//! **Feed-forward of the reference motion** (`feed_forward`, default off).
+//! Ott's tracking law (Albu-Schäffer, Ott et al.; Ott, *Cartesian Impedance
+//! Control of Redundant and Flexible-Joint Robots*, 2008) adds
+//! `Jᵀ (Λ ẍ_d + μ ẋ_d)`, with the task-space Coriolis/centrifugal matrix
+//! `μ = Λ (J M⁻¹ C − J̇) J⁻¹`, so that the closed loop is
+//! `Λ ë + (μ + D) ė + K e = −F_ext` and tracks exactly on an exact model.
+//! Here `ẋ_d = [v_ref; 0]`, `ẍ_d = [a_ref; 0]` (the orientation reference is
+//! at rest), `q̇_d = J^# ẋ_d` with the dynamically consistent inverse
+//! `J^# = M⁻¹ Jᵀ Λ` (= J⁻¹ for a square non-singular J; near singularities
+//! Λ is the regularised one, so q̇_d stays bounded), and μ is evaluated at the
+//! reference velocity. What is added:
+//! * with `coriolis_compensation` (default): `Jᵀ Λ (ẍ_d − J̇(q, q̇_d) q̇_d)`.
+//!   The joint-space `C(q, q̇) q̇` already applied supplies the `J⁻ᵀ C` part of
+//!   `μ ẋ`, with the measured velocity; the feed-forward adds `Λ ẍ_d` and the
+//!   remaining `−Λ J̇ J⁻¹ ẋ_d` part of `μ ẋ_d`.
+//! * without: the same, and the gravity compensation `g(q)` is replaced by
+//!   `g(q) + C(q, q̇_d) q̇_d` (RNEA at `q̇_d`), which is `Jᵀ (Λ ẍ_d + μ(q̇_d) ẋ_d)`
+//!   in full.
+//!
+//! In both cases, on the reference, the torque equals the inverse dynamics
+//! `M q̈_d + C q̇_d + g` of the reference motion, so `e ≡ 0` is a solution. A
+//! reference at rest adds nothing: the torque is today's law's.
+//!
 //! Torques are saturated at the URDF effort limits. No allocation per step.
 
 // Index loops mirror the matrix formulas of the docs; keep them.
@@ -45,6 +68,9 @@ use dtp_interfaces::{EeState, JointState, Reference};
 use dtp_robot::linalg::{cholesky_in_place, cholesky_substitute};
 use dtp_robot::{na, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};
+
+pub mod observer;
+pub use observer::{MomentumObserver, ObserverConfig};
 
 /// Table I of the paper: translational N/m, rotational N·m/rad.
 pub const PAPER_STIFFNESS: [f64; 6] = [900.0, 900.0, 900.0, 150.0, 150.0, 150.0];
@@ -68,6 +94,8 @@ pub enum ControllerError {
     ZeroQuaternion,
     #[error("mass matrix is not positive definite")]
     MassMatrixNotPd,
+    #[error("time step {dt} s must be finite and > 0")]
+    InvalidTimeStep { dt: f64 },
     #[error(transparent)]
     Robot(#[from] RobotError),
 }
@@ -89,6 +117,9 @@ pub struct ControllerConfig {
     /// Cut-off of the low-pass filter of the acceleration estimate, Hz.
     /// Default 30. Must be finite and > 0.
     pub acceleration_cutoff_hz: f64,
+    /// Feed the reference acceleration and the task-space Coriolis force of
+    /// the reference velocity forward (see the crate docs). Default false.
+    pub feed_forward: bool,
 }
 
 impl Default for ControllerConfig {
@@ -99,6 +130,7 @@ impl Default for ControllerConfig {
             coriolis_compensation: true,
             min_natural_frequency: 0.5,
             acceleration_cutoff_hz: 30.0,
+            feed_forward: false,
         }
     }
 }
@@ -157,6 +189,7 @@ pub struct Controller {
     // Scratch.
     mass: na::DMatrix<f64>,
     minv_jt: na::MatrixXx6<f64>,
+    qd_des: Vec<f64>,
 }
 
 impl Controller {
@@ -190,6 +223,7 @@ impl Controller {
             lambda: na::Matrix6::zeros(),
             mass: na::DMatrix::zeros(n, n),
             minv_jt: na::MatrixXx6::zeros(n),
+            qd_des: vec![0.0; n],
             model,
         })
     }
@@ -291,9 +325,16 @@ impl Controller {
         for r in 0..6 {
             f[r] += self.cfg.stiffness[r] * e[r];
         }
+        if self.cfg.feed_forward {
+            f += self.feed_forward_force(reference, &js.q)?;
+        }
         let comp = if self.cfg.coriolis_compensation {
             self.model
                 .nonlinear_effects(&mut self.data, &js.q, &js.qd)?
+        } else if self.cfg.feed_forward {
+            // g(q) + C(q, q̇_d) q̇_d (crate docs); g(q) for a reference at rest.
+            self.model
+                .nonlinear_effects(&mut self.data, &js.q, &self.qd_des)?
         } else {
             self.model.gravity_torques(&mut self.data, &js.q)?
         };
@@ -308,6 +349,31 @@ impl Controller {
             tau_out[i] = t.clamp(-self.effort[i], self.effort[i]);
         }
         Ok(ee)
+    }
+
+    /// `Λ (ẍ_d − J̇(q, q̇_d) q̇_d)` with `q̇_d = M⁻¹ Jᵀ Λ ẋ_d` left in `qd_des`
+    /// (after `update_damping`, which leaves `M⁻¹ Jᵀ` and Λ).
+    fn feed_forward_force(
+        &mut self,
+        reference: &Reference,
+        q: &[f64],
+    ) -> Result<na::Vector6<f64>, ControllerError> {
+        let mut xd = na::Vector6::zeros();
+        let mut xdd = na::Vector6::zeros();
+        for r in 0..3 {
+            xd[r] = reference.velocity[r];
+            xdd[r] = reference.acceleration[r];
+        }
+        let w = self.lambda * xd;
+        for i in 0..self.qd_des.len() {
+            let mut s = 0.0;
+            for c in 0..6 {
+                s += self.minv_jt[(i, c)] * w[c];
+            }
+            self.qd_des[i] = s;
+        }
+        let jdot_qd = self.model.tip_jdot_qdot(&mut self.data, q, &self.qd_des)?;
+        Ok(self.lambda * (xdd - jdot_qd))
     }
 
     /// Λ⁻¹ = J M⁻¹ Jᵀ at `q` (uses the Jacobian of the last measurement), then

@@ -750,3 +750,6 @@ fn measured_velocity_matches_finite_difference_of_positions() {
         assert!((v[k] - fd).abs() < 1e-7, "axis {k}: {} vs {fd}", v[k]);
     }
 }
+
+mod feed_forward;
+mod observer;
