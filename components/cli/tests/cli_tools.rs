@@ -1,8 +1,10 @@
-//! `dtp plan` and `dtp scenario` as a user runs them: exit codes and the
-//! one-line error.
+//! `dtp plan` and `dtp scenario` as a user runs them: exit codes, the
+//! one-line error, JSON Lines streaming.
 
-use std::io::Write;
+use std::io::{BufRead, BufReader, Write};
 use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
 
 fn plan(input: &str) -> (i32, String, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_dtp"))
@@ -58,11 +60,138 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
     ] {
         let (code, out, err) = plan(&input);
         assert_eq!(code, 2, "{input}");
-        assert!(out.is_empty());
+        // One error answer on stdout too, for a process driving a stream.
+        assert_eq!(out.lines().count(), 1, "{out}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert!(v["error"].as_str().unwrap().contains(field), "{v}");
+        assert!(v.get("feasible").is_none());
         assert_eq!(err.trim().lines().count(), 1, "{err}");
         assert!(err.contains(field), "{err} should name {field}");
         assert!(!err.contains("panicked"));
     }
+}
+
+fn answers(out: &str) -> Vec<serde_json::Value> {
+    out.lines()
+        .map(|l| serde_json::from_str(l).expect("each answer is one JSON line"))
+        .collect()
+}
+
+#[test]
+fn every_answer_carries_the_method_and_solve_time() {
+    let (code, out, _) = plan(OK);
+    assert_eq!(code, 0);
+    let v = &answers(&out)[0];
+    assert_eq!(v["method"], "equality_kkt");
+    assert!(v["solve_us"].as_f64().unwrap() >= 0.0);
+    assert_eq!(v["tN"], 10.0);
+}
+
+#[test]
+fn tn_null_answers_the_shortest_final_time() {
+    let (code, out, _) = plan(&OK.replace("\"tN\":10", "\"tN\":null"));
+    assert_eq!(code, 0);
+    let v = &answers(&out)[0];
+    assert_eq!(v["feasible"], true);
+    let t_n = v["tN"].as_f64().unwrap();
+    assert!(t_n > 1.0 && t_n < 1.3, "{v}");
+    assert_eq!(v["t"].as_array().unwrap().len(), 12);
+    assert_eq!(v["t"][11].as_f64().unwrap(), t_n);
+    assert!(v["solves"].as_u64().unwrap() >= 2);
+    assert!(v["method"].is_string());
+    // Nothing up to the bound: an answer, not an error.
+    let (code, out, _) = plan(&OK.replace("\"tN\":10", "\"tN\":null,\"max_duration\":0.5"));
+    assert_eq!(code, 0);
+    let v = &answers(&out)[0];
+    assert_eq!(v["feasible"], false);
+    assert_eq!(v["status"], "no_feasible_time");
+    assert!(v["reason"].as_str().unwrap().contains("0.5"));
+}
+
+#[test]
+fn json_lines_get_one_answer_line_each_and_a_bad_line_does_not_stop_them() {
+    let lines = [
+        OK.to_string(),
+        OK.replace("\"tN\":10", "\"tN\":null,\"id\":2"),
+        OK.replace("\"a_max\":5", "\"a_max\":\"lots\",\"id\":3"),
+        "{\"x0\": [1, 2".to_string(),
+        OK.replace("\"tN\":10", "\"tN\":0.4"),
+    ];
+    let (code, out, err) = plan(&(lines.join("\n") + "\n"));
+    assert_eq!(code, 2, "a bad line makes the exit code 2: {err}");
+    let a = answers(&out);
+    assert_eq!(a.len(), 5, "{out}");
+    assert_eq!(a[0]["feasible"], true);
+    assert_eq!(
+        (a[1]["feasible"].clone(), a[1]["id"].clone()),
+        (true.into(), 2.into())
+    );
+    assert_eq!(
+        (a[2]["field"].clone(), a[2]["id"].clone()),
+        ("a_max".into(), 3.into())
+    );
+    assert_eq!(a[2]["line"], 3);
+    assert!(a[3]["error"].as_str().unwrap().contains("invalid JSON"));
+    assert_eq!(a[4]["feasible"], false);
+    assert_eq!(err.lines().count(), 2, "{err}");
+    // All good lines: exit 0.
+    let (code, out, _) = plan(&format!("{OK}\n{OK}\n{OK}"));
+    assert_eq!((code, answers(&out).len()), (0, 3));
+}
+
+#[test]
+fn answers_stream_one_line_at_a_time() {
+    // Write one problem, read its answer, only then write the next: this only
+    // terminates if each answer is flushed before the next line is read.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dtp"))
+        .arg("plan")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("dtp runs");
+    let mut stdin = child.stdin.take().unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            if tx.send(line.unwrap()).is_err() {
+                break;
+            }
+        }
+    });
+    let timeout = Duration::from_secs(60);
+    let inputs = [
+        OK.replace("\"tN\":10", "\"tN\":null,\"id\":\"first\""),
+        OK.replace("\"j_max\":100", "\"j_max\":0,\"id\":\"bad\""),
+        OK.replace("\"tN\":10", "\"tN\":12,\"id\":\"third\""),
+    ];
+    for (k, input) in inputs.iter().enumerate() {
+        writeln!(stdin, "{input}").unwrap();
+        stdin.flush().unwrap();
+        let line = rx
+            .recv_timeout(timeout)
+            .expect("an answer before the next line");
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        match k {
+            0 => assert_eq!(
+                (v["id"].as_str(), v["feasible"].as_bool()),
+                (Some("first"), Some(true))
+            ),
+            1 => assert_eq!(
+                (v["id"].as_str(), v["field"].as_str()),
+                (Some("bad"), Some("j_max"))
+            ),
+            _ => assert_eq!(
+                (v["id"].as_str(), v["tN"].as_f64()),
+                (Some("third"), Some(12.0))
+            ),
+        }
+    }
+    drop(stdin);
+    assert!(rx.recv_timeout(timeout).is_err(), "no extra answer");
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(2));
 }
 
 #[test]
