@@ -709,16 +709,14 @@ impl MinTimeSolver {
                 let bound = bounds[q];
                 let goal = limit * (1.0 - TIGHTEN_MARGIN);
                 // At least the overshoot ratio; the secant (only while the
-                // peak stays in the same interval) at most its cube.
+                // peak stays in the same interval) at most halves.
                 let ratio = bound * goal / peak;
                 bounds[q] = match prev[q] {
                     Some((b0, p0, i0))
                         if i0 == pk.interval && b0 != bound && (peak - p0) / (bound - b0) > 0.0 =>
                     {
                         let slope = (peak - p0) / (bound - b0);
-                        (bound - (peak - goal) / slope)
-                            .max(bound * (goal / peak).powi(3))
-                            .min(ratio)
+                        (bound - (peak - goal) / slope).max(0.5 * bound).min(ratio)
                     }
                     _ => ratio,
                 };
