@@ -9,7 +9,8 @@
 //! - [`cases`]: the standard benchmark problems, one set per kind of bound;
 //! - [`strategy`]: the planning strategy (eqs. 15–20), the computation-time
 //!   estimator and the paper's baseline scheme;
-//! - [`peer`]: the planner's peer machine (lockstep windows, goals, restarts).
+//! - [`peer`]: the planner's peer machine (lockstep windows, goals, restarts);
+//! - [`tmin`]: the shortest feasible final time (the paper's future work).
 //!
 //! Time is always passed in; nothing here reads a clock or touches a network.
 
@@ -24,6 +25,7 @@ pub mod model;
 pub mod peer;
 pub mod qp;
 pub mod strategy;
+pub mod tmin;
 
 pub use qp::{
     HorizonProblem, HorizonSolver, Limits, Methods, QpError, SolveMethod, SolveReport, SolveStatus,
@@ -33,3 +35,4 @@ pub use strategy::{
     ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep, Planner, PlannerConfig,
     PlannerError, Scheme,
 };
+pub use tmin::{MinTimeConfig, MinTimeError, MinTimeReport, MinTimeSolver};
