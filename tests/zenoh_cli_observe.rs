@@ -79,7 +79,11 @@ fn zenoh_cli_prints_json_for_every_main_key() {
         };
         let v: serde_json::Value = serde_json::from_str(value)
             .unwrap_or_else(|e| panic!("not JSON on {key}: {e}: {value}"));
-        assert_eq!(v["schema"], serde_json::json!(1), "{key}: {value}");
+        assert_eq!(
+            v["schema"],
+            serde_json::json!(dtp_interfaces::SCHEMA_VERSION),
+            "{key}: {value}"
+        );
         *seen.entry(key.to_string()).or_default() += 1;
     }
     let _ = child.kill();

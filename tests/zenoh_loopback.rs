@@ -107,10 +107,10 @@ fn goal_queries_are_answered() {
         ] {
             for bad in [
                 &b"garbage"[..],
-                b"{\"schema\": 1, \"t\": NaN}",
-                b"{\"schema\": 2}",
+                b"{\"schema\": 2, \"t\": NaN}",
+                b"{\"schema\": 3}",
                 b"[]",
-                b"{\"schema\": 1, \"t\": null, \"seq\": 0}",
+                b"{\"schema\": 2, \"t\": null, \"seq\": 0}",
             ] {
                 run.session.put(key.clone(), bad).wait().expect("put");
             }

@@ -27,6 +27,8 @@ import pytest
 from dtp_pysim import codec
 from dtp_pysim.keys import KeyError_, Keys
 
+V = codec.protocol().schema_version  # the version this build speaks
+
 ROOT = Path(__file__).resolve().parents[2]
 DTP = ROOT / "target" / "release" / "dtp"
 PROTOCOL_FILE = ROOT / "components" / "interfaces" / "protocol.json"
@@ -79,10 +81,12 @@ def test_keys_match_rust(prefix, robot):
     assert d["key_base"] == str(keys)
     assert keys.describe() == d["keys"]
     by_name = {e["name"]: e["key"] for e in d["keys"]}
+    per_peer = ("ready", "health")
     for name, key in by_name.items():
-        if name != "ready":
+        if name not in per_peer:
             assert getattr(keys, name)() == key
-    assert keys.ready("<peer>") == by_name["ready"]
+    for name in per_peer:
+        assert getattr(keys, name)("<peer>") == by_name[name]
     assert keys.ready("sim") == f"{prefix}/{robot}/ready/sim"
     assert keys.ready_all() == f"{prefix}/{robot}/ready/*" and keys.all() == f"{prefix}/{robot}/**"
     # What the simulator peer uses.
@@ -126,14 +130,14 @@ def test_a_changed_schema_changes_the_decoder(tmp_path, raw):
     tau = raw["messages"]["TorqueCommand"]["properties"]["tau"]
     tau["minItems"] = tau["maxItems"] = 6
     for m in raw["messages"].values():
-        m["properties"]["schema"]["const"] = 2
-    raw["schema_version"] = 2
+        m["properties"]["schema"]["const"] = V + 1
+    raw["schema_version"] = V + 1
     proto = load_modified(tmp_path, raw)
     msg = {"t": 0.0, "seq": 1, "tau": [0.0] * 6}
-    assert json.loads(proto.encode("TorqueCommand", msg))["schema"] == 2
+    assert json.loads(proto.encode("TorqueCommand", msg))["schema"] == V + 1
     with pytest.raises(codec.CodecError, match=r"^tau: expected 6 elements, found 5$"):
         proto.encode("TorqueCommand", dict(msg, tau=[0.0] * 5))
-    with pytest.raises(codec.CodecError, match=r"schema: version 1 is not supported \(this build speaks 2\)"):
+    with pytest.raises(codec.CodecError, match=rf"schema: version {V} is not supported \(this build speaks {V + 1}\)"):
         proto.decode("TorqueCommand", codec.encode("TorqueCommand", msg))
 
 
@@ -146,7 +150,7 @@ def test_a_changed_schema_changes_the_decoder(tmp_path, raw):
         (lambda r: r["messages"]["Goal"]["properties"]["target"].update(minItems=2), "fixed sizes"),
         (lambda r: r["messages"]["Horizon"]["properties"]["id"].pop("minimum"), "minimum 0"),
         (lambda r: r["messages"]["EeState"].pop("additionalProperties"), "additionalProperties: false"),
-        (lambda r: r["messages"]["Clock"]["properties"]["schema"].update(const=3), "must be required with const 1"),
+        (lambda r: r["messages"]["Clock"]["properties"]["schema"].update(const=V + 1), f"must be required with const {V}"),
         (lambda r: r["messages"].pop("Horizon"), "cross-field checks"),
         (lambda r: r.pop("schema_version"), "`schema_version` missing"),
     ],
@@ -287,7 +291,7 @@ def mutations(msg, rng, n):
 def test_decoder_agrees_with_a_json_schema_checker(name):
     schema = codec.protocol().raw["messages"][name]
     rng = random.Random(20240613)
-    base = dict(VALID[name], schema=1)
+    base = dict(VALID[name], schema=V)
     assert schema_accepts(schema, base) and codec.decode(name, json.dumps(base)) is not None
     seen = {True: 0, False: 0}
     for m in mutations(base, rng, 400):
@@ -300,7 +304,7 @@ def test_decoder_agrees_with_a_json_schema_checker(name):
         assert got == want, m
         seen[want] += 1
     assert seen[False] > 100 and seen[True] > 5, seen
-    for bad_schema in [2, 1.0, "1", True, None]:
+    for bad_schema in [V + 1, float(V), str(V), True, None]:
         m = dict(base, schema=bad_schema)
         assert not schema_accepts(schema, m)
         with pytest.raises(codec.CodecError):
@@ -311,7 +315,7 @@ def test_decoder_agrees_with_a_json_schema_checker(name):
 
 
 def enc(msg, **over):
-    m = dict(msg, schema=1)
+    m = dict(msg, schema=V)
     m.update(over)
     return json.dumps(m)
 
@@ -326,13 +330,13 @@ DI = VALID["Disturbance"]
     [
         ("TorqueCommand", b"{", None, "payload is not valid JSON"),
         ("TorqueCommand", b"\xff\xfe", None, "payload is not valid JSON"),
-        ("TorqueCommand", '{"schema":1,"t":0,"seq":0,"tau":[NaN,0,0,0,0,0]}', None, "NaN/Infinity token"),
-        ("TorqueCommand", '{"schema":1,"t":Infinity,"seq":0,"tau":[0]}', None, "NaN/Infinity token"),
+        ("TorqueCommand", '{"schema":2,"t":0,"seq":0,"tau":[NaN,0,0,0,0,0]}', None, "NaN/Infinity token"),
+        ("TorqueCommand", '{"schema":2,"t":Infinity,"seq":0,"tau":[0]}', None, "NaN/Infinity token"),
         ("TorqueCommand", "[1, 2]", None, "not a JSON object"),
         ("TorqueCommand", json.dumps(TC), "schema", "schema: missing"),
-        ("TorqueCommand", enc(TC, schema=2), "schema", "version 2 is not supported"),
-        ("TorqueCommand", enc(TC, schema="1"), "schema", "is not supported"),
-        ("TorqueCommand", enc(TC, schema=1.0), "schema", "is not supported"),
+        ("TorqueCommand", enc(TC, schema=V + 1), "schema", f"version {V + 1} is not supported"),
+        ("TorqueCommand", enc(TC, schema=str(V)), "schema", "is not supported"),
+        ("TorqueCommand", enc(TC, schema=float(V)), "schema", "is not supported"),
         ("TorqueCommand", enc({"t": 0, "seq": 0}), "tau", "tau: missing"),
         ("TorqueCommand", enc(TC, force=1), "force", "force: unknown field"),
         ("TorqueCommand", enc(TC, tau=[0, None, 0, 0, 0, 0]), "tau[1]", "not a finite number"),
@@ -344,7 +348,7 @@ DI = VALID["Disturbance"]
         ("TorqueCommand", enc(TC, seq=1.0), "seq", "a non-negative integer"),
         ("TorqueCommand", enc(TC, seq=2**64), "seq", "a non-negative integer"),
         ("TorqueCommand", enc(TC, t="0"), "t", "expected a number"),
-        ("TorqueCommand", '{"schema":1,"t":1e400,"seq":0,"tau":[0]}', None, "number out of range"),
+        ("TorqueCommand", '{"schema":2,"t":1e400,"seq":0,"tau":[0]}', None, "number out of range"),
         ("JointState", enc(JS, qd=[0.0] * 5), "qd", "expected 6 elements, found 5"),
         ("JointState", enc(JS, tau=[0.0] * 5), "tau", "expected 6 elements, found 5"),
         ("JointState", enc(JS, interaction_force=[0, 0]), "interaction_force", "expected 3 elements, found 2"),
@@ -365,10 +369,10 @@ DI = VALID["Disturbance"]
         ("Horizon", enc(VALID["Horizon"], x=[[0.0] * 9, {}]), "x[1]", "x[1]: expected an array"),
         ("Horizon", enc(VALID["Horizon"], kind="maybe"), "kind", 'kind: "maybe" is not one of ["plan", "hold"]'),
         ("PlannerStatus", enc(VALID["PlannerStatus"], status="spin"), "status",
-         'status: "spin" is not one of ["no_goal", "missed", "idle", "solved", "infeasible_kept", "infeasible_hold", "finishing"]'),
+         'status: "spin" is not one of ["no_goal", "missed", "idle", "solved", "infeasible_kept", "infeasible_hold", "finishing", "skipped"]'),
         ("PlannerStatus", enc(VALID["PlannerStatus"], status=3), "status", "status: expected a string"),
         ("Clock", enc({"t": None}), "t", "t: not a finite number (NaN or infinity; serde writes those as null)"),
-        ("Clock", enc({"t": 0}, schema=2), "schema", "schema: version 2 is not supported (this build speaks 1)"),
+        ("Clock", enc({"t": 0}, schema=V + 1), "schema", f"schema: version {V + 1} is not supported (this build speaks {V})"),
         ("GoalReply", enc(VALID["GoalReply"], goal=[]), "goal", "goal: expected an object"),
         ("ActiveGoal", enc({"goal_id": 1, "goal": {"target": [0, 0, 0], "duration": 0}, "t_accepted": 0}), "goal",
          "goal: duration: must be > 0, got 0"),
@@ -390,7 +394,7 @@ def test_round_trip(name):
     b = codec.encode(name, m)
     back = codec.decode(name, b)
     assert back == m
-    assert json.loads(b)["schema"] == 1
+    assert json.loads(b)["schema"] == V
 
 
 def test_optional_goal_may_be_missing_or_null():

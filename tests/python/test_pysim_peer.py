@@ -236,14 +236,14 @@ class SimProc:
 MALFORMED = [
     b"{",
     b"\xff",
-    b'{"schema":1,"t":0,"seq":0,"tau":[NaN,0,0,0,0,0]}',
-    b'{"schema":1,"t":0,"seq":0,"tau":[null,0,0,0,0,0]}',
-    b'{"schema":2,"t":0,"seq":0,"tau":[0,0,0,0,0,0]}',
+    b'{"schema":2,"t":0,"seq":0,"tau":[NaN,0,0,0,0,0]}',
+    b'{"schema":2,"t":0,"seq":0,"tau":[null,0,0,0,0,0]}',
+    b'{"schema":3,"t":0,"seq":0,"tau":[0,0,0,0,0,0]}',
     b'{"t":0,"seq":0,"tau":[0,0,0,0,0,0]}',
-    b'{"schema":1,"t":0,"seq":-1,"tau":[0,0,0,0,0,0]}',
-    b'{"schema":1,"t":0,"seq":0,"tau":[]}',
-    b'{"schema":1,"t":0,"seq":0,"tau":"zero"}',
-    b'{"schema":1,"t":0,"seq":0,"tau":[0,0,0,0,0,0],"extra":1}',
+    b'{"schema":2,"t":0,"seq":-1,"tau":[0,0,0,0,0,0]}',
+    b'{"schema":2,"t":0,"seq":0,"tau":[]}',
+    b'{"schema":2,"t":0,"seq":0,"tau":"zero"}',
+    b'{"schema":2,"t":0,"seq":0,"tau":[0,0,0,0,0,0],"extra":1}',
     b"[]",
     b"",
 ]
@@ -318,8 +318,8 @@ def test_disturbance_over_zenoh_pushes_with_its_ramp(tmp_path):
     try:
         s.next_state(pred=lambda m: m["seq"] == 0)
         bad = [
-            b'{"schema":1,"t_start":0,"t_end":1,"kind":{"push":{"force":[1,0,0],"ramp":-1}}}',
-            b'{"schema":1,"t_start":0,"t_end":1,"kind":{"pull":{}}}',
+            b'{"schema":2,"t_start":0,"t_end":1,"kind":{"push":{"force":[1,0,0],"ramp":-1}}}',
+            b'{"schema":2,"t_start":0,"t_end":1,"kind":{"pull":{}}}',
         ]
         for b in bad:
             s.put(KEYS.disturbance(), b)

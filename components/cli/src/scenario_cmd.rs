@@ -68,6 +68,10 @@ pub struct Args {
     /// No progress output.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Print the peers' parameters for this scenario (every field, JSON; a
+    /// starting point for `--params` files) and exit.
+    #[arg(long)]
+    pub print_params: bool,
 }
 
 /// Output folder name for a run.
@@ -100,6 +104,18 @@ pub fn run(a: Args) -> i32 {
             eprintln!("dtp scenario: --run-time: {e}");
             return 2;
         }
+    }
+    if a.print_params {
+        return match serde_json::to_string_pretty(&sc.params()) {
+            Ok(s) => {
+                println!("{s}");
+                0
+            }
+            Err(e) => {
+                eprintln!("dtp scenario: {e}");
+                1
+            }
+        };
     }
     let plant: PlantKind = a.plant.into();
     let out = a.out.clone().unwrap_or_else(|| default_out(&sc, plant));

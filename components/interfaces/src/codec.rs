@@ -18,7 +18,8 @@ use serde_json::{Map, Value};
 use crate::msg::*;
 
 /// Version of the message schema; every payload carries it as `"schema"`.
-pub const SCHEMA_VERSION: u64 = 1;
+/// Version 2: `planner_status` may say `skipped`; the `health` key.
+pub const SCHEMA_VERSION: u64 = 2;
 /// Zenoh encoding of every payload.
 pub const ENCODING: &str = "application/json";
 /// Name of the version field.
@@ -564,6 +565,59 @@ impl Message for ActiveGoal {
     }
 }
 
+const FAULT_FIELDS: &[Field] = &[
+    f(
+        "kind",
+        Ty::Enum(&FaultKind::NAMES),
+        "torque_timeout, deadline_missed, startup, reference_stale, reference_far, joint_state_stale, ee_stale, lock_stale, planner_silent",
+    ),
+    f("t", Ty::F64, "when it started, s"),
+    f("detail", Ty::Str, "what happened"),
+];
+const DROP_FIELDS: &[Field] = &[
+    f("malformed", Ty::U64, "did not decode"),
+    f(
+        "out_of_step",
+        Ty::U64,
+        "lockstep: time or seq cannot belong to the current step",
+    ),
+    f(
+        "out_of_order",
+        Ty::U64,
+        "older than what the peer has, or a duplicate",
+    ),
+    f("refused", Ty::U64, "well formed but refused"),
+];
+
+impl Message for Health {
+    const NAME: &'static str = "Health";
+    const FIELDS: &'static [Field] = &[
+        f("t", Ty::F64, "time of the report, s"),
+        f("peer", Ty::Str, "planner, selector, controller or sim"),
+        f(
+            "state",
+            Ty::Enum(&["ok", "holding", "stopped"]),
+            "ok; holding (safe state, an input missing or refused); stopped (protective stop)",
+        ),
+        f(
+            "last_fault",
+            Ty::Optional(&Ty::Struct(FAULT_FIELDS)),
+            "the fault holding the state, or the last one; null if none yet",
+        ),
+        f("faults", Ty::U64, "faults entered since start"),
+        f(
+            "dropped",
+            Ty::Struct(DROP_FIELDS),
+            "messages dropped, by reason",
+        ),
+        f("deadlines_missed", Ty::U64, "sim: late torque commands"),
+    ];
+    fn check(&self) -> Result<(), CodecError> {
+        crate::keys::validate_name("peer", &self.peer)
+            .map_err(|e| CodecError::invalid("peer", e.to_string()))
+    }
+}
+
 impl Message for Clock {
     const NAME: &'static str = "Clock";
     const FIELDS: &'static [Field] = &[f("t", Ty::F64, "simulated time, s")];
@@ -681,6 +735,7 @@ pub fn describe(keys: &crate::keys::Keys) -> Value {
     add::<Disturbance>(&mut messages);
     add::<Clock>(&mut messages);
     add::<PlannerStatus>(&mut messages);
+    add::<Health>(&mut messages);
     serde_json::json!({
         "schema_version": SCHEMA_VERSION,
         "schema_field": SCHEMA_FIELD,

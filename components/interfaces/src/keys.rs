@@ -192,6 +192,19 @@ impl Keys {
         self.k("planner_status")
     }
 
+    /// `…/health/<peer>`: a peer's health ([`crate::Health`]: ok / holding /
+    /// stopped, the last fault, drop counters). Publisher: each peer, 2 Hz
+    /// and on every change of state. Subscribers: `dtp status`, `dtp up`,
+    /// observers.
+    pub fn health(&self, peer: &str) -> String {
+        self.k(&format!("health/{peer}"))
+    }
+
+    /// `…/health/*`: every peer's health.
+    pub fn health_all(&self) -> String {
+        self.k("health/*")
+    }
+
     /// `…/ready/<peer>`: liveliness token of a peer (`planner`, `selector`,
     /// `controller`, `sim`), no payload. Declared by each peer once its
     /// subscribers are up; `dtp up` waits for all four before starting.
@@ -311,6 +324,14 @@ impl Keys {
                 "selector (lockstep), dtp up",
                 "5 Hz",
                 "PlannerStatus",
+            ),
+            put(
+                "health",
+                self.health("<peer>"),
+                "each peer",
+                "dtp status, dtp up, observers",
+                "2 Hz and on change",
+                "Health",
             ),
             KeyInfo {
                 name: "ready",

@@ -27,11 +27,13 @@ pub enum Topic {
     Disturbance,
     Clock,
     PlannerStatus,
+    /// `…/health/<peer>`: each peer publishes its own.
+    Health,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 10] = [
+    pub const ALL: [Topic; 11] = [
         Topic::Horizon,
         Topic::Reference,
         Topic::Lock,
@@ -42,9 +44,20 @@ impl Topic {
         Topic::Disturbance,
         Topic::Clock,
         Topic::PlannerStatus,
+        Topic::Health,
     ];
 
-    /// The key expression of this topic.
+    /// The key expression to publish this topic on as `peer` (only the
+    /// health key depends on the publisher).
+    pub fn key_of(self, keys: &Keys, peer: &str) -> String {
+        match self {
+            Topic::Health => keys.health(peer),
+            t => t.key(keys),
+        }
+    }
+
+    /// The key expression of this topic (to subscribe: for health, every
+    /// peer's).
     pub fn key(self, keys: &Keys) -> String {
         match self {
             Topic::Horizon => keys.horizon(),
@@ -57,6 +70,7 @@ impl Topic {
             Topic::Disturbance => keys.disturbance(),
             Topic::Clock => keys.clock(),
             Topic::PlannerStatus => keys.planner_status(),
+            Topic::Health => keys.health_all(),
         }
     }
 
@@ -79,6 +93,7 @@ pub enum Msg {
     Disturbance(Disturbance),
     Clock(Clock),
     PlannerStatus(PlannerStatus),
+    Health(Health),
 }
 
 impl Msg {
@@ -94,6 +109,7 @@ impl Msg {
             Msg::Disturbance(_) => Topic::Disturbance,
             Msg::Clock(_) => Topic::Clock,
             Msg::PlannerStatus(_) => Topic::PlannerStatus,
+            Msg::Health(_) => Topic::Health,
         }
     }
 
@@ -111,6 +127,7 @@ impl Msg {
             Msg::Disturbance(m) => encode(m),
             Msg::Clock(m) => encode(m),
             Msg::PlannerStatus(m) => encode(m),
+            Msg::Health(m) => encode(m),
         }
     }
 
@@ -128,6 +145,7 @@ impl Msg {
             Topic::Disturbance => Msg::Disturbance(decode(bytes)?),
             Topic::Clock => Msg::Clock(decode(bytes)?),
             Topic::PlannerStatus => Msg::PlannerStatus(decode(bytes)?),
+            Topic::Health => Msg::Health(decode(bytes)?),
         })
     }
 
@@ -145,6 +163,7 @@ impl Msg {
             Topic::Disturbance => Disturbance::NAME,
             Topic::Clock => Clock::NAME,
             Topic::PlannerStatus => PlannerStatus::NAME,
+            Topic::Health => Health::NAME,
         }
     }
 }
@@ -223,6 +242,9 @@ pub enum Event {
     Answer(Reply),
     /// The periodic timer ([`Machine::tick_period`]).
     Tick,
+    /// A payload on `topic` did not decode (the shell logged it); counted
+    /// in the machine's health.
+    Malformed(Topic),
 }
 
 /// Severity of a log line.
@@ -314,7 +336,7 @@ mod tests {
     #[test]
     fn topics_map_to_distinct_keys_and_indices() {
         let k = Keys::default();
-        let mut keys: Vec<String> = Topic::ALL.iter().map(|t| t.key(&k)).collect();
+        let mut keys: Vec<String> = Topic::ALL.iter().map(|t| t.key_of(&k, "<peer>")).collect();
         for (i, t) in Topic::ALL.iter().enumerate() {
             assert_eq!(t.index(), i);
         }

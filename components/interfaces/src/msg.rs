@@ -210,11 +210,14 @@ pub enum RunStatus {
     InfeasibleHold,
     /// The remaining horizon is shorter than `min_horizon` (stop rule).
     Finishing,
+    /// Not planned: the EE or lock state was stale (wall clock); the last
+    /// horizon stays in force.
+    Skipped,
 }
 
 impl RunStatus {
     /// Every status, in wire spelling.
-    pub const NAMES: [&'static str; 7] = [
+    pub const NAMES: [&'static str; 8] = [
         "no_goal",
         "missed",
         "idle",
@@ -222,6 +225,7 @@ impl RunStatus {
         "infeasible_kept",
         "infeasible_hold",
         "finishing",
+        "skipped",
     ];
 
     /// Whether a QP was solved (successfully or not) in this run.
@@ -232,9 +236,12 @@ impl RunStatus {
         )
     }
 
-    /// Whether this is an MPC run at all (not `no_goal`/`missed`).
+    /// Whether this is an MPC run at all (not `no_goal`/`missed`/`skipped`).
     pub fn is_run(self) -> bool {
-        !matches!(self, RunStatus::NoGoal | RunStatus::Missed)
+        !matches!(
+            self,
+            RunStatus::NoGoal | RunStatus::Missed | RunStatus::Skipped
+        )
     }
 }
 
@@ -269,4 +276,113 @@ pub struct ActiveGoal {
     /// Active-clock time the goal was accepted; it is due at
     /// `t_accepted + goal.duration`.
     pub t_accepted: f64,
+}
+
+/// What a peer is doing, as its health reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PeerState {
+    /// Working normally.
+    #[default]
+    Ok,
+    /// In a safe state while an input is missing or refused: the controller
+    /// holds the measured pose, the selector holds the reference, the
+    /// planner skips runs.
+    Holding,
+    /// Protective stop: the sim (the arm's driver) has braked the arm to rest
+    /// and holds its joints.
+    Stopped,
+}
+
+/// Why a peer left `ok` (or counted a fault).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// Sim: no valid torque command for `torque_timeout`.
+    TorqueTimeout,
+    /// Sim: torque commands keep arriving late (deadline monitor).
+    DeadlineMissed,
+    /// Controller: started or restarted; holding until a usable reference.
+    Startup,
+    /// Controller: no reference for `reference_timeout`.
+    ReferenceStale,
+    /// Controller: the reference is farther than `max_reference_offset` from
+    /// the measured pose.
+    ReferenceFar,
+    /// Controller: no joint state for `joint_state_timeout`.
+    JointStateStale,
+    /// Selector, planner: no EE state for `ee_timeout`.
+    EeStale,
+    /// Planner: no lock state for `lock_timeout`.
+    LockStale,
+    /// Selector: no planner status for `planner_timeout` (it keeps
+    /// following the last horizon).
+    PlannerSilent,
+}
+
+impl FaultKind {
+    pub const NAMES: [&'static str; 9] = [
+        "torque_timeout",
+        "deadline_missed",
+        "startup",
+        "reference_stale",
+        "reference_far",
+        "joint_state_stale",
+        "ee_stale",
+        "lock_stale",
+        "planner_silent",
+    ];
+}
+
+/// The last fault a peer saw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    pub kind: FaultKind,
+    /// When it started, active clock, s.
+    pub t: f64,
+    /// What happened, for people.
+    pub detail: String,
+}
+
+/// Messages a peer dropped, by reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Drops {
+    /// Did not decode (bad JSON, schema version, size, type, non-finite).
+    pub malformed: u64,
+    /// Lockstep: a time or `seq` that cannot belong to the current step
+    /// (ahead of the clock, behind the window, off the schedule's grid).
+    pub out_of_step: u64,
+    /// Older than what the peer already has, or a duplicate.
+    pub out_of_order: u64,
+    /// Well formed but refused (a reference too far away, a torque of the
+    /// wrong size, a horizon for another goal, a stale input).
+    pub refused: u64,
+}
+
+impl Drops {
+    pub fn total(&self) -> u64 {
+        self.malformed + self.out_of_step + self.out_of_order + self.refused
+    }
+}
+
+/// A peer's health (`…/health/<peer>`), published at a low rate and on every
+/// change of state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Health {
+    /// Active-clock time of the report (in lockstep: the newest simulated
+    /// time the peer has seen), s.
+    pub t: f64,
+    /// `planner`, `selector`, `controller` or `sim`.
+    pub peer: String,
+    pub state: PeerState,
+    /// The fault that holds it in `state` (or the last one, once ok again).
+    pub last_fault: Option<Fault>,
+    /// Faults entered since start.
+    pub faults: u64,
+    pub dropped: Drops,
+    /// Sim: torque commands that answered after their step was due.
+    pub deadlines_missed: u64,
 }

@@ -187,7 +187,7 @@ proptest! {
 }
 
 fn ee_json() -> Value {
-    json!({"schema": 1, "t": 0.5, "position": [0.1, 0.2, 0.3], "velocity": [0, 0, 0],
+    json!({"schema": 2, "t": 0.5, "position": [0.1, 0.2, 0.3], "velocity": [0, 0, 0],
            "acceleration": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]})
 }
 
@@ -207,16 +207,16 @@ fn rejects_schema_problems() {
     let mut v = ee_json();
     v.as_object_mut().unwrap().remove("schema");
     assert_eq!(dec_ee(&v), Err(CodecError::MissingSchema));
-    v["schema"] = json!(2);
+    v["schema"] = json!(1);
     assert_eq!(
         dec_ee(&v),
-        Err(CodecError::UnsupportedSchema { found: "2".into() })
+        Err(CodecError::UnsupportedSchema { found: "1".into() })
     );
-    v["schema"] = json!("1");
+    v["schema"] = json!("2");
     assert_eq!(
         dec_ee(&v),
         Err(CodecError::UnsupportedSchema {
-            found: "\"1\"".into()
+            found: "\"2\"".into()
         })
     );
 }
@@ -267,13 +267,13 @@ fn rejects_shape_problems_naming_the_field() {
 
 #[test]
 fn rejects_python_nan_tokens() {
-    let text = r#"{"schema": 1, "t": NaN, "position": [0,0,0], "velocity": [0,0,0],
+    let text = r#"{"schema": 2, "t": NaN, "position": [0,0,0], "velocity": [0,0,0],
                    "acceleration": [0,0,0], "quaternion_xyzw": [0,0,0,1]}"#;
     assert!(matches!(
         decode::<EeState>(text.as_bytes()),
         Err(CodecError::NonFiniteToken(_))
     ));
-    let text = r#"{"schema": 1, "t": -Infinity}"#;
+    let text = r#"{"schema": 2, "t": -Infinity}"#;
     assert!(matches!(
         decode::<Clock>(text.as_bytes()),
         Err(CodecError::NonFiniteToken(_))
@@ -293,7 +293,7 @@ fn rejects_garbage() {
 
 #[test]
 fn rejects_inconsistent_horizons() {
-    let h = json!({"schema": 1, "id": 1, "goal_id": 1, "kind": "plan", "t": [0.0, 0.1],
+    let h = json!({"schema": 2, "id": 1, "goal_id": 1, "kind": "plan", "t": [0.0, 0.1],
                    "x": [[0,0,0,0,0,0,0,0,0]]});
     assert_eq!(
         decode::<Horizon>(h.to_string().as_bytes()),
@@ -329,10 +329,10 @@ fn rejects_inconsistent_horizons() {
 
 #[test]
 fn rejects_bad_goals_and_disturbances() {
-    let g = json!({"schema": 1, "target": [0.4, 0.0, 0.5], "duration": -1.0});
+    let g = json!({"schema": 2, "target": [0.4, 0.0, 0.5], "duration": -1.0});
     assert!(matches!(decode::<Goal>(g.to_string().as_bytes()),
         Err(CodecError::Invalid { field, .. }) if field == "duration"));
-    let d = json!({"schema": 1, "t_start": 2.0, "t_end": 10.5,
+    let d = json!({"schema": 2, "t_start": 2.0, "t_end": 10.5,
                    "kind": {"hold": {"stiffness": 5000.0, "damping": 100.0}}});
     let dist = decode::<Disturbance>(d.to_string().as_bytes()).unwrap();
     assert_eq!(
@@ -363,7 +363,7 @@ fn rejects_bad_goals_and_disturbances() {
 
 #[test]
 fn rejects_ragged_joint_states() {
-    let js = json!({"schema": 1, "t": 0.0, "seq": 0, "q": [0, 0, 0], "qd": [0, 0],
+    let js = json!({"schema": 2, "t": 0.0, "seq": 0, "q": [0, 0, 0], "qd": [0, 0],
                     "tau": [], "interaction_force": [0, 0, 0]});
     assert_eq!(
         decode::<JointState>(js.to_string().as_bytes()),
@@ -405,7 +405,7 @@ fn description_matches_encoding() {
     for r in schema["required"].as_array().unwrap() {
         assert!(v.get(r.as_str().unwrap()).is_some(), "{r} not written");
     }
-    assert_eq!(d["messages"].as_object().unwrap().len(), 12);
+    assert_eq!(d["messages"].as_object().unwrap().len(), 13);
     assert!(d["keys"]
         .as_array()
         .unwrap()

@@ -17,8 +17,9 @@ pub fn publisher(
     session: &zenoh::Session,
     keys: &Keys,
     topic: Topic,
+    peer: &str,
 ) -> Result<zenoh::pubsub::Publisher<'static>, PeerError> {
-    let key = topic.key(keys);
+    let key = topic.key_of(keys, peer);
     session
         .declare_publisher(key.clone())
         .encoding(Encoding::APPLICATION_JSON)
@@ -67,7 +68,8 @@ pub fn decode_sample(topic: Topic, sample: &Sample) -> Option<Msg> {
     }
 }
 
-/// Declares a subscriber on `topic` calling `f` with every well-formed message.
+/// Declares a subscriber on `topic` calling `f` with every decoded message,
+/// or `None` for a payload that did not decode (already logged).
 pub fn subscribe<F>(
     session: &zenoh::Session,
     keys: &Keys,
@@ -75,16 +77,12 @@ pub fn subscribe<F>(
     f: F,
 ) -> Result<zenoh::pubsub::Subscriber<()>, PeerError>
 where
-    F: Fn(Msg) + Send + Sync + 'static,
+    F: Fn(Option<Msg>) + Send + Sync + 'static,
 {
     let key = topic.key(keys);
     session
         .declare_subscriber(key.clone())
-        .callback(move |sample| {
-            if let Some(m) = decode_sample(topic, &sample) {
-                f(m)
-            }
-        })
+        .callback(move |sample| f(decode_sample(topic, &sample)))
         .wait()
         .map_err(|source| PeerError::Declare {
             what: "a subscriber",

@@ -34,7 +34,7 @@ impl Observer {
         for t in RECORDED {
             let r = recording.clone();
             subs.push(subscribe(session, keys, t, move |m| {
-                if let Ok(mut r) = r.lock() {
+                if let (Some(m), Ok(mut r)) = (m, r.lock()) {
                     r.record(&m);
                 }
             })?);

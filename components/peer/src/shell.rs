@@ -256,7 +256,7 @@ pub fn run<M: Machine + 'static>(
     let mut publishers = HashMap::new();
     for &t in machine.publications() {
         debug_assert!(!machine.subscriptions().contains(&t));
-        publishers.insert(t, publisher(session, keys, t)?);
+        publishers.insert(t, publisher(session, keys, t, name)?);
     }
     let subscriptions = machine.subscriptions();
     let services = machine.services();
@@ -277,7 +277,10 @@ pub fn run<M: Machine + 'static>(
         let c = core.clone();
         subscribers.push(crate::link::subscribe(session, keys, topic, move |m| {
             if let Ok(mut c) = c.lock() {
-                c.handle(Event::Message(m))
+                c.handle(match m {
+                    Some(m) => Event::Message(m),
+                    None => Event::Malformed(topic),
+                })
             }
         })?);
     }

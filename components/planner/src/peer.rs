@@ -534,6 +534,7 @@ impl Machine for PlannerMachine {
             Event::Message(_) => {}
             Event::Query { id, query } => self.on_query(now, id, query, out),
             Event::Answer(r) => self.on_answer(r, out),
+            Event::Malformed(_) => {}
             Event::Tick => {
                 if self.lockstep() {
                     return;

@@ -244,6 +244,7 @@ impl Machine for SelectorMachine {
                     }
                 }
             }
+            Event::Malformed(_) => {}
         }
     }
 }
