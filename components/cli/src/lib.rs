@@ -9,6 +9,7 @@ pub mod interfaces_cmd;
 pub mod plan_cmd;
 pub mod robot_cmd;
 pub mod scenario_cmd;
+pub mod status;
 pub mod up;
 
 use clap::{Parser, Subcommand};
@@ -46,6 +47,8 @@ pub enum Command {
     Goal(crate::goal::Args),
     /// Print the keys and message schemas (`--json` for machines).
     Interfaces(crate::interfaces_cmd::Args),
+    /// The health of a running system: each peer's state, last fault, drops.
+    Status(status::Args),
     /// Measure the 1 kHz sim -> controller -> sim loop over zenoh.
     BenchLoop(crate::bench_loop::Args),
 }
@@ -63,6 +66,7 @@ pub fn dispatch(cli: Cli) -> i32 {
         Command::Up(a) => up::run(a),
         Command::Goal(a) => goal::run(a),
         Command::Interfaces(a) => interfaces_cmd::run(a),
+        Command::Status(a) => status::run(a),
         Command::BenchLoop(a) => bench_loop::run(a),
     }
 }

@@ -6,59 +6,183 @@
 //! - **Lockstep**: joint state `k` waits (without blocking anything) until
 //!   the reference of the last selector tick at or before `k·dt` has arrived
 //!   ([`Schedule`]). EE state 0 is measured and published before the first
-//!   step: the selector and the planner need it at `t = 0`.
-//! - **Wall clock**: the newest reference; before the first one, the
-//!   measured pose is held ([`Reference::holding`]).
+//!   step: the selector and the planner need it at `t = 0`. A joint state
+//!   that is not the next step (or a repeat), or whose time is not its
+//!   step's, is dropped and counted; so is a reference off the selector's
+//!   grid or for a tick already passed.
+//! - **Wall clock**: the newest reference, if it is fresh (younger than
+//!   `reference_timeout`) and close (within `max_reference_offset` of the
+//!   measured position and `max_orientation_offset` of the orientation).
+//!   Otherwise — at start and after a restart too — the controller **holds
+//!   the measured pose** ([`Reference::holding`], captured when the hold
+//!   begins), compliant as usual, and follows references again once one is
+//!   fresh and close: since the selector locks at d_max and the planner then
+//!   re-plans from the measured state, a (re)started controller rejoins the
+//!   motion without a jump.
 //! - A repeated joint state (the sim did not hear us) is answered again.
+//! - A reference farther than `max_reference_offset` is refused in both
+//!   modes (lockstep: a close one for the same tick takes precedence; a far
+//!   one alone means holding for that step — so a forged far reference that
+//!   races the real one for the very tick a step is waiting on makes that
+//!   step hold; forgeries are what the ACL of `dtp up --secure` prevents).
 
 use std::collections::BTreeMap;
 
+use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
 use dtp_interfaces::schedule::us;
 use dtp_interfaces::{
-    Action, EeState, Event, JointState, Machine, Msg, Reference, Schedule, TimeMode, Timing, Topic,
-    TorqueCommand,
+    Action, EeState, Event, FaultKind, JointState, Machine, Msg, PeerState, Reference, Schedule,
+    TimeMode, Timing, Topic, TorqueCommand,
 };
+use serde::{Deserialize, Serialize};
 
 use crate::Controller;
+
+/// The controller's safe-state rules; documented defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSafety {
+    /// Wall clock: hold the measured pose when the newest reference is older
+    /// than this, s. Default 0.05.
+    pub reference_timeout: f64,
+    /// Refuse references farther than this from the measured position, m.
+    /// Default (null): twice the selector's d_max (0.1 m with the paper's).
+    pub max_reference_offset: Option<f64>,
+    /// Refuse references whose orientation is farther than this from the
+    /// measured one, rad. Default 0.5.
+    pub max_orientation_offset: f64,
+    /// Wall clock: report `joint_state_stale` after this long without a
+    /// joint state, s. Default 0.05.
+    pub joint_state_timeout: f64,
+    /// Period of the health reports, s. Default 0.5.
+    pub health_period: f64,
+}
+
+impl Default for ControllerSafety {
+    fn default() -> Self {
+        ControllerSafety {
+            reference_timeout: 0.05,
+            max_reference_offset: None,
+            max_orientation_offset: 0.5,
+            joint_state_timeout: 0.05,
+            health_period: HEALTH_PERIOD,
+        }
+    }
+}
+
+impl ControllerSafety {
+    pub fn validate(&self) -> Result<(), crate::ControllerError> {
+        let offset = self.max_reference_offset.unwrap_or(1.0);
+        for (f, v) in [
+            ("reference_timeout", self.reference_timeout),
+            ("max_reference_offset", offset),
+            ("max_orientation_offset", self.max_orientation_offset),
+            ("joint_state_timeout", self.joint_state_timeout),
+            ("health_period", self.health_period),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(crate::ControllerError::InvalidConfig {
+                    field: format!("safety.controller.{f}"),
+                    reason: "must be finite and > 0".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How far a reference may be from the measured pose.
+#[derive(Debug, Clone, Copy)]
+struct Limits {
+    position: f64,
+    orientation: f64,
+}
+
+impl Limits {
+    /// Whether `r` is close enough to `ee` to be tracked.
+    fn close(&self, r: &Reference, ee: &EeState) -> bool {
+        let d: f64 = (0..3)
+            .map(|i| (r.position[i] - ee.position[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        d <= self.position
+            && rotation_angle(&r.quaternion_xyzw, &ee.quaternion_xyzw) <= self.orientation
+    }
+}
+
+/// Angle of the rotation between two unit quaternions (xyzw), rad.
+fn rotation_angle(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    let dot: f64 = (0..4).map(|i| a[i] * b[i]).sum();
+    let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    2.0 * (dot.abs() / (na * nb)).min(1.0).acos()
+}
 
 /// The controller peer machine.
 pub struct ControllerMachine {
     core: Controller,
     sched: Schedule,
     mode: TimeMode,
-    /// Lockstep: references by tick (µs).
-    refs: BTreeMap<u64, Reference>,
-    /// Real time: the newest reference (or the initial hold).
-    reference: Option<Reference>,
+    safety: ControllerSafety,
+    limits: Limits,
+    /// Lockstep: references by tick (µs), and whether each is close.
+    refs: BTreeMap<u64, (Reference, bool)>,
+    /// Wall clock: the newest reference and when it arrived.
+    reference: Option<(Reference, f64)>,
+    /// Wall clock: the pose held while no usable reference is there.
+    hold: Option<Reference>,
     /// Lockstep: a joint state waiting for its reference.
     pending: Option<JointState>,
     /// The last answer, re-sent when the sim repeats a step.
     answered: Option<TorqueCommand>,
     last_ee: Option<EeState>,
+    /// Wall clock: when the last joint state arrived.
+    last_joint: Option<f64>,
     tau: Vec<f64>,
+    health: HealthMonitor,
 }
 
 impl ControllerMachine {
-    pub fn new(core: Controller, timing: &Timing, mode: TimeMode) -> Self {
+    /// `d_max` is the selector's (the default `max_reference_offset` is twice it).
+    pub fn new(
+        core: Controller,
+        timing: &Timing,
+        mode: TimeMode,
+        safety: &ControllerSafety,
+        d_max: f64,
+    ) -> Self {
         let dof = core.model().dof();
         ControllerMachine {
             core,
             sched: Schedule::new(timing),
             mode,
+            safety: *safety,
+            limits: Limits {
+                position: safety.max_reference_offset.unwrap_or(2.0 * d_max),
+                orientation: safety.max_orientation_offset,
+            },
             refs: BTreeMap::new(),
             reference: None,
+            hold: None,
             pending: None,
             answered: None,
             last_ee: None,
+            last_joint: None,
             tau: vec![0.0; dof],
+            health: HealthMonitor::new("controller", safety.health_period),
         }
+    }
+
+    /// ok, or holding the measured pose.
+    pub fn state(&self) -> PeerState {
+        self.health.state()
     }
 
     fn lockstep(&self) -> bool {
         self.mode.lockstep()
     }
 
-    fn on_joint(&mut self, js: JointState, out: &mut Vec<Action>) {
+    fn on_joint(&mut self, now: f64, js: JointState, out: &mut Vec<Action>) {
         if let Some(a) = &self.answered {
             if a.seq == js.seq {
                 // The sim repeated a step (it did not hear us): answer again.
@@ -70,23 +194,27 @@ impl ControllerMachine {
             }
         }
         if !self.lockstep() {
-            let r = match self.reference {
-                Some(r) => r,
-                None => match self.core.measure(&js) {
-                    Ok(ee) => *self.reference.insert(Reference::holding(&ee)),
-                    Err(e) => {
-                        out.push(Action::warn(format!(
-                            "joint state seq {} refused: {e}",
-                            js.seq
-                        )));
-                        return;
-                    }
-                },
-            };
-            self.compute(&js, &r, out);
+            if self.answered.as_ref().is_some_and(|a| js.seq < a.seq) {
+                self.health.dropped(DropReason::OutOfOrder);
+                return;
+            }
+            self.last_joint = Some(now);
+            let r = self.wall_reference(now, &js, out);
+            if let Some(r) = r {
+                self.compute(&js, &r, out);
+            }
             return;
         }
-        if self.pending.as_ref().is_some_and(|p| p.seq == js.seq) {
+        // Lockstep: the next step, a repeat, or (fresh start) any step; its
+        // time must be its step's.
+        let expected = self.answered.as_ref().map(|a| a.seq + 1);
+        let on_grid = (js.t - js.seq as f64 * self.sched.dt()).abs() <= 1e-9;
+        let repeat = self.pending.as_ref().is_some_and(|p| p.seq == js.seq);
+        if !on_grid || (!repeat && expected.is_some_and(|e| js.seq != e)) {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        }
+        if repeat {
             // Repeated while we wait: a restarted selector may need our
             // last EE state to produce the reference.
             if let Some(ee) = self.last_ee {
@@ -102,6 +230,7 @@ impl ControllerMachine {
                     self.last_ee = Some(ee);
                 }
                 Err(e) => {
+                    self.health.dropped(DropReason::Refused);
                     out.push(Action::warn(format!("joint state seq 0 refused: {e}")));
                     return;
                 }
@@ -111,6 +240,68 @@ impl ControllerMachine {
         self.try_pending(out);
     }
 
+    /// Wall clock: the reference to track now — the newest if fresh and
+    /// close, else the hold (captured from the measured pose when it begins).
+    fn wall_reference(
+        &mut self,
+        now: f64,
+        js: &JointState,
+        out: &mut Vec<Action>,
+    ) -> Option<Reference> {
+        let ee = match self.last_ee {
+            Some(ee) => ee,
+            None => match self.core.measure(js) {
+                Ok(ee) => ee,
+                Err(e) => {
+                    self.health.dropped(DropReason::Refused);
+                    out.push(Action::warn(format!(
+                        "joint state seq {} refused: {e}",
+                        js.seq
+                    )));
+                    return None;
+                }
+            },
+        };
+        let why = match self.reference {
+            None => Some(FaultKind::Startup),
+            Some((_, at)) if now - at > self.safety.reference_timeout => {
+                Some(FaultKind::ReferenceStale)
+            }
+            Some((r, _)) if !self.limits.close(&r, &ee) => Some(FaultKind::ReferenceFar),
+            Some(_) => None,
+        };
+        match why {
+            None => {
+                self.hold = None;
+                self.health.ok(js.t, out);
+                self.reference.map(|(r, _)| r)
+            }
+            Some(kind) => {
+                let hold = *self.hold.get_or_insert(Reference::holding(&ee));
+                let (timeout, limit) = (self.safety.reference_timeout, self.limits.position);
+                let detail = move || match kind {
+                    FaultKind::Startup => "started: holding the measured pose".to_string(),
+                    FaultKind::ReferenceStale => {
+                        format!(
+                            "no reference for {} ms: holding the measured pose",
+                            timeout * 1e3
+                        )
+                    }
+                    _ => format!("reference more than {limit} m away: holding the measured pose"),
+                };
+                if kind == FaultKind::Startup {
+                    if self.health.active() != Some(kind) {
+                        self.health.begin(PeerState::Holding, kind, js.t, &detail());
+                    }
+                } else {
+                    self.health
+                        .enter(PeerState::Holding, kind, js.t, detail, out);
+                }
+                Some(hold)
+            }
+        }
+    }
+
     /// Lockstep: steps the waiting joint state if its reference is here.
     fn try_pending(&mut self, out: &mut Vec<Action>) {
         let Some(js) = self.pending.take() else {
@@ -118,7 +309,23 @@ impl ControllerMachine {
         };
         let need = self.sched.reference_tick_of_step(js.seq);
         match self.refs.get(&need).copied() {
-            Some(r) => {
+            Some((r, close)) => {
+                let r = if close {
+                    self.health.ok(js.t, out);
+                    r
+                } else {
+                    // (A reference is only ever far from a measured pose.)
+                    let hold = self.last_ee.map_or(r, |ee| Reference::holding(&ee));
+                    let limit = self.limits.position;
+                    self.health.enter(
+                        PeerState::Holding,
+                        FaultKind::ReferenceFar,
+                        js.t,
+                        || format!("reference more than {limit} m away: holding the measured pose"),
+                        out,
+                    );
+                    hold
+                };
                 self.compute(&js, &r, out);
                 // Older references are no longer needed.
                 self.refs = self.refs.split_off(&need);
@@ -140,28 +347,76 @@ impl ControllerMachine {
                 // In lockstep EE state 0 went out before the step.
                 if !(self.lockstep() && js.seq == 0) {
                     out.push(Action::Publish(Msg::EeState(ee)));
-                    self.last_ee = Some(ee);
                 }
+                self.last_ee = Some(ee);
             }
-            Err(e) => out.push(Action::warn(format!(
-                "controller step at seq {} failed: {e}",
-                js.seq
-            ))),
+            Err(e) => {
+                self.health.dropped(DropReason::Refused);
+                out.push(Action::warn(format!(
+                    "controller step at seq {} failed: {e}",
+                    js.seq
+                )))
+            }
         }
     }
 
-    fn on_reference(&mut self, r: Reference, out: &mut Vec<Action>) {
+    fn on_reference(&mut self, now: f64, r: Reference, out: &mut Vec<Action>) {
         if !self.lockstep() {
-            if self
-                .reference
-                .is_none_or(|old| r.t >= old.t || old.horizon_id == 0)
-            {
-                self.reference = Some(r);
+            match self.reference {
+                Some((old, _)) if r.t < old.t => self.health.dropped(DropReason::OutOfOrder),
+                // Stamped ahead of every clock (hosts are synchronised to
+                // well within this).
+                _ if r.t > now + 1.0 => self.health.dropped(DropReason::OutOfStep),
+                _ => self.reference = Some((r, now)),
             }
             return;
         }
-        self.refs.insert(us(r.t), r);
+        let t_us = us(r.t);
+        let on_grid =
+            (r.t - t_us as f64 * 1e-6).abs() <= 1e-9 && t_us.is_multiple_of(self.sched.sel_us);
+        let passed = self
+            .answered
+            .as_ref()
+            .is_some_and(|a| t_us < self.sched.reference_tick_of_step(a.seq));
+        if !on_grid || r.t < 0.0 {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        }
+        if passed {
+            self.health.dropped(DropReason::OutOfOrder);
+            return;
+        }
+        let close = self.last_ee.is_none_or(|ee| self.limits.close(&r, &ee));
+        match self.refs.get(&t_us) {
+            // A close reference for a tick takes precedence over a far one.
+            Some(&(_, true)) if !close => self.health.dropped(DropReason::Refused),
+            _ => {
+                if !close {
+                    self.health.dropped(DropReason::Refused);
+                }
+                self.refs.insert(t_us, (r, close));
+            }
+        }
         self.try_pending(out);
+    }
+
+    fn on_tick(&mut self, now: f64, out: &mut Vec<Action>) {
+        let t = self.last_ee.map_or(0.0, |e| e.t);
+        if !self.lockstep()
+            && self
+                .last_joint
+                .is_some_and(|at| now - at > self.safety.joint_state_timeout)
+        {
+            let timeout = self.safety.joint_state_timeout;
+            self.health.enter(
+                PeerState::Holding,
+                FaultKind::JointStateStale,
+                t,
+                || format!("no joint state for {} ms", timeout * 1e3),
+                out,
+            );
+        }
+        self.health.publish_if_due(now, t, out);
     }
 }
 
@@ -175,17 +430,26 @@ impl Machine for ControllerMachine {
     }
 
     fn publications(&self) -> &'static [Topic] {
-        &[Topic::Torque, Topic::EeState]
+        &[Topic::Torque, Topic::EeState, Topic::Health]
     }
 
     fn tick_period(&self) -> Option<f64> {
-        None
+        Some(if self.lockstep() {
+            self.safety.health_period
+        } else {
+            self.safety
+                .joint_state_timeout
+                .min(self.safety.health_period)
+                / 2.0
+        })
     }
 
-    fn handle(&mut self, _now: f64, event: Event, out: &mut Vec<Action>) {
+    fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
         match event {
-            Event::Message(Msg::JointState(js)) => self.on_joint(js, out),
-            Event::Message(Msg::Reference(r)) => self.on_reference(r, out),
+            Event::Message(Msg::JointState(js)) => self.on_joint(now, js, out),
+            Event::Message(Msg::Reference(r)) => self.on_reference(now, r, out),
+            Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
+            Event::Tick => self.on_tick(now, out),
             _ => {}
         }
     }

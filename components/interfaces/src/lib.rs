@@ -6,6 +6,7 @@
 //! message travels; [`codec`] turns messages into bytes and back.
 
 pub mod codec;
+pub mod health;
 pub mod keys;
 pub mod machine;
 pub mod msg;

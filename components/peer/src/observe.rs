@@ -11,13 +11,14 @@ use crate::link::{peers_alive, ready_token, subscribe};
 use crate::PeerError;
 
 /// The topics a trace is rebuilt from.
-pub const RECORDED: [Topic; 6] = [
+pub const RECORDED: [Topic; 7] = [
     Topic::JointState,
     Topic::EeState,
     Topic::Reference,
     Topic::Lock,
     Topic::Horizon,
     Topic::PlannerStatus,
+    Topic::Health,
 ];
 
 /// The shared recording and the subscribers filling it (keep them alive).

@@ -48,6 +48,7 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
         until: a.until.unwrap_or(f64::INFINITY),
         exit_at_until: a.exit_at_until,
         resend: a.resend_ms.max(1) as f64 * 1e-3,
+        safety: params.safety.sim,
     };
     let machine = dtp_scenario::machines::sim(&params, cfg)?;
     let wait_for = match &a.wait_for {

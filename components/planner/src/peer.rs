@@ -18,6 +18,12 @@
 //! - **Wall clock**: at each tick (`planner_hz`) one run on the newest EE and
 //!   lock states; its computation time is measured from the tick to the
 //!   moment its horizon is out ([`Machine::after_tick`]).
+//! - **Safety** (wall clock): the planner never plans from a stale EE state
+//!   (older than `ee_timeout`) or lock state (older than `lock_timeout`):
+//!   the run is reported `skipped` and the last horizon stays in force.
+//! - **Lockstep hygiene**: an EE state off the step grid or more than one
+//!   window ahead of the newest, a lock state off the selector's grid or far
+//!   ahead: dropped and counted, never waited for.
 //! - **Restart**: at start the machine asks the selector for its newest
 //!   lock state and the active goal. Horizon ids then continue after the
 //!   selector's newest one, and the active goal is resumed with its final
@@ -25,12 +31,53 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
+use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
 use dtp_interfaces::schedule::{secs, us};
 use dtp_interfaces::{
-    Action, ActiveGoal, EeState, Event, Goal, GoalReply, Horizon, LockState, Machine, Msg,
-    PlannerStatus, Query, QueryId, Reply, RunStatus, Schedule, Service, TimeMode, Timing, Topic,
+    Action, ActiveGoal, EeState, Event, FaultKind, Goal, GoalReply, Horizon, LockState, Machine,
+    Msg, PeerState, PlannerStatus, Query, QueryId, Reply, RunStatus, Schedule, Service, TimeMode,
+    Timing, Topic,
 };
 use serde::{Deserialize, Serialize};
+
+/// The planner's safe-state rules; documented defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerSafety {
+    /// Wall clock: skip a run when the newest EE state is older than this,
+    /// s. Default 0.05.
+    pub ee_timeout: f64,
+    /// Wall clock: skip a run when the newest lock state is older than this,
+    /// s. Default 0.05.
+    pub lock_timeout: f64,
+    /// Period of the health reports, s. Default 0.5.
+    pub health_period: f64,
+}
+
+impl Default for PlannerSafety {
+    fn default() -> Self {
+        PlannerSafety {
+            ee_timeout: 0.05,
+            lock_timeout: 0.05,
+            health_period: HEALTH_PERIOD,
+        }
+    }
+}
+
+impl PlannerSafety {
+    pub fn validate(&self) -> Result<(), crate::PlannerError> {
+        for (field, value) in [
+            ("safety.planner.ee_timeout", self.ee_timeout),
+            ("safety.planner.lock_timeout", self.lock_timeout),
+            ("safety.planner.health_period", self.health_period),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(crate::PlannerError::NotPositive { field, value });
+            }
+        }
+        Ok(())
+    }
+}
 
 use crate::strategy::{GoalRejection, Planner};
 
@@ -124,6 +171,13 @@ pub struct PlannerMachine {
     /// After a restart: the goal to resume at the first EE state.
     resume: Option<ActiveGoal>,
     pending: Option<Pending>,
+    safety: PlannerSafety,
+    /// Wall clock: when the newest EE and lock states arrived.
+    ee_at: f64,
+    lock_at: Option<f64>,
+    /// Lockstep: the newest window seen.
+    max_k: Option<u64>,
+    health: HealthMonitor,
 }
 
 /// Lock states kept for the runs to come (only recent ticks are needed).
@@ -131,7 +185,13 @@ const LOCKS_KEPT: usize = 256;
 
 impl PlannerMachine {
     /// A machine around `core`; scripted goals are sorted by time.
-    pub fn new(core: Planner, timing: &Timing, mode: TimeMode, goals: &[ScheduledGoal]) -> Self {
+    pub fn new(
+        core: Planner,
+        timing: &Timing,
+        mode: TimeMode,
+        goals: &[ScheduledGoal],
+        safety: &PlannerSafety,
+    ) -> Self {
         let mut goals = goals.to_vec();
         goals.sort_by(|x, y| x.t.total_cmp(&y.t));
         PlannerMachine {
@@ -157,7 +217,17 @@ impl PlannerMachine {
             goal_offset: 0,
             resume: None,
             pending: None,
+            safety: *safety,
+            ee_at: 0.0,
+            lock_at: None,
+            max_k: None,
+            health: HealthMonitor::new("planner", safety.health_period),
         }
+    }
+
+    /// ok, or holding (skipping runs on stale inputs).
+    pub fn state(&self) -> PeerState {
+        self.health.state()
     }
 
     fn lockstep(&self) -> bool {
@@ -328,15 +398,34 @@ impl PlannerMachine {
     }
 
     fn on_ee(&mut self, now: f64, ee: EeState, out: &mut Vec<Action>) {
-        self.latest_ee = Some(ee);
         if !self.lockstep() {
+            match self.latest_ee {
+                Some(old) if ee.t < old.t => {
+                    self.health.dropped(DropReason::OutOfOrder);
+                    return;
+                }
+                _ if ee.t > now + 1.0 => {
+                    self.health.dropped(DropReason::OutOfStep);
+                    return;
+                }
+                _ => {}
+            }
+            self.latest_ee = Some(ee);
+            self.ee_at = now;
             self.resume_goal(now, 0, &ee, out);
             self.wall_goals(now, &ee, out);
             self.answer_waiting(now, &ee, out);
             return;
         }
-        self.start.get_or_insert(ee.position);
         let k = self.sched.step_of(ee.t);
+        let on_grid = (ee.t - k as f64 * self.sched.dt()).abs() <= 1e-9 && ee.t >= 0.0;
+        if !on_grid || self.max_k.is_some_and(|m| k > m + 1) {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        }
+        self.max_k = Some(self.max_k.map_or(k, |m| m.max(k)));
+        self.latest_ee = Some(ee);
+        self.start.get_or_insert(ee.position);
         let lo = self.sched.window_start(k);
         let hi = lo + self.sched.sim_us;
         if self.joined.is_none() && k > 0 {
@@ -396,9 +485,27 @@ impl PlannerMachine {
     }
 
     fn on_lock(&mut self, now: f64, l: LockState, out: &mut Vec<Action>) {
+        if !self.lockstep() {
+            if l.t < self.latest_lock.t {
+                self.health.dropped(DropReason::OutOfOrder);
+            } else if l.t > now + 1.0 {
+                self.health.dropped(DropReason::OutOfStep);
+            } else {
+                self.latest_lock = l;
+                self.lock_at = Some(now);
+            }
+            return;
+        }
+        let t_us = us(l.t);
+        let on_grid = (l.t - secs(t_us)).abs() <= 1e-9 && t_us.is_multiple_of(self.sched.sel_us);
+        let ahead = self.latest_ee.is_some_and(|e| l.t > e.t + 1.0);
+        if !on_grid || ahead || l.t < 0.0 {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        }
         self.latest_lock = l;
-        if self.lockstep() {
-            self.locks.insert(us(l.t), l);
+        {
+            self.locks.insert(t_us, l);
             while self.locks.len() > LOCKS_KEPT {
                 self.locks.pop_first();
             }
@@ -492,6 +599,61 @@ impl PlannerMachine {
     }
 }
 
+impl PlannerMachine {
+    /// Wall clock: one MPC run, unless its inputs are stale (then a
+    /// `skipped` status); lockstep: health reports only.
+    fn on_tick(&mut self, now: f64, out: &mut Vec<Action>) {
+        if self.lockstep() {
+            let t = self.latest_ee.map_or(0.0, |e| e.t);
+            self.health.publish_if_due(now, t, out);
+            return;
+        }
+        if let Some(ee) = self.latest_ee {
+            let stale = if now - self.ee_at > self.safety.ee_timeout {
+                Some((FaultKind::EeStale, self.safety.ee_timeout, "EE"))
+            } else if self
+                .lock_at
+                .is_none_or(|at| now - at > self.safety.lock_timeout)
+            {
+                Some((FaultKind::LockStale, self.safety.lock_timeout, "lock"))
+            } else {
+                None
+            };
+            match stale {
+                Some((kind, timeout, what)) if self.goal_sent => {
+                    self.health.enter(
+                        PeerState::Holding,
+                        kind,
+                        now,
+                        || format!("no {what} state for {} ms: runs skipped", timeout * 1e3),
+                        out,
+                    );
+                    let st = PlannerStatus {
+                        goal_id: self.core.goal_id().map_or(0, |g| g + self.goal_offset),
+                        ..self.status(now, RunStatus::Skipped)
+                    };
+                    self.pending = Some(Pending {
+                        t: now,
+                        status: st,
+                        solved: false,
+                    });
+                }
+                _ => {
+                    self.health.ok(now, out);
+                    let lock = self.latest_lock;
+                    let (_, status, solved) = self.run(now, &ee, &lock, out);
+                    self.pending = Some(Pending {
+                        t: now,
+                        status,
+                        solved,
+                    });
+                }
+            }
+        }
+        self.health.publish_if_due(now, now, out);
+    }
+}
+
 /// The reply to a rejected goal.
 fn rejected(e: &GoalRejection, goal: Option<Goal>) -> GoalReply {
     GoalReply {
@@ -512,7 +674,12 @@ impl Machine for PlannerMachine {
     }
 
     fn publications(&self) -> &'static [Topic] {
-        &[Topic::Horizon, Topic::PlannerStatus, Topic::GoalActive]
+        &[
+            Topic::Horizon,
+            Topic::PlannerStatus,
+            Topic::GoalActive,
+            Topic::Health,
+        ]
     }
 
     fn services(&self) -> &'static [Service] {
@@ -520,7 +687,11 @@ impl Machine for PlannerMachine {
     }
 
     fn tick_period(&self) -> Option<f64> {
-        (!self.lockstep()).then(|| 1.0 / self.planner_hz)
+        Some(if self.lockstep() {
+            self.safety.health_period
+        } else {
+            1.0 / self.planner_hz
+        })
     }
 
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
@@ -534,21 +705,8 @@ impl Machine for PlannerMachine {
             Event::Message(_) => {}
             Event::Query { id, query } => self.on_query(now, id, query, out),
             Event::Answer(r) => self.on_answer(r, out),
-            Event::Malformed(_) => {}
-            Event::Tick => {
-                if self.lockstep() {
-                    return;
-                }
-                if let Some(ee) = self.latest_ee {
-                    let lock = self.latest_lock;
-                    let (_, status, solved) = self.run(now, &ee, &lock, out);
-                    self.pending = Some(Pending {
-                        t: now,
-                        status,
-                        solved,
-                    });
-                }
-            }
+            Event::Tick => self.on_tick(now, out),
+            Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
         }
     }
 

@@ -3,11 +3,11 @@
 Same file as the Rust peers read (``components/scenario/src/params.rs``):
 TOML when the name ends in ``.toml``, JSON5 otherwise; sections ``timing``,
 ``planner``, ``selector``, ``controller``, ``sim``, ``robot``, ``goals``,
-``disturbances``, every field with a default. This simulator checks the
+``disturbances``, ``safety``, every field with a default. This simulator checks the
 sections it uses (``timing``, ``sim``, ``robot``, ``disturbances``) as the
 Rust code does and refuses unknown top-level sections; ``planner``,
-``selector``, ``controller`` and ``goals`` belong to the other peers, which
-check them.
+``selector``, ``controller``, ``goals`` and ``safety`` belong to the other
+peers (and the Rust sim), which check them.
 
 The ``sim`` section carries the plant mismatch too (``payload``,
 ``link_mass_scale``, ``link_inertia_scale``, ``coulomb_friction``,
@@ -23,7 +23,7 @@ from pathlib import Path
 from . import codec
 from .sim import ARM6_BASE, ARM6_TIP, ARM6_URDF, Disturbance, SimConfig, SimError
 
-SECTIONS = ("timing", "planner", "selector", "controller", "sim", "robot", "goals", "disturbances")
+SECTIONS = ("timing", "planner", "selector", "controller", "sim", "robot", "goals", "disturbances", "safety")
 TIMING_FIELDS = {"dt": 0.001, "selector_hz": 320.0, "planner_hz": 5.0, "planner_latency": 0.0}
 ROBOT_FIELDS = ("urdf", "base", "tip")
 
@@ -68,6 +68,8 @@ class Params:
         for k, v in r.items():
             if k not in ROBOT_FIELDS:
                 raise ParamsError(f"robot.{k}: unknown field, expected one of {', '.join(ROBOT_FIELDS)}")
+            if k == "urdf" and v is None:
+                continue  # the shipped arm
             if not isinstance(v, str) or not v:
                 raise ParamsError(f"robot.{k}: must be a non-empty string")
             setattr(p, k, v)

@@ -34,21 +34,40 @@ pub enum BuildError {
 
 pub fn planner(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError> {
     let core = Planner::new(&p.planner)?;
-    Ok(PlannerMachine::new(core, &p.timing, mode, &p.goals))
+    Ok(PlannerMachine::new(
+        core,
+        &p.timing,
+        mode,
+        &p.goals,
+        &p.safety.planner,
+    ))
 }
 
 pub fn selector(p: &Params, mode: TimeMode) -> Result<SelectorMachine, BuildError> {
     let core = Selector::new(&p.selector, p.planner.n + 1)?;
-    Ok(SelectorMachine::new(core, &p.timing, mode))
+    Ok(SelectorMachine::new(
+        core,
+        &p.timing,
+        mode,
+        &p.safety.selector,
+    ))
 }
 
 pub fn controller(p: &Params, mode: TimeMode) -> Result<ControllerMachine, BuildError> {
     let core = Controller::new(&p.controller, p.robot.load()?)?;
-    Ok(ControllerMachine::new(core, &p.timing, mode))
+    Ok(ControllerMachine::new(
+        core,
+        &p.timing,
+        mode,
+        &p.safety.controller,
+        p.selector.d_max,
+    ))
 }
 
-/// The simulator machine; `peer.mode` is the clock.
-pub fn sim(p: &Params, peer: SimPeerConfig) -> Result<SimMachine, BuildError> {
+/// The simulator machine; `peer.mode` is the clock (its `safety` is taken
+/// from the parameters).
+pub fn sim(p: &Params, mut peer: SimPeerConfig) -> Result<SimMachine, BuildError> {
+    peer.safety = p.safety.sim;
     let model = p.robot.load()?;
     let cfg = p.sim_config(model.dof());
     let mut core = Sim::new(&cfg, model)?;

@@ -89,6 +89,17 @@ impl RobotSpec {
     }
 }
 
+/// The safe-state rules of every peer (watchdogs, timeouts, the protective
+/// stop); every field has a documented default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Safety {
+    pub planner: dtp_planner::peer::PlannerSafety,
+    pub selector: dtp_selector::peer::SelectorSafety,
+    pub controller: dtp_controller::peer::ControllerSafety,
+    pub sim: dtp_sim::peer::SimSafety,
+}
+
 /// Everything the peers are parameterised by.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -104,6 +115,8 @@ pub struct Params {
     pub goals: Vec<ScheduledGoal>,
     /// Disturbances the simulator applies (times on the active clock).
     pub disturbances: Vec<Disturbance>,
+    /// Watchdogs and safe states.
+    pub safety: Safety,
 }
 
 impl Params {
@@ -152,6 +165,17 @@ impl Params {
         self.controller
             .validate()
             .map_err(|e| invalid("controller", e))?;
+        let sf = &self.safety;
+        sf.planner
+            .validate()
+            .map_err(|e| invalid("safety.planner", e))?;
+        sf.selector
+            .validate()
+            .map_err(|e| invalid("safety.selector", e))?;
+        sf.controller
+            .validate()
+            .map_err(|e| invalid("safety.controller", e))?;
+        sf.sim.validate().map_err(|e| invalid("safety.sim", e))?;
         for (i, g) in self.goals.iter().enumerate() {
             if !g.t.is_finite() || g.target.iter().any(|v| !v.is_finite()) {
                 return Err(invalid(

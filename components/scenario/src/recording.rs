@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 
 use dtp_interfaces::schedule::{secs, us};
 use dtp_interfaces::{
-    EeState, Horizon, JointState, LockState, Msg, PlannerStatus, Reference, Schedule,
+    EeState, Health, Horizon, JointState, LockState, Msg, PlannerStatus, Reference, Schedule,
 };
 use dtp_planner::PlanStatus;
 
@@ -24,6 +24,8 @@ pub struct Recording {
     pub locks: Vec<LockState>,
     pub horizons: Vec<Horizon>,
     pub statuses: Vec<PlannerStatus>,
+    /// The newest health report of each peer.
+    pub health: BTreeMap<String, Health>,
 }
 
 impl Recording {
@@ -39,6 +41,9 @@ impl Recording {
             Msg::Lock(l) => self.locks.push(*l),
             Msg::Horizon(h) => self.horizons.push(h.clone()),
             Msg::PlannerStatus(s) => self.statuses.push(s.clone()),
+            Msg::Health(h) => {
+                self.health.insert(h.peer.clone(), h.clone());
+            }
             _ => {}
         }
     }
@@ -116,6 +121,7 @@ pub fn trace_from_lockstep(
         .map(|e| e.position)
         .ok_or(TraceError::NoStart)?;
     let mut tr = Trace::new(sc, plant, start, target_of(sc, start));
+    tr.health = rec.health.clone();
     let mut refs: BTreeMap<u64, Reference> = BTreeMap::new();
     for r in &rec.references {
         refs.entry(us(r.t)).or_insert(*r);
@@ -169,6 +175,7 @@ pub fn trace_from_realtime(sc: &Scenario, rec: &Recording) -> Result<Trace, Trac
     let first = ee.first().ok_or(TraceError::NoStart)?;
     let start = first.position;
     let mut tr = Trace::new(sc, PlantKind::Arm, start, target_of(sc, start));
+    tr.health = rec.health.clone();
     let joints: Vec<&JointState> = rec.joints.values().collect();
     let mut refs: Vec<Reference> = rec.references.clone();
     refs.sort_by(|a, b| a.t.total_cmp(&b.t));

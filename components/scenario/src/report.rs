@@ -6,7 +6,9 @@
 use std::io::Write;
 use std::path::Path;
 
-use dtp_interfaces::{EeState, Horizon, HorizonKind, Reference};
+use std::collections::BTreeMap;
+
+use dtp_interfaces::{EeState, Health, Horizon, HorizonKind, Reference};
 use dtp_planner::{PlanStatus, Scheme};
 use serde::{Deserialize, Serialize};
 
@@ -83,6 +85,9 @@ pub struct Trace {
     pub rows: Vec<TraceRow>,
     pub horizons: Vec<HorizonRecord>,
     pub runs: Vec<PlanRun>,
+    /// The newest health report of each peer (distributed runs).
+    #[serde(default)]
+    pub health: BTreeMap<String, Health>,
 }
 
 impl Trace {
@@ -104,6 +109,7 @@ impl Trace {
             rows: Vec::new(),
             horizons: Vec::new(),
             runs: Vec::new(),
+            health: BTreeMap::new(),
         }
     }
 }
@@ -148,6 +154,10 @@ pub struct Summary {
     pub last_estimated_ct_s: Option<f64>,
     pub selector_ticks: usize,
     pub horizons: usize,
+    /// Peers that faulted or dropped messages during the run (their last
+    /// health report); empty when none did.
+    #[serde(default)]
+    pub faults: BTreeMap<String, Health>,
 }
 
 fn norm(v: [f64; 3]) -> f64 {
@@ -250,6 +260,12 @@ pub fn summarize(tr: &Trace) -> Summary {
         last_estimated_ct_s: solved.last().map(|r| r.estimated_ct),
         selector_ticks: tr.rows.len(),
         horizons: tr.horizons.len(),
+        faults: tr
+            .health
+            .iter()
+            .filter(|(_, h)| h.faults > 0 || h.dropped.total() > 0 || h.deadlines_missed > 0)
+            .map(|(p, h)| (p.clone(), h.clone()))
+            .collect(),
     }
 }
 

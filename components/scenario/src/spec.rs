@@ -339,6 +339,19 @@ impl Scenario {
                 relative: true,
             }],
             disturbances: self.disturbances.clone(),
+            safety: self.safety(),
         }
+    }
+
+    /// The safe-state rules for this scenario: the defaults, except that the
+    /// baseline scheme lets the controller follow a reference however far
+    /// (1 m), so that it shows what the paper's baseline does to a person
+    /// holding the arm.
+    fn safety(&self) -> crate::params::Safety {
+        let mut s = crate::params::Safety::default();
+        if self.scheme == Scheme::Baseline {
+            s.controller.max_reference_offset = Some(1.0);
+        }
+        s
     }
 }

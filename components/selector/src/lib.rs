@@ -37,6 +37,7 @@ impl Default for SelectorConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum SelectorError {
     #[error("d_max must be a finite number > 0 (got {0})")]
     DMax(f64),
@@ -44,6 +45,8 @@ pub enum SelectorError {
     BadHorizon { id: u64, reason: String },
     #[error("horizon has {got} points, the selector was built for at most {max}")]
     HorizonTooLong { got: usize, max: usize },
+    #[error("safety.selector.{field}: must be finite and > 0 (got {value})")]
+    Safety { field: &'static str, value: f64 },
 }
 
 impl SelectorConfig {
@@ -177,6 +180,20 @@ impl Selector {
     /// Ticks must come with non-decreasing `t`; an older `t` is taken as the
     /// newest time seen (no time elapsed).
     pub fn step(&mut self, t: f64, ee: &EeState) -> Reference {
+        self.tick(t, ee, false)
+    }
+
+    /// A tick that holds the reference where it is, whatever the distance
+    /// (the locked branch of the locking rule, forced): the elapsed time is
+    /// locked time. The peer machine uses it when the EE state is stale, so
+    /// the reference waits for the arm instead of running away from it, and
+    /// the planner re-plans from the measured state once it is back. `ee`
+    /// is the newest (stale) EE state.
+    pub fn hold(&mut self, t: f64, ee: &EeState) -> Reference {
+        self.tick(t, ee, true)
+    }
+
+    fn tick(&mut self, t: f64, ee: &EeState, force_lock: bool) -> Reference {
         // Time never runs backwards for the selector.
         let t = self.last_tick.map_or(t, |t_prev| t.max(t_prev));
         self.last_tick = Some(t);
@@ -202,7 +219,7 @@ impl Selector {
         let candidate_tm = t - self.t_cum;
         let candidate = interpolate(&self.t, &self.x, candidate_tm);
         let dist = distance(&candidate, &ee.position);
-        let lock = self.cfg.locking && dist >= self.cfg.d_max;
+        let lock = force_lock || (self.cfg.locking && dist >= self.cfg.d_max);
         let (state, moving) = match (lock, self.t_m) {
             (true, Some(t_m)) => {
                 // Eq. (14): the reference waits at the t_m of the previous

@@ -809,6 +809,25 @@ impl Sim {
         Ok(())
     }
 
+    /// Inverse dynamics of the driver's model at the current state:
+    /// `τ = M(q) q̈ + h(q, q̇)` for the joint accelerations `qdd`, into `out`
+    /// (the protective stop's computed torque).
+    pub fn inverse_dynamics(&mut self, qdd: &[f64], out: &mut [f64]) -> Result<(), SimError> {
+        let n = self.model.dof();
+        if out.len() != n {
+            return Err(SimError::SizeMismatch {
+                what: "tau_out",
+                got: out.len(),
+                expected: n,
+            });
+        }
+        let tau = self
+            .model
+            .rnea(&mut self.data, &self.state.q, &self.state.qd, qdd)?;
+        out.copy_from_slice(tau.as_slice());
+        Ok(())
+    }
+
     /// The current state (time, seq, q, q̇, last applied torque, interaction force).
     pub fn state(&self) -> &JointState {
         &self.state
@@ -908,6 +927,7 @@ fn push_factor(elapsed: f64, ramp: f64) -> f64 {
 }
 
 pub mod peer;
+pub mod stop;
 
 #[cfg(test)]
 mod tests;

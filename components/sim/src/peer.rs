@@ -3,21 +3,99 @@
 //! `dtp_interfaces::machine`).
 //!
 //! - **Lockstep**: at start it publishes joint state 0 (and the clock); it
-//!   steps each time the torque answering the current `seq` arrives, and
-//!   publishes the next state. Without an answer for `resend` seconds (timer
-//!   ticks) it publishes the current state again, so a peer that restarts
-//!   mid-run is picked up.
-//! - **Wall clock**: it steps at every tick (`dt`) with the newest valid
-//!   torque (zero before the first) and stamps joint states with the active
-//!   time; scripted disturbance times are on the active clock too.
+//!   steps each time the torque answering the current `seq` (and stamped
+//!   with its time) arrives, and publishes the next state; a torque for any
+//!   other step is dropped and counted. Without an answer for `resend`
+//!   seconds (timer ticks) it publishes the current state again, so a peer
+//!   that restarts mid-run is picked up.
+//! - **Wall clock**: it steps at every tick (`dt`) and stamps joint states
+//!   with the active time; scripted disturbance times are on the active
+//!   clock too. A torque command is used only if it answers a joint state
+//!   published at most `command_deadline` ago (so a stranger's or a stale
+//!   command is refused). **Protective stop** ([`crate::stop`]): with no
+//!   valid command for `torque_timeout`, or when more than `max_late` of the
+//!   last `deadline_window` steps had no on-time command (the deadline
+//!   monitor: an overloaded host), the arm brakes to rest with a bounded
+//!   deceleration and holds its joints; it resumes only after
+//!   `resume_after` consecutive steps with on-time commands. It starts in
+//!   that stop too, until the controller's stream begins.
 //! - It stops stepping at `until` (and, with `exit_at_until`, exits printing
 //!   the final joint state).
+//! - Health (`…/health/sim`): ok / stopped with the reason, drops, late
+//!   commands.
 
+use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
 use dtp_interfaces::{
-    Action, Clock, Disturbance, Event, JointState, Machine, Msg, TimeMode, Topic, TorqueCommand,
+    Action, Clock, Disturbance, Event, FaultKind, JointState, Machine, Msg, PeerState, TimeMode,
+    Topic, TorqueCommand,
 };
+use serde::{Deserialize, Serialize};
 
+use crate::stop::{ProtectiveStop, StopConfig};
 use crate::Sim;
+
+/// The sim's watchdogs and protective stop (wall clock); documented defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSafety {
+    /// No valid torque command for this long → protective stop, s. Default
+    /// 0.02 (Franka's 20 missed packets at 1 kHz).
+    pub torque_timeout: f64,
+    /// A command is on time if it answers a joint state published at most
+    /// this long ago, s; older commands are refused. Default 0.003.
+    pub command_deadline: f64,
+    /// Steps the deadline monitor looks back over. Default 100 (0.1 s).
+    pub deadline_window: u32,
+    /// Steps without an on-time command, in the window, that stop the arm.
+    /// Default 10.
+    pub max_late: u32,
+    /// Consecutive steps with an on-time command needed to resume. Default
+    /// 100.
+    pub resume_after: u32,
+    /// The brake.
+    pub stop: StopConfig,
+    /// Period of the health reports, s. Default 0.5.
+    pub health_period: f64,
+}
+
+impl Default for SimSafety {
+    fn default() -> Self {
+        SimSafety {
+            torque_timeout: 0.02,
+            command_deadline: 0.003,
+            deadline_window: 100,
+            max_late: 10,
+            resume_after: 100,
+            stop: StopConfig::default(),
+            health_period: HEALTH_PERIOD,
+        }
+    }
+}
+
+impl SimSafety {
+    pub fn validate(&self) -> Result<(), crate::SimError> {
+        let bad = |field: &str, reason: &str| crate::SimError::InvalidConfig {
+            field: format!("safety.sim.{field}"),
+            reason: reason.into(),
+        };
+        for (f, v) in [
+            ("torque_timeout", self.torque_timeout),
+            ("command_deadline", self.command_deadline),
+            ("health_period", self.health_period),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(f, "must be finite and > 0"));
+            }
+        }
+        if self.deadline_window == 0 || self.max_late == 0 || self.max_late > self.deadline_window {
+            return Err(bad("max_late", "needs 0 < max_late <= deadline_window"));
+        }
+        if self.resume_after == 0 {
+            return Err(bad("resume_after", "must be > 0"));
+        }
+        self.stop.validate()
+    }
+}
 
 /// How the sim peer runs (besides the core's [`crate::SimConfig`]).
 #[derive(Debug, Clone, PartialEq)]
@@ -30,6 +108,7 @@ pub struct SimPeerConfig {
     /// Lockstep: publish the current joint state again after this long
     /// without an answer, s.
     pub resend: f64,
+    pub safety: SimSafety,
 }
 
 impl Default for SimPeerConfig {
@@ -39,9 +118,13 @@ impl Default for SimPeerConfig {
             until: f64::INFINITY,
             exit_at_until: false,
             resend: 0.5,
+            safety: SimSafety::default(),
         }
     }
 }
+
+/// Publication times of recent joint states, by seq (ring buffer).
+const RECENT: usize = 256;
 
 /// The sim peer machine.
 pub struct SimMachine {
@@ -55,6 +138,25 @@ pub struct SimMachine {
     /// Active time minus simulator time (real time only).
     offset: f64,
     started: bool,
+    health: HealthMonitor,
+    // Wall clock: watchdogs.
+    stop: ProtectiveStop,
+    stop_tau: Vec<f64>,
+    /// (seq, shell time) of recent publications.
+    published: [(u64, f64); RECENT],
+    /// When the last on-time command arrived (shell clock), and at which
+    /// wall-clock step.
+    last_command: Option<f64>,
+    last_command_step: Option<u64>,
+    /// An on-time command arrived since the last step.
+    fresh: bool,
+    /// Wall-clock steps so far.
+    steps: u64,
+    /// Deadline monitor: the steps, within the window, known to have had no
+    /// on-time command (a late command arrived, or a gap before the next
+    /// on-time one). Complete silence is the torque timeout's.
+    misses: std::collections::VecDeque<u64>,
+    on_time_run: u32,
 }
 
 impl SimMachine {
@@ -62,8 +164,12 @@ impl SimMachine {
     /// start).
     pub fn new(core: Sim, cfg: SimPeerConfig, disturbances: &[Disturbance]) -> Self {
         let dof = core.model().dof();
+        let window = cfg.safety.deadline_window.max(1) as usize;
         SimMachine {
             current: core.state().clone(),
+            stop: ProtectiveStop::new(cfg.safety.stop, dof),
+            stop_tau: vec![0.0; dof],
+            health: HealthMonitor::new("sim", cfg.safety.health_period),
             core,
             cfg,
             last_progress: 0.0,
@@ -71,12 +177,24 @@ impl SimMachine {
             disturbances: disturbances.to_vec(),
             offset: 0.0,
             started: false,
+            published: [(u64::MAX, f64::NEG_INFINITY); RECENT],
+            last_command: None,
+            last_command_step: None,
+            fresh: false,
+            steps: 0,
+            misses: std::collections::VecDeque::with_capacity(window + 1),
+            on_time_run: 0,
         }
     }
 
     /// The simulator core (for inspection).
     pub fn core(&self) -> &Sim {
         &self.core
+    }
+
+    /// ok, or stopped (protective stop).
+    pub fn state(&self) -> PeerState {
+        self.health.state()
     }
 
     fn lockstep(&self) -> bool {
@@ -87,9 +205,12 @@ impl SimMachine {
         self.current.t >= self.cfg.until - 1e-12
     }
 
-    fn publish(&self, out: &mut Vec<Action>) {
+    fn publish(&mut self, now: f64, out: &mut Vec<Action>) {
         if self.lockstep() {
             out.push(Action::Publish(Msg::Clock(Clock { t: self.current.t })));
+        } else {
+            let seq = self.current.seq;
+            self.published[seq as usize % RECENT] = (seq, now);
         }
         out.push(Action::Publish(Msg::JointState(self.current.clone())));
     }
@@ -121,6 +242,15 @@ impl SimMachine {
             // The simulator counts from 0; the others see the active clock.
             self.offset = now - self.current.t;
             self.current.t += self.offset;
+            // Braked and holding until the controller's stream begins.
+            let st = self.core.state().clone();
+            self.stop.engage(st.t, &st.q, &st.qd);
+            self.health.begin(
+                PeerState::Stopped,
+                FaultKind::TorqueTimeout,
+                now,
+                "holding until the first torque command",
+            );
         }
         let off = self.offset;
         let shifted: Vec<Disturbance> = self
@@ -137,30 +267,61 @@ impl SimMachine {
         }
         self.disturbances = shifted;
         if self.lockstep() {
-            self.publish(out);
+            self.publish(now, out);
         }
     }
 
     fn on_torque(&mut self, now: f64, cmd: TorqueCommand, out: &mut Vec<Action>) {
+        if !self.started {
+            return;
+        }
         if !self.lockstep() {
-            // Adopt only a command the core can take, so one bad message does
-            // not stall the wall-clock loop (it keeps the previous torque).
+            // Only a command the core can take, answering a recent state.
             let dof = self.latest_tau.len();
             if cmd.tau.len() != dof || cmd.tau.iter().any(|v| !v.is_finite()) {
+                self.health.dropped(DropReason::Refused);
                 out.push(Action::warn(format!(
                     "torque refused: {} values (expected {dof}) or a non-finite one",
                     cmd.tau.len()
                 )));
                 return;
             }
+            let (seq, at) = self.published[cmd.seq as usize % RECENT];
+            if seq != cmd.seq
+                || (cmd.t - self.offset - cmd.seq as f64 * self.core.dt()).abs() > 1e-5
+            {
+                self.health.dropped(DropReason::Refused);
+                return; // answers no joint state of ours
+            }
+            if now - at > self.cfg.safety.command_deadline {
+                self.miss(self.steps);
+                self.health.dropped(DropReason::OutOfOrder);
+                return;
+            }
+            // The steps since the previous on-time command had none.
+            if let Some(prev) = self.last_command_step {
+                for s in prev + 1..self.steps {
+                    self.miss(s);
+                }
+            }
             self.latest_tau.copy_from_slice(&cmd.tau);
+            self.last_command = Some(now);
+            self.last_command_step = Some(self.steps);
+            self.fresh = true;
             return;
         }
-        if !self.started || cmd.seq != self.current.seq {
-            return; // an answer to an older step (duplicate)
+        if cmd.seq != self.current.seq || (cmd.t - self.current.t).abs() > 1e-9 {
+            // An answer to another step: a duplicate, or not for us.
+            let why = if cmd.seq < self.current.seq {
+                DropReason::OutOfOrder
+            } else {
+                DropReason::OutOfStep
+            };
+            self.health.dropped(why);
+            return;
         }
         if self.step(now, &cmd.tau, out) {
-            self.publish(out);
+            self.publish(now, out);
         }
     }
 
@@ -173,8 +334,76 @@ impl SimMachine {
             Ok(()) => out.push(Action::info(format!("disturbance added: {d:?}"))),
             Err(e) => {
                 self.disturbances.pop();
+                self.health.dropped(DropReason::Refused);
                 out.push(Action::warn(format!("disturbance refused: {e}")));
             }
+        }
+    }
+
+    /// Records that step `s` had no on-time command (once per step).
+    fn miss(&mut self, s: u64) {
+        if self.misses.back().is_some_and(|&b| b >= s) {
+            return;
+        }
+        self.health.deadline_missed();
+        self.misses.push_back(s);
+        let window = u64::from(self.cfg.safety.deadline_window);
+        while self.misses.len() as u64 > window {
+            self.misses.pop_front();
+        }
+    }
+
+    /// Deadline monitor and watchdog, once per wall-clock step: whether the
+    /// arm must be (or stay) stopped.
+    fn watch(&mut self, now: f64, out: &mut Vec<Action>) {
+        let s = self.cfg.safety;
+        self.steps += 1;
+        let window = u64::from(s.deadline_window);
+        while self
+            .misses
+            .front()
+            .is_some_and(|&m| m + window <= self.steps)
+        {
+            self.misses.pop_front();
+        }
+        let late_count = self.misses.len() as u32;
+        self.on_time_run = if self.fresh { self.on_time_run + 1 } else { 0 };
+        self.fresh = false;
+        let silent = self.last_command.is_none_or(|t| now - t > s.torque_timeout);
+        let fault = if silent {
+            Some(FaultKind::TorqueTimeout)
+        } else if late_count >= s.max_late {
+            Some(FaultKind::DeadlineMissed)
+        } else {
+            None
+        };
+        match (self.stop.engaged(), fault) {
+            (false, Some(kind)) => {
+                let st = self.core.state().clone();
+                self.stop.engage(st.t, &st.q, &st.qd);
+                let (late, window) = (late_count, s.deadline_window);
+                self.health.enter(
+                    PeerState::Stopped,
+                    kind,
+                    self.current.t,
+                    || match kind {
+                        FaultKind::TorqueTimeout => format!(
+                            "no valid torque command for {} ms: protective stop",
+                            s.torque_timeout * 1e3
+                        ),
+                        _ => format!(
+                            "{late} of the last {window} steps without an on-time command: protective stop"
+                        ),
+                    },
+                    out,
+                );
+            }
+            (true, None) if self.on_time_run >= s.resume_after => {
+                self.stop.release();
+                self.misses.clear();
+                self.health.ok(self.current.t, out);
+            }
+            _ => {}
         }
     }
 
@@ -183,15 +412,35 @@ impl SimMachine {
             return;
         }
         if !self.lockstep() {
-            // Borrow the torque out and back: no allocation per step.
-            let tau = std::mem::take(&mut self.latest_tau);
-            let stepped = self.step(now, &tau, out);
-            self.latest_tau = tau;
-            if stepped {
-                self.publish(out);
+            if !self.at_until() {
+                self.watch(now, out);
             }
+            let stepped = if self.stop.engaged() {
+                let mut tau = std::mem::take(&mut self.stop_tau);
+                let r = self.stop.torque(&mut self.core, &mut tau);
+                let stepped = match r {
+                    Ok(()) => self.step(now, &tau, out),
+                    Err(e) => {
+                        out.push(Action::warn(format!("protective stop: {e}")));
+                        false
+                    }
+                };
+                self.stop_tau = tau;
+                stepped
+            } else {
+                // Borrow the torque out and back: no allocation per step.
+                let tau = std::mem::take(&mut self.latest_tau);
+                let stepped = self.step(now, &tau, out);
+                self.latest_tau = tau;
+                stepped
+            };
+            if stepped {
+                self.publish(now, out);
+            }
+            self.health.publish_if_due(now, self.current.t, out);
             return;
         }
+        self.health.publish_if_due(now, self.current.t, out);
         if self.cfg.exit_at_until && self.at_until() {
             out.push(Action::Exit {
                 code: 0,
@@ -205,7 +454,7 @@ impl SimMachine {
                 self.current.seq
             )));
             self.last_progress = now;
-            self.publish(out);
+            self.publish(now, out);
         }
     }
 }
@@ -220,12 +469,12 @@ impl Machine for SimMachine {
     }
 
     fn publications(&self) -> &'static [Topic] {
-        &[Topic::JointState, Topic::Clock]
+        &[Topic::JointState, Topic::Clock, Topic::Health]
     }
 
     fn tick_period(&self) -> Option<f64> {
         Some(if self.lockstep() {
-            self.cfg.resend.max(1e-3) / 4.0
+            (self.cfg.resend.max(1e-3) / 4.0).min(self.cfg.safety.health_period)
         } else {
             self.core.dt()
         })
@@ -237,6 +486,7 @@ impl Machine for SimMachine {
             Event::Message(Msg::Torque(cmd)) => self.on_torque(now, cmd, out),
             Event::Message(Msg::Disturbance(d)) => self.on_disturbance(d, out),
             Event::Tick => self.on_tick(now, out),
+            Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
             _ => {}
         }
     }

@@ -154,8 +154,13 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         }
         if o.progress && line_at.elapsed() > Duration::from_millis(250) {
             line_at = Instant::now();
+            let faults = observer
+                .recording
+                .lock()
+                .map(|r| crate::status::fault_line(&r.health))
+                .unwrap_or_default();
             eprint!(
-                "\r  t = {now_t:6.2} / {:.2} s   wall {:6.1} s ",
+                "\r  t = {now_t:6.2} / {:.2} s   wall {:6.1} s   {faults:<40}",
                 o.until,
                 start.elapsed().as_secs_f64()
             );

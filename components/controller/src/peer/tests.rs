@@ -3,13 +3,19 @@
 //! order the outputs go out.
 
 use super::*;
-use dtp_interfaces::{Action, Event, Machine, Msg, TimeMode, Timing};
+use dtp_interfaces::{Action, Event, FaultKind, Machine, Msg, PeerState, TimeMode, Timing};
 use dtp_robot::arm6;
 
 fn machine(mode: TimeMode) -> ControllerMachine {
     let model = arm6::load().expect("arm");
     let core = Controller::new(&crate::ControllerConfig::default(), model).expect("core");
-    ControllerMachine::new(core, &Timing::default(), mode)
+    ControllerMachine::new(
+        core,
+        &Timing::default(),
+        mode,
+        &ControllerSafety::default(),
+        0.05,
+    )
 }
 
 /// A bare core with the same model, for the expected torques.
@@ -91,6 +97,9 @@ fn lockstep_uses_the_reference_of_the_last_tick_at_or_before_the_step_whatever_t
     feed(&mut m, Msg::JointState(js(0)));
     let r0 = reference(0, 0.0);
     feed(&mut m, Msg::Reference(r0));
+    for k in 1..4 {
+        feed(&mut m, Msg::JointState(js(k)));
+    }
     // Step 4 (t = 4 ms) needs the tick at 3125 µs; a later tick's reference
     // arrives first and must not be used.
     let late = reference(6250, 0.03);
@@ -101,7 +110,7 @@ fn lockstep_uses_the_reference_of_the_last_tick_at_or_before_the_step_whatever_t
     match out.as_slice() {
         [Msg::Torque(t), Msg::EeState(e)] => {
             assert_eq!(t.seq, 4);
-            assert_eq!(t.tau, expected_tau(&[0, 0], 4, &right));
+            assert_eq!(t.tau, expected_tau(&[0, 0, 1, 2, 3], 4, &right));
             assert_eq!(e.t, js(4).t);
         }
         other => panic!("{other:?}"),
@@ -121,12 +130,14 @@ fn a_repeated_joint_state_is_answered_again() {
     );
     let again = published(&feed(&mut m, Msg::JointState(js(1))));
     assert_eq!(answered, again, "a repeat gets the same answer");
+    feed(&mut m, Msg::JointState(js(2)));
+    feed(&mut m, Msg::JointState(js(3)));
     // Step 4 waits for tick 3125 µs; a repeat meanwhile re-sends the last
     // EE state only (a restarted selector may need it).
     assert!(published(&feed(&mut m, Msg::JointState(js(4)))).is_empty());
     let out = published(&feed(&mut m, Msg::JointState(js(4))));
     assert!(
-        matches!(out.as_slice(), [Msg::EeState(e)] if e.t == js(1).t),
+        matches!(out.as_slice(), [Msg::EeState(e)] if e.t == js(3).t),
         "{out:?}"
     );
     let out = published(&feed(&mut m, Msg::Reference(reference(3125, 0.0))));
@@ -170,4 +181,129 @@ fn a_joint_state_of_the_wrong_size_is_refused_not_fatal() {
         // Still works afterwards.
         assert!(!published(&feed(&mut m, Msg::JointState(js(0)))).is_empty());
     }
+}
+
+fn feed_at(m: &mut ControllerMachine, now: f64, msg: Msg) -> Vec<Action> {
+    let mut out = Vec::new();
+    m.handle(now, Event::Message(msg), &mut out);
+    out
+}
+
+fn torque_of(out: &[Action]) -> Vec<f64> {
+    published(out)
+        .into_iter()
+        .find_map(|m| match m {
+            Msg::Torque(t) => Some(t.tau),
+            _ => None,
+        })
+        .expect("a torque")
+}
+
+/// Wall clock: at start the controller holds the measured pose; a fresh,
+/// close reference is followed; a stale one (50 ms) or a far one (> 2 d_max)
+/// makes it hold the pose measured when the hold began; it follows again
+/// once a reference is fresh and close.
+#[test]
+fn wall_clock_holds_the_measured_pose_on_start_stale_and_far_references() {
+    let mut m = machine(TimeMode::Wall);
+    let hold0 = Reference::holding(&truth().measure(&js(0)).expect("measure"));
+    let out = feed_at(&mut m, 1.0, Msg::JointState(js(0)));
+    assert_eq!(torque_of(&out), expected_tau(&[], 0, &hold0));
+    assert_eq!(m.state(), PeerState::Holding, "holding from the start");
+    // A close reference, fresh: followed.
+    let near = reference(10_000, 0.02);
+    feed_at(&mut m, 1.001, Msg::Reference(near));
+    let out = feed_at(&mut m, 1.002, Msg::JointState(js(1)));
+    assert_eq!(torque_of(&out), expected_tau(&[0], 1, &near));
+    assert_eq!(m.state(), PeerState::Ok);
+    // 60 ms later without a reference: the pose measured then is held
+    // (and kept, even as later joint states come).
+    feed_at(&mut m, 1.062, Msg::JointState(js(2)));
+    assert_eq!(m.state(), PeerState::Holding);
+    let held = Reference::holding(&truth_measured(&[0, 1]));
+    let out = feed_at(&mut m, 1.063, Msg::JointState(js(3)));
+    assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2], 3, &held));
+    // A fresh but far reference (0.2 m): still holding, the same pose.
+    let far = reference(1_070_000, 0.2);
+    feed_at(&mut m, 1.07, Msg::Reference(far));
+    let out = feed_at(&mut m, 1.071, Msg::JointState(js(4)));
+    assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2, 3], 4, &held));
+    let h = m.health.report(1.071);
+    assert_eq!(h.last_fault.map(|f| f.kind), Some(FaultKind::ReferenceFar));
+    assert_eq!(h.faults, 2, "stale, then far (the start is not a fault)");
+    // Close and fresh again: followed.
+    let back = reference(1_080_000, 0.01);
+    feed_at(&mut m, 1.08, Msg::Reference(back));
+    let out = feed_at(&mut m, 1.081, Msg::JointState(js(5)));
+    assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2, 3, 4], 5, &back));
+    assert_eq!(m.state(), PeerState::Ok);
+}
+
+/// The EE state the core measures after the joint states `history`.
+fn truth_measured(history: &[u64]) -> EeState {
+    let mut c = truth();
+    let mut ee = None;
+    for &k in history {
+        ee = Some(c.measure(&js(k)).expect("measure"));
+    }
+    ee.expect("a state")
+}
+
+#[test]
+fn wall_clock_refuses_references_from_the_future_and_older_ones() {
+    let mut m = machine(TimeMode::Wall);
+    feed_at(&mut m, 1.0, Msg::JointState(js(0)));
+    let r = reference(1_000_000, 0.01);
+    feed_at(&mut m, 1.0, Msg::Reference(r));
+    feed_at(&mut m, 1.0, Msg::Reference(reference(900_000, 0.02)));
+    feed_at(&mut m, 1.0, Msg::Reference(reference(99_000_000, 0.02)));
+    let out = feed_at(&mut m, 1.001, Msg::JointState(js(1)));
+    assert_eq!(torque_of(&out), expected_tau(&[0], 1, &r));
+    let d = m.health.report(0.0).dropped;
+    assert_eq!((d.out_of_order, d.out_of_step), (1, 1));
+}
+
+/// Lockstep: a far reference for a tick does not displace a close one,
+/// whichever comes first; joint states that are not the next step, or whose
+/// time is not their step's, are dropped.
+#[test]
+fn lockstep_prefers_a_close_reference_and_drops_steps_out_of_sequence() {
+    for far_first in [true, false] {
+        let mut m = machine(TimeMode::Sim);
+        feed(&mut m, Msg::JointState(js(0)));
+        feed(&mut m, Msg::Reference(reference(0, 0.0)));
+        for k in 1..4 {
+            feed(&mut m, Msg::JointState(js(k)));
+        }
+        // Both references for tick 3125 µs arrive before step 4 does.
+        let (near, far) = (reference(3125, 0.01), reference(3125, 0.3));
+        let order = if far_first { [far, near] } else { [near, far] };
+        for r in order {
+            feed(&mut m, Msg::Reference(r));
+        }
+        let out = feed(&mut m, Msg::JointState(js(4)));
+        assert_eq!(
+            torque_of(&out),
+            expected_tau(&[0, 0, 1, 2, 3], 4, &near),
+            "far first: {far_first}"
+        );
+        assert_eq!(m.health.report(0.0).dropped.refused, 1);
+    }
+    let mut m = machine(TimeMode::Sim);
+    feed(&mut m, Msg::JointState(js(0)));
+    feed(&mut m, Msg::Reference(reference(0, 0.0)));
+    let mut off = js(1);
+    off.t = 0.0015;
+    for bad in [js(7), off] {
+        assert!(published(&feed(&mut m, Msg::JointState(bad))).is_empty());
+    }
+    assert!(!published(&feed(&mut m, Msg::JointState(js(1)))).is_empty());
+    assert_eq!(m.health.report(0.0).dropped.out_of_step, 2);
+    // A lone far reference: the step holds the measured pose instead.
+    let mut m = machine(TimeMode::Sim);
+    feed(&mut m, Msg::JointState(js(0)));
+    let out = feed(&mut m, Msg::Reference(reference(0, 0.3)));
+    let hold = Reference::holding(&truth().measure(&js(0)).expect("measure"));
+    assert_eq!(torque_of(&out), expected_tau(&[0], 0, &hold));
+    assert_eq!(m.state(), PeerState::Holding);
 }

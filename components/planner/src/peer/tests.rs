@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::PlannerConfig;
+use dtp_interfaces::{FaultKind, PeerState};
 
 fn timing() -> Timing {
     Timing {
@@ -21,7 +22,7 @@ const GOAL: ScheduledGoal = ScheduledGoal {
 
 fn machine(mode: TimeMode, goals: &[ScheduledGoal]) -> PlannerMachine {
     let core = Planner::new(&PlannerConfig::default()).expect("planner");
-    PlannerMachine::new(core, &timing(), mode, goals)
+    PlannerMachine::new(core, &timing(), mode, goals, &PlannerSafety::default())
 }
 
 fn ee(k: u64) -> EeState {
@@ -255,28 +256,27 @@ fn goal_queries_wait_for_a_state_and_are_answered_with_a_reason() {
     );
 }
 
+fn feed_at(m: &mut PlannerMachine, now: f64, msg: Msg) -> Vec<Msg> {
+    handle(m, now, Event::Message(msg))
+        .iter()
+        .filter_map(|a| a.published().cloned())
+        .collect()
+}
+
+fn published(out: &[Action]) -> Vec<Msg> {
+    out.iter().filter_map(|a| a.published().cloned()).collect()
+}
+
 #[test]
 fn wall_clock_measures_the_computation_time_from_tick_to_horizon() {
     let mut m = machine(TimeMode::Wall, &[GOAL]);
     assert_eq!(m.tick_period(), Some(0.2));
-    feed(&mut m, Msg::EeState(ee(0)));
-    let out = handle(&mut m, 0.1, Event::Tick);
-    assert_eq!(
-        horizons(
-            &out.iter()
-                .filter_map(|a| a.published().cloned())
-                .collect::<Vec<_>>()
-        )
-        .len(),
-        1
-    );
+    feed_at(&mut m, 0.09, Msg::EeState(ee(0)));
+    feed_at(&mut m, 0.09, Msg::Lock(lock(90_000, 0)));
+    let out = published(&handle(&mut m, 0.1, Event::Tick));
+    assert_eq!(horizons(&out).len(), 1);
     assert!(
-        statuses(
-            &out.iter()
-                .filter_map(|a| a.published().cloned())
-                .collect::<Vec<_>>()
-        )
-        .is_empty(),
+        statuses(&out).is_empty(),
         "the status waits for the computation time"
     );
     let mut out = Vec::new();
@@ -288,6 +288,8 @@ fn wall_clock_measures_the_computation_time_from_tick_to_horizon() {
         }
         other => panic!("{other:?}"),
     }
+    feed_at(&mut m, 0.29, Msg::EeState(ee(290)));
+    feed_at(&mut m, 0.29, Msg::Lock(lock(290_000, 1)));
     handle(&mut m, 0.3, Event::Tick);
     let mut out = Vec::new();
     m.after_tick(0.3, &mut out);
@@ -299,5 +301,88 @@ fn wall_clock_measures_the_computation_time_from_tick_to_horizon() {
             )
         }
         other => panic!("{other:?}"),
+    }
+}
+
+/// The planner never plans from a stale EE or lock state: the run is
+/// reported `skipped`, the health says why, and planning resumes when the
+/// inputs are fresh again.
+#[test]
+fn wall_clock_skips_runs_on_stale_inputs() {
+    for stale_lock in [false, true] {
+        let mut m = machine(TimeMode::Wall, &[GOAL]);
+        feed_at(&mut m, 0.0, Msg::EeState(ee(0)));
+        feed_at(&mut m, 0.0, Msg::Lock(lock(0, 0)));
+        // 0.2 s later only one of them is fresh.
+        if stale_lock {
+            feed_at(&mut m, 0.19, Msg::EeState(ee(190)));
+        } else {
+            feed_at(&mut m, 0.19, Msg::Lock(lock(190_000, 0)));
+        }
+        let out = published(&handle(&mut m, 0.2, Event::Tick));
+        assert!(horizons(&out).is_empty(), "no plan from a stale state");
+        let mut after = Vec::new();
+        m.after_tick(0.201, &mut after);
+        let st = statuses(&published(&after));
+        assert_eq!(st[0].status, RunStatus::Skipped);
+        assert_eq!(st[0].computation_time, 0.0);
+        let h = m.health.report(0.2);
+        assert_eq!(h.state, PeerState::Holding);
+        let kind = if stale_lock {
+            FaultKind::LockStale
+        } else {
+            FaultKind::EeStale
+        };
+        assert_eq!(h.last_fault.map(|f| f.kind), Some(kind));
+        // Fresh again: it plans.
+        feed_at(&mut m, 0.39, Msg::EeState(ee(390)));
+        feed_at(&mut m, 0.39, Msg::Lock(lock(390_000, 0)));
+        let out = published(&handle(&mut m, 0.4, Event::Tick));
+        assert_eq!(horizons(&out).len(), 1);
+        assert_eq!(m.state(), PeerState::Ok);
+    }
+}
+
+/// Hostile-but-well-formed messages in lockstep (an EE state stamped far
+/// ahead or off the grid, lock states far ahead or off the grid) are dropped
+/// and counted; the run is as without them.
+#[test]
+fn lockstep_drops_messages_that_cannot_belong_to_the_current_step() {
+    let run = |hostile: Option<Msg>| {
+        let mut m = machine(TimeMode::Sim, &[GOAL]);
+        let mut all = Vec::new();
+        for k in 0..201 {
+            if k == 100 {
+                if let Some(h) = &hostile {
+                    all.extend(feed(&mut m, h.clone()));
+                }
+            }
+            all.extend(feed(&mut m, Msg::EeState(ee(k))));
+            let t_us = k * 1000;
+            if t_us % 3125 == 0 || k == 0 {
+                all.extend(feed(&mut m, Msg::Lock(lock(t_us, 1))));
+            }
+        }
+        // The tick at 0.2 s (on both grids).
+        all.extend(feed(&mut m, Msg::Lock(lock(200_000, 1))));
+        (all, m.health.report(0.0).dropped)
+    };
+    let (clean, _) = run(None);
+    assert_eq!(horizons(&clean).len(), 2, "runs at 0 and 0.2 s");
+    for hostile in [
+        Msg::EeState(ee(1_000_000_000)),
+        Msg::EeState(EeState {
+            t: 0.1005,
+            ..ee(100)
+        }),
+        Msg::Lock(lock(1_000_000_000, 1)),
+        Msg::Lock(LockState {
+            t: 0.1001,
+            ..lock(0, 1)
+        }),
+    ] {
+        let (got, drops) = run(Some(hostile.clone()));
+        assert_eq!(got, clean, "{hostile:?}");
+        assert_eq!(drops.total(), 1, "{hostile:?}");
     }
 }

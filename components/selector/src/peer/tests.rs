@@ -15,7 +15,7 @@ fn timing() -> Timing {
 
 fn machine(mode: TimeMode) -> SelectorMachine {
     let core = Selector::new(&SelectorConfig::default(), 12).expect("selector");
-    SelectorMachine::new(core, &timing(), mode)
+    SelectorMachine::new(core, &timing(), mode, &SelectorSafety::default())
 }
 
 fn ee(k: u64) -> EeState {
@@ -67,9 +67,26 @@ fn status(t: f64, horizon_id: u64) -> PlannerStatus {
 }
 
 fn feed(m: &mut SelectorMachine, msg: Msg) -> Vec<Msg> {
+    feed_at(m, 0.0, msg)
+}
+
+fn feed_at(m: &mut SelectorMachine, now: f64, msg: Msg) -> Vec<Msg> {
     let mut out = Vec::new();
-    m.handle(0.0, Event::Message(msg), &mut out);
+    m.handle(now, Event::Message(msg), &mut out);
     out.iter().filter_map(|a| a.published().cloned()).collect()
+}
+
+fn tick(m: &mut SelectorMachine, now: f64) -> Vec<Msg> {
+    let mut out = Vec::new();
+    m.handle(now, Event::Tick, &mut out);
+    out.iter().filter_map(|a| a.published().cloned()).collect()
+}
+
+fn health(out: &[Msg]) -> Option<dtp_interfaces::Health> {
+    out.iter().find_map(|m| match m {
+        Msg::Health(h) => Some(h.clone()),
+        _ => None,
+    })
 }
 
 fn refs(out: &[Msg]) -> Vec<Reference> {
@@ -122,6 +139,7 @@ fn a_tick_waits_for_the_planner_outcome_it_must_see_in_any_order() {
         assert_eq!(r[0].horizon_id, 1, "with the horizon adopted");
         // An EE state of a later window while nothing is missing: runs.
         assert!(feed(&mut m, Msg::EeState(ee(16))).is_empty());
+        assert!(feed(&mut m, Msg::EeState(ee(17))).is_empty());
         assert_eq!(refs(&feed(&mut m, Msg::EeState(ee(18)))).len(), 1);
     }
 }
@@ -221,19 +239,13 @@ fn it_answers_lock_and_active_goal_queries_and_adopts_the_horizon_it_picked_up()
 #[test]
 fn wall_clock_ticks_on_the_newest_state_and_adopts_horizons_on_arrival() {
     let mut m = machine(TimeMode::Wall);
-    let mut out = Vec::new();
-    m.handle(5.0, Event::Tick, &mut out);
-    assert!(out.is_empty(), "no EE state yet: nothing to do");
-    feed(&mut m, Msg::EeState(ee(5000)));
-    feed(&mut m, Msg::Horizon(horizon(1, 5.0)));
-    m.handle(5.4, Event::Tick, &mut out);
-    let r: Vec<Reference> = out
-        .iter()
-        .filter_map(|a| match a.published() {
-            Some(Msg::Reference(r)) => Some(*r),
-            _ => None,
-        })
-        .collect();
+    assert!(
+        refs(&tick(&mut m, 5.0)).is_empty(),
+        "no EE state yet: nothing to do"
+    );
+    feed_at(&mut m, 5.39, Msg::EeState(ee(5390)));
+    feed_at(&mut m, 5.39, Msg::Horizon(horizon(1, 5.0)));
+    let r = refs(&tick(&mut m, 5.4));
     assert_eq!(r.len(), 1);
     assert_eq!((r[0].t, r[0].horizon_id), (5.4, 1));
     assert!(
@@ -241,4 +253,177 @@ fn wall_clock_ticks_on_the_newest_state_and_adopts_horizons_on_arrival() {
         "{:?}",
         r[0].position
     );
+}
+
+/// A stale EE state (the controller is gone): the reference stops where it
+/// is, the time counts as locked, and the health says why; fresh again, it
+/// moves on from where it waited.
+#[test]
+fn a_stale_ee_state_holds_the_reference() {
+    let mut m = machine(TimeMode::Wall);
+    feed_at(&mut m, 5.0, Msg::Horizon(horizon(1, 5.0)));
+    feed_at(
+        &mut m,
+        5.1,
+        Msg::EeState(EeState {
+            position: [0.01, 0.0, 0.0],
+            ..ee(5100)
+        }),
+    );
+    let moving = refs(&tick(&mut m, 5.1))[0];
+    assert!(!moving.locked);
+    // 0.3 s without EE state: held at the last reference, locked.
+    let mut held = Vec::new();
+    for k in 1..30 {
+        let out = tick(&mut m, 5.1 + 0.01 * k as f64);
+        held.extend(refs(&out));
+        if let Some(h) = health(&out) {
+            if k > 5 {
+                assert_eq!(h.state, PeerState::Holding);
+                assert_eq!(h.last_fault.map(|f| f.kind), Some(FaultKind::EeStale));
+            }
+        }
+    }
+    let last = held.last().copied().expect("references");
+    assert!(last.locked && last.velocity == [0.0; 3]);
+    // It followed the horizon until the state was 50 ms old (5.15 s), then
+    // stood still there.
+    assert!(
+        (last.position[0] - 0.015).abs() < 1.5e-3,
+        "{:?}",
+        last.position
+    );
+    assert!(held[6..].iter().all(|r| r.position == last.position));
+    assert!(last.t_cum > 0.2, "locked time counted: {}", last.t_cum);
+    assert_eq!(m.state(), PeerState::Holding);
+    // Fresh again: ok, and the reference continues from where it waited.
+    feed_at(
+        &mut m,
+        5.41,
+        Msg::EeState(EeState {
+            position: last.position,
+            ..ee(5410)
+        }),
+    );
+    let r = refs(&tick(&mut m, 5.41))[0];
+    assert!(
+        !r.locked && (r.position[0] - last.position[0]).abs() <= 0.1 * 0.02 + 1e-9,
+        "{r:?}"
+    );
+    assert_eq!(m.state(), PeerState::Ok);
+}
+
+#[test]
+fn wall_clock_refuses_horizons_for_another_goal_from_the_future_or_out_of_order() {
+    let mut m = machine(TimeMode::Wall);
+    let g = ActiveGoal {
+        goal_id: 2,
+        goal: dtp_interfaces::Goal {
+            target: [0.1, 0.0, 0.0],
+            duration: 1.0,
+        },
+        t_accepted: 5.0,
+    };
+    feed_at(&mut m, 5.0, Msg::GoalActive(g));
+    feed_at(&mut m, 5.0, Msg::EeState(ee(5000)));
+    let other_goal = Horizon {
+        goal_id: 1,
+        ..horizon(9, 5.0)
+    };
+    let future = Horizon {
+        goal_id: 2,
+        ..horizon(10, 50.0)
+    };
+    for h in [other_goal, future] {
+        feed_at(&mut m, 5.0, Msg::Horizon(h));
+    }
+    assert_eq!(refs(&tick(&mut m, 5.01))[0].horizon_id, 0, "none adopted");
+    let good = Horizon {
+        goal_id: 2,
+        ..horizon(3, 5.0)
+    };
+    feed_at(&mut m, 5.0, Msg::Horizon(good.clone()));
+    let older = Horizon {
+        goal_id: 2,
+        ..horizon(4, 4.9)
+    };
+    feed_at(&mut m, 5.0, Msg::Horizon(older));
+    assert_eq!(refs(&tick(&mut m, 5.02))[0].horizon_id, 3);
+    let mut out = Vec::new();
+    m.handle(
+        5.02,
+        Event::Query {
+            id: 1,
+            query: Query::NewestLock,
+        },
+        &mut out,
+    );
+    let h = m.health.report(5.02);
+    assert_eq!(h.dropped.refused, 2);
+    assert_eq!(h.dropped.out_of_order, 1);
+}
+
+#[test]
+fn a_silent_planner_is_reported_while_the_last_horizon_is_followed() {
+    let mut m = machine(TimeMode::Wall);
+    feed_at(&mut m, 5.0, Msg::Horizon(horizon(1, 5.0)));
+    feed_at(&mut m, 5.0, Msg::PlannerStatus(status(5.0, 1)));
+    let mut last = None;
+    for k in 0..150 {
+        let now = 5.0 + 0.01 * k as f64;
+        feed_at(
+            &mut m,
+            now,
+            Msg::EeState(EeState {
+                position: [0.1 * (now - 5.0), 0.0, 0.0],
+                ..ee((now * 1e3) as u64)
+            }),
+        );
+        let out = tick(&mut m, now);
+        if let Some(h) = health(&out) {
+            last = Some(h);
+        }
+    }
+    let h = last.expect("health reports");
+    assert_eq!(h.state, PeerState::Ok, "following the last horizon");
+    assert_eq!(h.last_fault.map(|f| f.kind), Some(FaultKind::PlannerSilent));
+}
+
+/// One hostile-but-well-formed message: an EE state stamped far ahead, or
+/// off the step grid, a status off the MPC grid or far ahead — dropped and
+/// counted, never waited for; the run goes on as without it.
+#[test]
+fn lockstep_drops_messages_that_cannot_belong_to_the_current_step() {
+    let run = |hostile: Option<Msg>| {
+        let mut m = machine(TimeMode::Sim);
+        let mut all = Vec::new();
+        for k in 0..40 {
+            if k == 10 {
+                if let Some(h) = &hostile {
+                    all.extend(feed(&mut m, h.clone()));
+                }
+            }
+            if k == 15 {
+                all.extend(feed(&mut m, Msg::PlannerStatus(status(0.0, 0))));
+            }
+            all.extend(feed(&mut m, Msg::EeState(ee(k))));
+        }
+        (all, m.health.report(0.0).dropped)
+    };
+    let (clean, _) = run(None);
+    assert!(refs(&clean).len() > 10);
+    for hostile in [
+        Msg::EeState(ee(1_000_000_000)),
+        Msg::EeState(EeState {
+            t: 0.0105,
+            ..ee(10)
+        }),
+        Msg::EeState(ee(5)),
+        Msg::PlannerStatus(status(1e6, 0)),
+        Msg::PlannerStatus(status(0.1234, 0)),
+    ] {
+        let (got, drops) = run(Some(hostile.clone()));
+        assert_eq!(got, clean, "{hostile:?}");
+        assert_eq!(drops.total(), 1, "{hostile:?}: {drops:?}");
+    }
 }

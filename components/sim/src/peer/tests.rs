@@ -2,7 +2,9 @@
 
 use super::*;
 use crate::SimConfig;
-use dtp_interfaces::{Action, DisturbanceKind, Event, Machine, Msg, TimeMode};
+use dtp_interfaces::{
+    Action, DisturbanceKind, Event, FaultKind, Machine, Msg, PeerState, TimeMode,
+};
 use dtp_robot::arm6;
 
 fn core() -> Sim {
@@ -19,6 +21,7 @@ fn machine(mode: TimeMode, until: f64, disturbances: &[Disturbance]) -> SimMachi
         until,
         exit_at_until: true,
         resend: 0.5,
+        safety: SimSafety::default(),
     };
     SimMachine::new(core(), cfg, disturbances)
 }
@@ -94,57 +97,266 @@ fn it_stops_stepping_at_until_and_exits_with_the_final_state() {
     // At until: no more steps, and the next tick exits with the state.
     assert!(joints(&handle(&mut m, 0.0, Event::Message(torque(2, 0.0)))).is_empty());
     let out = handle(&mut m, 0.0, Event::Tick);
-    match out.as_slice() {
-        [Action::Exit {
+    let line = out.iter().find_map(|a| match a {
+        Action::Exit {
             code: 0,
             output: Some(line),
-        }] => {
-            let js: JointState = serde_json::from_str(line).expect("json");
-            assert_eq!(js.seq, 2);
+        } => Some(line.clone()),
+        _ => None,
+    });
+    let js: JointState = serde_json::from_str(&line.expect("exit")).expect("json");
+    assert_eq!(js.seq, 2);
+}
+
+/// A wall-clock rig: the machine, its clock, the newest joint state it
+/// published, and a model to compute gravity torques for the commands.
+struct Rig {
+    m: SimMachine,
+    now: f64,
+    js: JointState,
+    model: dtp_robot::RobotModel,
+    data: dtp_robot::RobotData,
+}
+
+impl Rig {
+    fn new(disturbances: &[Disturbance]) -> Rig {
+        let mut m = machine(TimeMode::Wall, f64::INFINITY, disturbances);
+        handle(&mut m, 100.0, Event::Start);
+        let model = arm6::load().expect("arm");
+        Rig {
+            js: m.core().state().clone(),
+            data: model.new_data(),
+            model,
+            m,
+            now: 100.0,
         }
-        other => panic!("{other:?}"),
+    }
+
+    /// One wall-clock step.
+    fn tick(&mut self) -> Vec<Action> {
+        self.now += 1e-3;
+        let out = handle(&mut self.m, self.now, Event::Tick);
+        if let Some(js) = joints(&out).pop() {
+            self.js = js;
+        }
+        out
+    }
+
+    /// Gravity compensation plus `extra` on joint 0, for the newest state.
+    fn command(&mut self, extra: f64) -> Vec<f64> {
+        let g = self
+            .model
+            .gravity_torques(&mut self.data, &self.js.q)
+            .expect("gravity");
+        let mut tau: Vec<f64> = g.iter().copied().collect();
+        tau[0] += extra;
+        tau
+    }
+
+    /// Answers the newest joint state (on time) with `tau`.
+    fn answer(&mut self, tau: Vec<f64>) -> Vec<Action> {
+        let cmd = TorqueCommand {
+            t: self.js.t,
+            seq: self.js.seq,
+            tau,
+        };
+        handle(&mut self.m, self.now, Event::Message(Msg::Torque(cmd)))
+    }
+
+    /// Steps `n` times answering each state with gravity + `extra`.
+    fn run_answered(&mut self, n: usize, extra: f64) {
+        for _ in 0..n {
+            self.tick();
+            let tau = self.command(extra);
+            self.answer(tau);
+        }
     }
 }
 
 #[test]
-fn wall_clock_steps_on_ticks_with_the_newest_valid_torque_on_the_active_clock() {
+fn wall_clock_holds_braked_until_an_on_time_stream_begins_then_follows_it() {
+    let mut r = Rig::new(&[]);
+    assert_eq!(r.m.state(), PeerState::Stopped, "holding from the start");
+    let q0 = r.js.q.clone();
+    for _ in 0..200 {
+        r.tick();
+    }
+    // Stamped on the active clock; held against gravity without commands.
+    assert!((r.js.t - 100.2).abs() < 1e-6, "{}", r.js.t);
+    for (a, b) in r.js.q.iter().zip(&q0) {
+        assert!((a - b).abs() < 1e-4, "drifted while held: {a} vs {b}");
+    }
+    // An on-time stream: still stopped for resume_after - 1 steps, then ok.
+    r.run_answered(99, 0.0);
+    assert_eq!(r.m.state(), PeerState::Stopped);
+    r.run_answered(2, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok);
+    // Now the commands drive the arm: a push on joint 0 moves it.
+    r.run_answered(200, 3.0);
+    assert!(r.js.qd[0] > 0.05, "qd0 = {}", r.js.qd[0]);
+}
+
+/// Joint speed under which the arm counts as at rest, rad/s.
+const REST: f64 = 5e-3;
+
+/// The controller dies mid-motion: after `torque_timeout` without a
+/// command the arm brakes to rest within the brake time and stays there.
+#[test]
+fn a_silent_controller_gets_a_protective_stop_at_rest_within_50_ms() {
+    let mut r = Rig::new(&[]);
+    r.run_answered(150, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok);
+    // Joint 0 at about 0.3 rad/s.
+    for _ in 0..400 {
+        r.tick();
+        let e = 20.0 * (0.3 - r.js.qd[0]);
+        let tau = r.command(e);
+        r.answer(tau);
+    }
+    assert!((r.js.qd[0] - 0.3).abs() < 0.05, "qd0 = {}", r.js.qd[0]);
+    let q_kill = r.js.q.clone();
+    let t_kill = r.js.t;
+    // Silence. The stop comes torque_timeout later.
+    let mut stopped_at = None;
+    let mut speeds = Vec::new();
+    for _ in 0..1000 {
+        let out = r.tick();
+        if stopped_at.is_none() && r.m.state() == PeerState::Stopped {
+            stopped_at = Some(r.js.t);
+            let h = out.iter().find_map(|a| match a.published() {
+                Some(Msg::Health(h)) => Some(h.clone()),
+                _ => None,
+            });
+            let h = h.expect("a change of state is reported at once");
+            assert_eq!(h.last_fault.map(|f| f.kind), Some(FaultKind::TorqueTimeout));
+        }
+        let speed = r.js.qd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        speeds.push((r.js.t, speed));
+    }
+    let stopped_at = stopped_at.expect("protective stop");
+    assert!(
+        (stopped_at - t_kill - 0.02).abs() <= 2.5e-3,
+        "stop {} ms after the last command",
+        (stopped_at - t_kill) * 1e3
+    );
+    // At rest (every joint below REST) from then on.
+    let rest_at = speeds
+        .iter()
+        .rposition(|&(_, v)| v >= REST)
+        .map_or(t_kill, |i| speeds[i].0);
+    assert!(
+        rest_at - stopped_at <= 0.05,
+        "at rest {} ms after the stop",
+        (rest_at - stopped_at) * 1e3
+    );
+    for (i, (a, b)) in r.js.q.iter().zip(&q_kill).enumerate() {
+        assert!(
+            (a - b).abs() <= 0.02,
+            "joint {i} drifted {} rad",
+            (a - b).abs()
+        );
+    }
+}
+
+/// Commands that keep arriving late (an overloaded host) stop the arm too,
+/// and they are not used; an on-time stream resumes it.
+#[test]
+fn late_commands_are_refused_and_stop_the_arm_after_the_deadline_window() {
+    let mut r = Rig::new(&[]);
+    r.run_answered(150, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok);
+    // Every command now answers the state of 5 steps ago (5 ms > 3 ms).
+    let mut history: Vec<JointState> = Vec::new();
+    let mut stopped_after = None;
+    for k in 0..50 {
+        r.tick();
+        history.push(r.js.clone());
+        if history.len() > 5 {
+            let old = history[history.len() - 6].clone();
+            let tau = r.command(0.0);
+            let cmd = TorqueCommand {
+                t: old.t,
+                seq: old.seq,
+                tau,
+            };
+            handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
+        }
+        if stopped_after.is_none() && r.m.state() == PeerState::Stopped {
+            stopped_after = Some(k);
+        }
+    }
+    let k = stopped_after.expect("a protective stop");
+    // Late answers begin at step 5 (a gap is only known once a command
+    // arrives); max_late of them stop the arm.
+    assert!(
+        (14..=16).contains(&k),
+        "stopped after {k} steps (max_late 10)"
+    );
+    let h = r.m.health.report(r.now);
+    assert_eq!(
+        h.last_fault.as_ref().map(|f| f.kind),
+        Some(FaultKind::DeadlineMissed)
+    );
+    assert!(
+        h.deadlines_missed >= 10 && h.dropped.out_of_order >= 40,
+        "{h:?}"
+    );
+    r.run_answered(101, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok, "an on-time stream resumes it");
+}
+
+/// A command that answers no joint state of ours (a stranger's, or one with
+/// the wrong time) is refused: the arm is as without it.
+#[test]
+fn a_strangers_torque_is_refused() {
+    let run = |hostile: bool| {
+        let mut r = Rig::new(&[]);
+        r.run_answered(150, 0.0);
+        for k in 0..50 {
+            r.tick();
+            if hostile && k == 10 {
+                for cmd in [
+                    TorqueCommand {
+                        t: r.js.t,
+                        seq: r.js.seq + 7,
+                        tau: vec![40.0; 6],
+                    },
+                    TorqueCommand {
+                        t: r.js.t + 0.5,
+                        seq: r.js.seq,
+                        tau: vec![40.0; 6],
+                    },
+                ] {
+                    handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
+                }
+            }
+            let tau = r.command(0.0);
+            r.answer(tau);
+        }
+        (r.js.q.clone(), r.m.health.report(0.0).dropped.refused)
+    };
+    let (clean, _) = run(false);
+    let (got, refused) = run(true);
+    assert_eq!(got, clean);
+    assert_eq!(refused, 2);
+}
+
+#[test]
+fn wall_clock_disturbances_are_on_the_active_clock() {
     let push = Disturbance {
-        t_start: 100.010,
-        t_end: 100.020,
+        t_start: 100.210,
+        t_end: 100.220,
         kind: DisturbanceKind::Push {
             force: [5.0, 0.0, 0.0],
             ramp: 0.0,
         },
     };
-    let mut m = machine(TimeMode::Wall, f64::INFINITY, &[push]);
-    handle(&mut m, 100.0, Event::Start);
-    // Stamped on the active clock from the start on.
-    let js = joints(&handle(&mut m, 100.001, Event::Tick));
-    assert!((js[0].t - 100.001).abs() < 1e-9, "{}", js[0].t);
-    // A bad torque keeps the previous one (zero), a good one is used.
-    let out = handle(&mut m, 100.001, Event::Message(torque(0, f64::NAN)));
-    assert!(out.iter().any(|a| matches!(a, Action::Log { .. })));
-    let mut short = TorqueCommand {
-        t: 0.0,
-        seq: 0,
-        tau: vec![1.0; 5],
-    };
-    handle(&mut m, 100.001, Event::Message(Msg::Torque(short.clone())));
-    short.tau.push(1.0);
-    handle(&mut m, 100.001, Event::Message(Msg::Torque(short)));
-    let mut truth = core();
-    truth.step(&[0.0; 6]).expect("step");
-    let want = truth.step(&[1.0; 6]).expect("step").clone();
-    let js = joints(&handle(&mut m, 100.002, Event::Tick));
-    assert_eq!(js[0].q, want.q);
-    // The scripted push acts from 10 ms after the start (active 100.010).
-    let mut forces = Vec::new();
-    for k in 3..25 {
-        let js = joints(&handle(&mut m, 100.0 + k as f64 * 1e-3, Event::Tick));
-        forces.push((js[0].t, js[0].interaction_force[0]));
-    }
-    for (t, f) in forces {
-        let on = (100.010 - 1e-9..100.020 - 1e-9).contains(&t);
+    let mut r = Rig::new(&[push]);
+    for _ in 0..230 {
+        r.tick();
+        let t = r.js.t;
+        let f = r.js.interaction_force[0];
+        let on = (100.210 - 1e-6..100.220 - 1e-6).contains(&t);
         assert_eq!(f, if on { 5.0 } else { 0.0 }, "t = {t}");
     }
 }
