@@ -65,9 +65,17 @@ pub struct Run {
 
 impl Run {
     /// Writes the scenario's parameters and opens the observer session
-    /// (listening on the observer port, as `dtp up` does).
+    /// (listening on the observer port, as `dtp up` does); lockstep.
     pub fn new(sc: &Scenario, dir: &Path) -> Run {
-        let params = sc.params();
+        Run::with_params(sc, sc.params(), dir, true)
+    }
+
+    /// The same on the wall clock (active time from now).
+    pub fn new_wall(sc: &Scenario, params: Params, dir: &Path) -> Run {
+        Run::with_params(sc, params, dir, false)
+    }
+
+    pub fn with_params(sc: &Scenario, params: Params, dir: &Path, lockstep: bool) -> Run {
         let path = dir.join("params.json");
         std::fs::write(&path, serde_json::to_string_pretty(&params).unwrap()).unwrap();
         let ports = free_ports(5);
@@ -76,8 +84,12 @@ impl Run {
             exe: dtp_exe(),
             ports: ports.clone(),
             params: path,
-            lockstep: true,
-            epoch: 0.0,
+            lockstep,
+            epoch: if lockstep {
+                0.0
+            } else {
+                dtp_peer::wall_now(0.0)
+            },
             until: sc.run_time,
             prefix: "dtp".into(),
             robot: "arm6".into(),
@@ -190,5 +202,89 @@ impl Run {
         }
         let r = self.rec.lock().map(|r| r.clone()).unwrap_or_default();
         r
+    }
+}
+
+/// Every message of some topics in arrival order, with the arrival time
+/// (restarts included: nothing is keyed by seq).
+pub struct Stream {
+    pub msgs: Arc<Mutex<Vec<(Instant, dtp_interfaces::Msg)>>>,
+    _subs: Vec<dtp_peer::zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Stream {
+    pub fn new(session: &dtp_peer::zenoh::Session, topics: &[dtp_interfaces::Topic]) -> Stream {
+        let msgs = Arc::new(Mutex::new(Vec::new()));
+        let mut subs = Vec::new();
+        for &t in topics {
+            let m = msgs.clone();
+            subs.push(
+                dtp_peer::link::subscribe(session, &Keys::default(), t, move |msg| {
+                    if let Some(msg) = msg {
+                        m.lock().unwrap().push((Instant::now(), msg));
+                    }
+                })
+                .expect("subscribe"),
+            );
+        }
+        Stream { msgs, _subs: subs }
+    }
+
+    pub fn snapshot(&self) -> Vec<(Instant, dtp_interfaces::Msg)> {
+        self.msgs.lock().unwrap().clone()
+    }
+
+    /// The newest joint-state time seen.
+    pub fn last_joint_t(&self) -> f64 {
+        self.msgs
+            .lock()
+            .unwrap()
+            .iter()
+            .rev()
+            .find_map(|(_, m)| match m {
+                dtp_interfaces::Msg::JointState(j) => Some(j.t),
+                _ => None,
+            })
+            .unwrap_or(f64::NEG_INFINITY)
+    }
+
+    /// Waits until a joint state at or after `t` (active time) was seen.
+    pub fn wait_joint_t(&self, t: f64, timeout: Duration) {
+        let start = Instant::now();
+        while self.last_joint_t() < t {
+            assert!(
+                start.elapsed() < timeout,
+                "no joint state at {t} s after {timeout:?} (newest {})",
+                self.last_joint_t()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Waits until `f` holds for some message seen after `since`.
+    pub fn wait_for(
+        &self,
+        since: Instant,
+        timeout: Duration,
+        what: &str,
+        f: impl Fn(&dtp_interfaces::Msg) -> bool,
+    ) {
+        let start = Instant::now();
+        loop {
+            if self
+                .msgs
+                .lock()
+                .unwrap()
+                .iter()
+                .any(|(at, m)| *at >= since && f(m))
+            {
+                return;
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "{what}: not seen within {timeout:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
 }

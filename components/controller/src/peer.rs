@@ -13,12 +13,13 @@
 //! - **Wall clock**: the newest reference, if it is fresh (younger than
 //!   `reference_timeout`) and close (within `max_reference_offset` of the
 //!   measured position and `max_orientation_offset` of the orientation).
-//!   Otherwise — at start and after a restart too — the controller **holds
-//!   the measured pose** ([`Reference::holding`], captured when the hold
-//!   begins), compliant as usual, and follows references again once one is
-//!   fresh and close: since the selector locks at d_max and the planner then
-//!   re-plans from the measured state, a (re)started controller rejoins the
-//!   motion without a jump.
+//!   Otherwise — at start and after a restart too, and while the sim reports
+//!   a protective stop — the controller **holds the measured pose**
+//!   ([`Reference::holding`], captured when the hold begins), compliant as
+//!   usual, and rejoins once a fresh reference is within `rejoin_offset`:
+//!   since the selector locks at d_max and the planner then re-plans from
+//!   the measured state, a (re)started controller rejoins the motion without
+//!   a jump.
 //! - A repeated joint state (the sim did not hear us) is answered again.
 //! - A reference farther than `max_reference_offset` is refused in both
 //!   modes (lockstep: a close one for the same tick takes precedence; a far
@@ -48,6 +49,12 @@ pub struct ControllerSafety {
     /// Refuse references farther than this from the measured position, m.
     /// Default (null): twice the selector's d_max (0.1 m with the paper's).
     pub max_reference_offset: Option<f64>,
+    /// Wall clock: a holding controller rejoins only a reference this close
+    /// to the measured position, m (hysteresis: it keeps following up to
+    /// `max_reference_offset`). The selector locks and the planner re-plans
+    /// from the measured state within one MPC period, so a close reference
+    /// comes soon. Default 0.01.
+    pub rejoin_offset: f64,
     /// Refuse references whose orientation is farther than this from the
     /// measured one, rad. Default 0.5.
     pub max_orientation_offset: f64,
@@ -63,6 +70,7 @@ impl Default for ControllerSafety {
         ControllerSafety {
             reference_timeout: 0.05,
             max_reference_offset: None,
+            rejoin_offset: 0.01,
             max_orientation_offset: 0.5,
             joint_state_timeout: 0.05,
             health_period: HEALTH_PERIOD,
@@ -76,6 +84,7 @@ impl ControllerSafety {
         for (f, v) in [
             ("reference_timeout", self.reference_timeout),
             ("max_reference_offset", offset),
+            ("rejoin_offset", self.rejoin_offset),
             ("max_orientation_offset", self.max_orientation_offset),
             ("joint_state_timeout", self.joint_state_timeout),
             ("health_period", self.health_period),
@@ -101,12 +110,16 @@ struct Limits {
 impl Limits {
     /// Whether `r` is close enough to `ee` to be tracked.
     fn close(&self, r: &Reference, ee: &EeState) -> bool {
+        self.within(r, ee, self.position)
+    }
+
+    /// Whether `r` is within `position` of `ee` (and the orientation limit).
+    fn within(&self, r: &Reference, ee: &EeState, position: f64) -> bool {
         let d: f64 = (0..3)
             .map(|i| (r.position[i] - ee.position[i]).powi(2))
             .sum::<f64>()
             .sqrt();
-        d <= self.position
-            && rotation_angle(&r.quaternion_xyzw, &ee.quaternion_xyzw) <= self.orientation
+        d <= position && rotation_angle(&r.quaternion_xyzw, &ee.quaternion_xyzw) <= self.orientation
     }
 }
 
@@ -138,6 +151,8 @@ pub struct ControllerMachine {
     last_ee: Option<EeState>,
     /// Wall clock: when the last joint state arrived.
     last_joint: Option<f64>,
+    /// Wall clock: the sim reports a protective stop.
+    arm_stopped: bool,
     tau: Vec<f64>,
     health: HealthMonitor,
 }
@@ -168,6 +183,7 @@ impl ControllerMachine {
             answered: None,
             last_ee: None,
             last_joint: None,
+            arm_stopped: false,
             tau: vec![0.0; dof],
             health: HealthMonitor::new("controller", safety.health_period),
         }
@@ -184,7 +200,7 @@ impl ControllerMachine {
 
     fn on_joint(&mut self, now: f64, js: JointState, out: &mut Vec<Action>) {
         if let Some(a) = &self.answered {
-            if a.seq == js.seq {
+            if a.seq == js.seq && a.t == js.t {
                 // The sim repeated a step (it did not hear us): answer again.
                 out.push(Action::Publish(Msg::Torque(a.clone())));
                 if let Some(ee) = self.last_ee {
@@ -194,9 +210,22 @@ impl ControllerMachine {
             }
         }
         if !self.lockstep() {
-            if self.answered.as_ref().is_some_and(|a| js.seq < a.seq) {
+            // By time, not seq: a restarted sim counts its steps from 0 again.
+            if self.answered.as_ref().is_some_and(|a| js.t <= a.t) {
                 self.health.dropped(DropReason::OutOfOrder);
                 return;
+            }
+            if js.t > now + 1.0 {
+                self.health.dropped(DropReason::OutOfStep);
+                return;
+            }
+            // After a gap (a restarted sim, a cut link) the arm may be
+            // anywhere: the hold is taken anew from this measurement.
+            if self
+                .last_joint
+                .is_none_or(|at| now - at > self.safety.joint_state_timeout)
+            {
+                self.hold = None;
             }
             self.last_joint = Some(now);
             let r = self.wall_reference(now, &js, out);
@@ -248,26 +277,31 @@ impl ControllerMachine {
         js: &JointState,
         out: &mut Vec<Action>,
     ) -> Option<Reference> {
-        let ee = match self.last_ee {
-            Some(ee) => ee,
-            None => match self.core.measure(js) {
-                Ok(ee) => ee,
-                Err(e) => {
-                    self.health.dropped(DropReason::Refused);
-                    out.push(Action::warn(format!(
-                        "joint state seq {} refused: {e}",
-                        js.seq
-                    )));
-                    return None;
-                }
-            },
+        let ee = match self.core.measure(js) {
+            Ok(ee) => ee,
+            Err(e) => {
+                self.health.dropped(DropReason::Refused);
+                out.push(Action::warn(format!(
+                    "joint state seq {} refused: {e}",
+                    js.seq
+                )));
+                return None;
+            }
+        };
+        // Following, a reference is used up to max_reference_offset away;
+        // holding, it is rejoined only within rejoin_offset.
+        let reach = if self.hold.is_some() {
+            self.safety.rejoin_offset
+        } else {
+            self.limits.position
         };
         let why = match self.reference {
+            _ if self.arm_stopped => Some(FaultKind::ArmStopped),
             None => Some(FaultKind::Startup),
             Some((_, at)) if now - at > self.safety.reference_timeout => {
                 Some(FaultKind::ReferenceStale)
             }
-            Some((r, _)) if !self.limits.close(&r, &ee) => Some(FaultKind::ReferenceFar),
+            Some((r, _)) if !self.limits.within(&r, &ee, reach) => Some(FaultKind::ReferenceFar),
             Some(_) => None,
         };
         match why {
@@ -281,6 +315,9 @@ impl ControllerMachine {
                 let (timeout, limit) = (self.safety.reference_timeout, self.limits.position);
                 let detail = move || match kind {
                     FaultKind::Startup => "started: holding the measured pose".to_string(),
+                    FaultKind::ArmStopped => {
+                        "the sim reports a protective stop: holding the measured pose".to_string()
+                    }
                     FaultKind::ReferenceStale => {
                         format!(
                             "no reference for {} ms: holding the measured pose",
@@ -426,7 +463,7 @@ impl Machine for ControllerMachine {
     }
 
     fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::JointState, Topic::Reference]
+        &[Topic::JointState, Topic::Reference, Topic::Health]
     }
 
     fn publications(&self) -> &'static [Topic] {
@@ -448,6 +485,9 @@ impl Machine for ControllerMachine {
         match event {
             Event::Message(Msg::JointState(js)) => self.on_joint(now, js, out),
             Event::Message(Msg::Reference(r)) => self.on_reference(now, r, out),
+            Event::Message(Msg::Health(h)) if h.peer == "sim" && !self.lockstep() => {
+                self.arm_stopped = h.state == PeerState::Stopped;
+            }
             Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
             Event::Tick => self.on_tick(now, out),
             _ => {}

@@ -569,7 +569,7 @@ const FAULT_FIELDS: &[Field] = &[
     f(
         "kind",
         Ty::Enum(&FaultKind::NAMES),
-        "torque_timeout, deadline_missed, startup, reference_stale, reference_far, joint_state_stale, ee_stale, lock_stale, planner_silent",
+        "torque_timeout, deadline_missed, startup, reference_stale, reference_far, joint_state_stale, ee_stale, lock_stale, planner_silent, arm_stopped",
     ),
     f("t", Ty::F64, "when it started, s"),
     f("detail", Ty::Str, "what happened"),

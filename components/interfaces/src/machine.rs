@@ -313,7 +313,8 @@ pub trait Machine: Send {
     fn name(&self) -> &'static str;
     /// Topics this machine receives.
     fn subscriptions(&self) -> &'static [Topic];
-    /// Topics this machine publishes (never one of its subscriptions).
+    /// Topics this machine publishes (a machine never receives its own
+    /// messages, even on a topic it also subscribes to, e.g. health).
     fn publications(&self) -> &'static [Topic];
     /// Queryables this machine answers.
     fn services(&self) -> &'static [Service] {

@@ -318,10 +318,13 @@ pub enum FaultKind {
     /// Selector: no planner status for `planner_timeout` (it keeps
     /// following the last horizon).
     PlannerSilent,
+    /// Controller, selector: the sim reports a protective stop; they hold
+    /// until it is back.
+    ArmStopped,
 }
 
 impl FaultKind {
-    pub const NAMES: [&'static str; 9] = [
+    pub const NAMES: [&'static str; 10] = [
         "torque_timeout",
         "deadline_missed",
         "startup",
@@ -331,6 +334,7 @@ impl FaultKind {
         "ee_stale",
         "lock_stale",
         "planner_silent",
+        "arm_stopped",
     ];
 }
 

@@ -69,7 +69,9 @@ pub fn decode_sample(topic: Topic, sample: &Sample) -> Option<Msg> {
 }
 
 /// Declares a subscriber on `topic` calling `f` with every decoded message,
-/// or `None` for a payload that did not decode (already logged).
+/// or `None` for a payload that did not decode (already logged). Only other
+/// sessions' puts are received: a peer never hears itself (its callbacks run
+/// with its machine locked, so hearing its own put would deadlock).
 pub fn subscribe<F>(
     session: &zenoh::Session,
     keys: &Keys,
@@ -82,6 +84,7 @@ where
     let key = topic.key(keys);
     session
         .declare_subscriber(key.clone())
+        .allowed_origin(zenoh::sample::Locality::Remote)
         .callback(move |sample| f(decode_sample(topic, &sample)))
         .wait()
         .map_err(|source| PeerError::Declare {

@@ -255,7 +255,6 @@ pub fn run<M: Machine + 'static>(
     let name = machine.name();
     let mut publishers = HashMap::new();
     for &t in machine.publications() {
-        debug_assert!(!machine.subscriptions().contains(&t));
         publishers.insert(t, publisher(session, keys, t, name)?);
     }
     let subscriptions = machine.subscriptions();

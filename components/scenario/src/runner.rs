@@ -44,7 +44,8 @@ pub struct Bus {
     nodes: Vec<Box<dyn Machine>>,
     /// Subscribers of each topic (by [`Topic::index`]), in node order.
     subs: Vec<Vec<usize>>,
-    queue: VecDeque<Msg>,
+    /// Published messages and who published them.
+    queue: VecDeque<(usize, Msg)>,
     /// Every message published.
     pub recording: Recording,
     /// Every log line, in order.
@@ -82,7 +83,7 @@ impl Bus {
             match a {
                 Action::Publish(m) => {
                     self.recording.record(&m);
-                    self.queue.push_back(m);
+                    self.queue.push_back((i, m));
                 }
                 Action::Ask(service) => {
                     for reply in self.ask(i, service) {
@@ -136,14 +137,17 @@ impl Bus {
         for i in 0..self.nodes.len() {
             self.deliver(i, Event::Start);
         }
-        while let Some(m) = self.queue.pop_front() {
+        while let Some((from, m)) = self.queue.pop_front() {
             if let Msg::JointState(js) = &m {
                 on_joint(js.t);
             }
             let t = m.topic().index();
             for k in 0..self.subs[t].len() {
                 let j = self.subs[t][k];
-                self.deliver(j, Event::Message(m.clone()));
+                // As on zenoh: a machine never hears its own messages.
+                if j != from {
+                    self.deliver(j, Event::Message(m.clone()));
+                }
             }
         }
     }

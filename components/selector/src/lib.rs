@@ -227,11 +227,20 @@ impl Selector {
                 self.t_cum = t - t_m;
                 (interpolate(&self.t, &self.x, t_m), false)
             }
-            _ => {
-                // Unlocked, or locked on the very first tick of a horizon
-                // (nothing to wait at yet): follow the horizon.
+            (true, None) => {
+                // Locked on the very first tick of a horizon (e.g. one a
+                // restarted selector picked up while the arm was held): the
+                // reference waits at the horizon's start x_{k,0} instead of
+                // jumping to where the horizon is now; the time since
+                // t_{k,0} is locked time.
+                let t_m = candidate_tm.min(self.t[0]);
+                self.t_m = Some(t_m);
+                self.t_cum = t - t_m;
+                (interpolate(&self.t, &self.x, t_m), false)
+            }
+            (false, _) => {
                 self.t_m = Some(candidate_tm);
-                (candidate, !lock)
+                (candidate, true)
             }
         };
         self.locked = lock;

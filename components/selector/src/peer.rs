@@ -16,7 +16,8 @@
 //! - Each tick publishes the lock state first (the planner needs it), then
 //!   the reference (which releases the controller).
 //! - **Safety** (wall clock): a stale EE state (older than `ee_timeout`: the
-//!   controller or its link is gone) → the reference stops advancing and
+//!   controller or its link is gone), or a protective stop reported by the
+//!   sim → the reference stops advancing and
 //!   holds (the locked branch, so the time counts as locked time and the
 //!   planner re-plans from the measured state when it is back); a silent
 //!   planner (no status for `planner_timeout`) → it keeps following the last
@@ -117,6 +118,8 @@ pub struct SelectorMachine {
     /// Wall clock: t_{k,0} of the adopted horizon.
     adopted_t0: Option<f64>,
     active_goal: Option<ActiveGoal>,
+    /// Wall clock: the sim reports a protective stop.
+    arm_stopped: bool,
     health: HealthMonitor,
 }
 
@@ -139,6 +142,7 @@ impl SelectorMachine {
             status_at: None,
             adopted_t0: None,
             active_goal: None,
+            arm_stopped: false,
             health: HealthMonitor::new("selector", safety.health_period),
         }
     }
@@ -362,7 +366,15 @@ impl SelectorMachine {
             return;
         };
         let stale = now - self.ee_at > self.safety.ee_timeout;
-        if stale {
+        if self.arm_stopped {
+            self.health.enter(
+                PeerState::Holding,
+                FaultKind::ArmStopped,
+                now,
+                || "the sim reports a protective stop: holding the reference".into(),
+                out,
+            );
+        } else if stale {
             let timeout = self.safety.ee_timeout;
             self.health.enter(
                 PeerState::Holding,
@@ -391,7 +403,7 @@ impl SelectorMachine {
         } else {
             self.health.ok(now, out);
         }
-        self.tick_with(now, &ee, stale, out);
+        self.tick_with(now, &ee, stale || self.arm_stopped, out);
         self.health.publish_if_due(now, now, out);
     }
 }
@@ -407,6 +419,7 @@ impl Machine for SelectorMachine {
             Topic::PlannerStatus,
             Topic::EeState,
             Topic::GoalActive,
+            Topic::Health,
         ]
     }
 
@@ -440,6 +453,9 @@ impl Machine for SelectorMachine {
             Event::Message(Msg::Horizon(h)) => self.on_horizon(now, h, out),
             Event::Message(Msg::PlannerStatus(st)) => self.on_status(now, st, out),
             Event::Message(Msg::EeState(ee)) => self.on_ee(now, ee, out),
+            Event::Message(Msg::Health(h)) if h.peer == "sim" && !self.lockstep() => {
+                self.arm_stopped = h.state == PeerState::Stopped;
+            }
             Event::Message(Msg::GoalActive(g)) => {
                 if self.active_goal.is_some_and(|a| g.goal_id < a.goal_id) {
                     self.health.dropped(DropReason::OutOfOrder);

@@ -232,3 +232,22 @@ proptest! {
         }
     }
 }
+
+/// A horizon that is already out of reach when adopted (e.g. picked up by a
+/// restarted selector while the arm was held): the reference does not jump
+/// to where the horizon is now but waits at its start x_{k,0}, and the time
+/// since t_{k,0} is locked time; once the arm is there, it follows on.
+#[test]
+fn a_horizon_out_of_reach_on_its_first_tick_waits_at_its_start() {
+    let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
+    // From x = 0 at t = 1 s, 0.1 m/s: at t = 2 s it is 0.1 m along.
+    s.set_horizon(&ramp(1, 1.0, 2.0, 0.0, 0.1)).unwrap();
+    let r = s.step(2.0, &ee(2.0, [0.0; 3]));
+    assert!(r.locked && r.velocity == [0.0; 3]);
+    assert_eq!(r.position[0], 0.0, "waits at x_{{k,0}}, not at 0.1 m");
+    assert!((r.t_cum - 1.0).abs() < 1e-12, "t_cum = {}", r.t_cum);
+    // The arm is there: the reference follows from the start, continuously.
+    let r = s.step(2.01, &ee(2.01, [0.0; 3]));
+    assert!(!r.locked);
+    assert!((r.position[0] - 0.001).abs() < 1e-9, "{:?}", r.position);
+}

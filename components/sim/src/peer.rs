@@ -16,9 +16,11 @@
 //!   valid command for `torque_timeout`, or when more than `max_late` of the
 //!   last `deadline_window` steps had no on-time command (the deadline
 //!   monitor: an overloaded host), the arm brakes to rest with a bounded
-//!   deceleration and holds its joints; it resumes only after
-//!   `resume_after` consecutive steps with on-time commands. It starts in
-//!   that stop too, until the controller's stream begins.
+//!   deceleration and holds its joints; it resumes only once the stream is
+//!   on time again (at most `resume_max_late` of the last `resume_after`
+//!   steps without an on-time command), blending from
+//!   the brake's torque to the commands' over `resume_ramp` (a soft start).
+//!   It starts in that stop too, until the controller's stream begins.
 //! - It stops stepping at `until` (and, with `exit_at_until`, exits printing
 //!   the final joint state).
 //! - Health (`…/health/sim`): ok / stopped with the reason, drops, late
@@ -49,9 +51,16 @@ pub struct SimSafety {
     /// Steps without an on-time command, in the window, that stop the arm.
     /// Default 10.
     pub max_late: u32,
-    /// Consecutive steps with an on-time command needed to resume. Default
-    /// 100.
+    /// Resume when at most `resume_max_late` of the last `resume_after`
+    /// steps had no on-time command. Default 100.
     pub resume_after: u32,
+    /// See `resume_after`. Default 2.
+    pub resume_max_late: u32,
+    /// On resuming, the torque is blended from the brake's to the commands'
+    /// over this long, s (a soft start: the reference may be up to d_max
+    /// away while the selector is locked, until the planner re-plans from the
+    /// measured state). Default 0.5.
+    pub resume_ramp: f64,
     /// The brake.
     pub stop: StopConfig,
     /// Period of the health reports, s. Default 0.5.
@@ -66,6 +75,8 @@ impl Default for SimSafety {
             deadline_window: 100,
             max_late: 10,
             resume_after: 100,
+            resume_max_late: 2,
+            resume_ramp: 0.5,
             stop: StopConfig::default(),
             health_period: HEALTH_PERIOD,
         }
@@ -81,6 +92,7 @@ impl SimSafety {
         for (f, v) in [
             ("torque_timeout", self.torque_timeout),
             ("command_deadline", self.command_deadline),
+            ("resume_ramp", self.resume_ramp),
             ("health_period", self.health_period),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -90,8 +102,14 @@ impl SimSafety {
         if self.deadline_window == 0 || self.max_late == 0 || self.max_late > self.deadline_window {
             return Err(bad("max_late", "needs 0 < max_late <= deadline_window"));
         }
-        if self.resume_after == 0 {
-            return Err(bad("resume_after", "must be > 0"));
+        if self.resume_after == 0 || self.resume_after > self.deadline_window {
+            return Err(bad(
+                "resume_after",
+                "needs 0 < resume_after <= deadline_window",
+            ));
+        }
+        if self.resume_max_late >= self.max_late {
+            return Err(bad("resume_max_late", "must be < max_late"));
         }
         self.stop.validate()
     }
@@ -156,7 +174,10 @@ pub struct SimMachine {
     /// on-time command (a late command arrived, or a gap before the next
     /// on-time one). Complete silence is the torque timeout's.
     misses: std::collections::VecDeque<u64>,
-    on_time_run: u32,
+    /// The steps, within the window, that had an on-time command.
+    on_time: std::collections::VecDeque<u64>,
+    /// Resuming: the simulator time the ramp began.
+    ramp_from: Option<f64>,
 }
 
 impl SimMachine {
@@ -183,7 +204,8 @@ impl SimMachine {
             fresh: false,
             steps: 0,
             misses: std::collections::VecDeque::with_capacity(window + 1),
-            on_time_run: 0,
+            on_time: std::collections::VecDeque::with_capacity(window + 1),
+            ramp_from: None,
         }
     }
 
@@ -367,8 +389,19 @@ impl SimMachine {
             self.misses.pop_front();
         }
         let late_count = self.misses.len() as u32;
-        self.on_time_run = if self.fresh { self.on_time_run + 1 } else { 0 };
+        if self.fresh {
+            self.on_time.push_back(self.steps);
+        }
         self.fresh = false;
+        let recent = u64::from(s.resume_after);
+        while self
+            .on_time
+            .front()
+            .is_some_and(|&m| m + recent <= self.steps)
+        {
+            self.on_time.pop_front();
+        }
+        let stream_ok = self.on_time.len() as u64 + u64::from(s.resume_max_late) >= recent;
         let silent = self.last_command.is_none_or(|t| now - t > s.torque_timeout);
         let fault = if silent {
             Some(FaultKind::TorqueTimeout)
@@ -377,8 +410,10 @@ impl SimMachine {
         } else {
             None
         };
-        match (self.stop.engaged(), fault) {
+        let braking = self.stop.engaged() && self.ramp_from.is_none();
+        match (braking, fault) {
             (false, Some(kind)) => {
+                self.ramp_from = None;
                 let st = self.core.state().clone();
                 self.stop.engage(st.t, &st.q, &st.qd);
                 let (late, window) = (late_count, s.deadline_window);
@@ -398,8 +433,8 @@ impl SimMachine {
                     out,
                 );
             }
-            (true, None) if self.on_time_run >= s.resume_after => {
-                self.stop.release();
+            (true, None) if stream_ok => {
+                self.ramp_from = Some(self.core.state().t);
                 self.misses.clear();
                 self.health.ok(self.current.t, out);
             }
@@ -418,6 +453,17 @@ impl SimMachine {
             let stepped = if self.stop.engaged() {
                 let mut tau = std::mem::take(&mut self.stop_tau);
                 let r = self.stop.torque(&mut self.core, &mut tau);
+                // Resuming: blend from the brake to the commands.
+                if let Some(t0) = self.ramp_from {
+                    let s = ((self.core.state().t - t0) / self.cfg.safety.resume_ramp).min(1.0);
+                    for (b, c) in tau.iter_mut().zip(&self.latest_tau) {
+                        *b += s * (c - *b);
+                    }
+                    if s >= 1.0 {
+                        self.ramp_from = None;
+                        self.stop.release();
+                    }
+                }
                 let stepped = match r {
                     Ok(()) => self.step(now, &tau, out),
                     Err(e) => {

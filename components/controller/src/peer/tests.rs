@@ -210,17 +210,18 @@ fn wall_clock_holds_the_measured_pose_on_start_stale_and_far_references() {
     let out = feed_at(&mut m, 1.0, Msg::JointState(js(0)));
     assert_eq!(torque_of(&out), expected_tau(&[], 0, &hold0));
     assert_eq!(m.state(), PeerState::Holding, "holding from the start");
-    // A close reference, fresh: followed.
-    let near = reference(10_000, 0.02);
+    // A close reference (within rejoin_offset, 1 cm), fresh: followed.
+    let near = reference(10_000, 0.005);
     feed_at(&mut m, 1.001, Msg::Reference(near));
     let out = feed_at(&mut m, 1.002, Msg::JointState(js(1)));
     assert_eq!(torque_of(&out), expected_tau(&[0], 1, &near));
     assert_eq!(m.state(), PeerState::Ok);
-    // 60 ms later without a reference: the pose measured then is held
+    // 60 ms later (no reference, and a gap in joint states too): the pose
+    // measured then is held
     // (and kept, even as later joint states come).
     feed_at(&mut m, 1.062, Msg::JointState(js(2)));
     assert_eq!(m.state(), PeerState::Holding);
-    let held = Reference::holding(&truth_measured(&[0, 1]));
+    let held = Reference::holding(&truth_measured(&[0, 1, 2]));
     let out = feed_at(&mut m, 1.063, Msg::JointState(js(3)));
     assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2], 3, &held));
     // A fresh but far reference (0.2 m): still holding, the same pose.
@@ -231,12 +232,43 @@ fn wall_clock_holds_the_measured_pose_on_start_stale_and_far_references() {
     let h = m.health.report(1.071);
     assert_eq!(h.last_fault.map(|f| f.kind), Some(FaultKind::ReferenceFar));
     assert_eq!(h.faults, 2, "stale, then far (the start is not a fault)");
-    // Close and fresh again: followed.
-    let back = reference(1_080_000, 0.01);
+    // Within max_reference_offset but not rejoin_offset: still holding
+    // (hysteresis: a holding controller rejoins only a close reference).
+    let nearish = reference(1_075_000, 0.03);
+    feed_at(&mut m, 1.075, Msg::Reference(nearish));
+    let out = feed_at(&mut m, 1.076, Msg::JointState(js(5)));
+    assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2, 3, 4], 5, &held));
+    // Close and fresh again: followed — and then followed further out too.
+    let back = reference(1_080_000, 0.005);
     feed_at(&mut m, 1.08, Msg::Reference(back));
-    let out = feed_at(&mut m, 1.081, Msg::JointState(js(5)));
-    assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2, 3, 4], 5, &back));
+    let out = feed_at(&mut m, 1.081, Msg::JointState(js(6)));
+    assert_eq!(torque_of(&out), expected_tau(&[0, 1, 2, 3, 4, 5], 6, &back));
     assert_eq!(m.state(), PeerState::Ok);
+    let out_there = reference(1_085_000, 0.06);
+    feed_at(&mut m, 1.085, Msg::Reference(out_there));
+    let out = feed_at(&mut m, 1.086, Msg::JointState(js(7)));
+    assert_eq!(
+        torque_of(&out),
+        expected_tau(&[0, 1, 2, 3, 4, 5, 6], 7, &out_there)
+    );
+    // The sim reports a protective stop: hold the measured pose.
+    let stop = dtp_interfaces::Health {
+        t: 1.09,
+        peer: "sim".into(),
+        state: PeerState::Stopped,
+        last_fault: None,
+        faults: 1,
+        dropped: Default::default(),
+        deadlines_missed: 0,
+    };
+    feed_at(&mut m, 1.09, Msg::Health(stop));
+    feed_at(&mut m, 1.09, Msg::Reference(reference(1_090_000, 0.005)));
+    feed_at(&mut m, 1.091, Msg::JointState(js(8)));
+    assert_eq!(m.state(), PeerState::Holding);
+    assert_eq!(
+        m.health.report(0.0).last_fault.map(|f| f.kind),
+        Some(FaultKind::ArmStopped)
+    );
 }
 
 /// The EE state the core measures after the joint states `history`.

@@ -186,14 +186,22 @@ fn wall_clock_holds_braked_until_an_on_time_stream_begins_then_follows_it() {
     for (a, b) in r.js.q.iter().zip(&q0) {
         assert!((a - b).abs() < 1e-4, "drifted while held: {a} vs {b}");
     }
-    // An on-time stream: still stopped for resume_after - 1 steps, then ok.
-    r.run_answered(99, 0.0);
+    // An on-time stream: still stopped until resume_after - resume_max_late
+    // (98) of the last 100 steps had an on-time command, then ok.
+    r.run_answered(97, 0.0);
     assert_eq!(r.m.state(), PeerState::Stopped);
     r.run_answered(2, 0.0);
     assert_eq!(r.m.state(), PeerState::Ok);
-    // Now the commands drive the arm: a push on joint 0 moves it.
-    r.run_answered(200, 3.0);
-    assert!(r.js.qd[0] > 0.05, "qd0 = {}", r.js.qd[0]);
+    // The commands take over gradually (the resume ramp, 0.5 s): a push on
+    // joint 0 moves it, more and more.
+    r.run_answered(100, 3.0);
+    let early = r.js.qd[0];
+    r.run_answered(500, 3.0);
+    assert!(
+        r.js.qd[0] > 0.05 && early < 0.5 * r.js.qd[0],
+        "qd0 {early} then {}",
+        r.js.qd[0]
+    );
 }
 
 /// Joint speed under which the arm counts as at rest, rad/s.
@@ -204,7 +212,7 @@ const REST: f64 = 5e-3;
 #[test]
 fn a_silent_controller_gets_a_protective_stop_at_rest_within_50_ms() {
     let mut r = Rig::new(&[]);
-    r.run_answered(150, 0.0);
+    r.run_answered(700, 0.0);
     assert_eq!(r.m.state(), PeerState::Ok);
     // Joint 0 at about 0.3 rad/s.
     for _ in 0..400 {

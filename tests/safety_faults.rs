@@ -1,0 +1,288 @@
+//! Faults on the wall clock, as a user meets them: each peer killed
+//! mid-motion (t = 4 s of the paper's free motion) and restarted 1 s later,
+//! with four real peer processes on loopback. What the arm did is measured
+//! from the traffic: drift and rest after the controller dies, the tip
+//! speed when it comes back, reference steps, completion.
+//!
+//! Bounds are generous and independent of the machine's load: times are
+//! the simulator's own (joint-state stamps), not the wall clock.
+
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
+#[path = "zenoh_harness.rs"]
+mod harness;
+
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use dtp_interfaces::{EeState, FaultKind, Health, Msg, PeerState, RunStatus, Topic};
+use dtp_scenario::Scenario;
+use harness::{Run, Stream};
+
+/// Wall-clock runs use every core: one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const T: Duration = Duration::from_secs(90);
+/// Joint speed under which the arm is at rest, rad/s (mm/s at the tip).
+const REST: f64 = 5e-3;
+const D_MAX: f64 = 0.05;
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// A wall-clock free motion (10 s, run until 22 s) with `peer` killed at
+/// t = 4 s and restarted `down` later; returns the traffic and when the
+/// peer was killed and restarted (wall instants).
+fn kill_and_restart(
+    peer: &str,
+    down: Duration,
+) -> (Vec<(Instant, Msg)>, Instant, Instant, Scenario) {
+    let dir = harness::scratch(&format!("fault-{peer}"));
+    let mut sc = Scenario::builtin("free").unwrap();
+    sc.run_time = 22.0;
+    let mut run = Run::new_wall(&sc, sc.params(), &dir);
+    let stream = Stream::new(
+        &run.session,
+        &[
+            Topic::JointState,
+            Topic::EeState,
+            Topic::Reference,
+            Topic::PlannerStatus,
+            Topic::Health,
+        ],
+    );
+    for p in ["planner", "selector", "controller", "sim"] {
+        run.start(p);
+    }
+    run.observe();
+    stream.wait_joint_t(4.0, T);
+    run.kill(peer);
+    let killed = Instant::now();
+    // The outage itself (fault injection, not a wait for a message).
+    std::thread::sleep(down);
+    run.start(peer);
+    let restarted = Instant::now();
+    // The restarted sim counts from its own start; the others on the active clock.
+    let end = if peer == "sim" { 21.0 } else { 21.5 };
+    stream.wait_joint_t(end, T);
+    run.stop_all();
+    let msgs = stream.snapshot();
+    if let Ok(path) = std::env::var("DTP_DUMP") {
+        let lines: Vec<String> = msgs
+            .iter()
+            .map(|(at, m)| {
+                let rel = if *at >= restarted {
+                    (*at - restarted).as_secs_f64()
+                } else {
+                    -(restarted - *at).as_secs_f64()
+                };
+                let kind = format!("{:?}", m.topic());
+                let body = match m {
+                    Msg::EeState(e) => serde_json::to_string(e).unwrap(),
+                    Msg::Reference(r) => serde_json::to_string(r).unwrap(),
+                    Msg::Health(h) => serde_json::to_string(h).unwrap(),
+                    Msg::PlannerStatus(h) => serde_json::to_string(h).unwrap(),
+                    Msg::JointState(j) => serde_json::to_string(j).unwrap(),
+                    _ => String::new(),
+                };
+                format!("{rel:.4} {kind} {body}")
+            })
+            .collect();
+        std::fs::write(path, lines.join("\n")).unwrap();
+    }
+    (msgs, killed, restarted, sc)
+}
+
+fn ee_states(msgs: &[(Instant, Msg)]) -> Vec<(Instant, EeState)> {
+    msgs.iter()
+        .filter_map(|(at, m)| match m {
+            Msg::EeState(e) => Some((*at, *e)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn healths(msgs: &[(Instant, Msg)], peer: &str) -> Vec<(Instant, Health)> {
+    msgs.iter()
+        .filter_map(|(at, m)| match m {
+            Msg::Health(h) if h.peer == peer => Some((*at, h.clone())),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The motion reached the target: the last EE state within 1 mm of it.
+fn assert_completes(msgs: &[(Instant, Msg)], sc: &Scenario) {
+    let ee = ee_states(msgs);
+    let start = ee.first().unwrap().1.position;
+    let target = [
+        start[0] + sc.target_offset[0],
+        start[1] + sc.target_offset[1],
+        start[2] + sc.target_offset[2],
+    ];
+    let last = ee.last().unwrap().1;
+    let err = norm(sub(last.position, target));
+    assert!(err < 1e-3, "final error {err} m at t = {}", last.t);
+}
+
+/// The largest step between successive references after `since`, m.
+fn max_reference_step(msgs: &[(Instant, Msg)], since: Instant) -> f64 {
+    let refs: Vec<[f64; 3]> = msgs
+        .iter()
+        .filter(|(at, _)| *at >= since)
+        .filter_map(|(_, m)| match m {
+            Msg::Reference(r) => Some(r.position),
+            _ => None,
+        })
+        .collect();
+    refs.windows(2)
+        .map(|w| norm(sub(w[1], w[0])))
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins_gently() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (msgs, killed, restarted, sc) = kill_and_restart("controller", Duration::from_secs(1));
+    // The controller's last EE state (and so the last torque the sim had).
+    let ee = ee_states(&msgs);
+    let (_, last) = *ee.iter().rev().find(|(at, _)| *at < killed).unwrap();
+    let t_dead = last.t;
+    let back = ee.iter().find(|(at, _)| *at >= restarted).unwrap().1.t;
+    let joints: Vec<_> = msgs
+        .iter()
+        .filter_map(|(_, m)| match m {
+            Msg::JointState(j) if j.t >= t_dead && j.t < back => Some(j.clone()),
+            _ => None,
+        })
+        .collect();
+    let q_dead = joints.first().unwrap().q.clone();
+    // Protective stop, for the torque timeout.
+    let sim = healths(&msgs, "sim");
+    let stop = sim
+        .iter()
+        .find(|(at, h)| *at >= killed && h.state == PeerState::Stopped)
+        .map(|(_, h)| h.clone())
+        .expect("the sim reports a protective stop");
+    let fault = stop.last_fault.clone().unwrap();
+    let seen: Vec<String> = sim
+        .iter()
+        .map(|(at, h)| {
+            let rel = if *at >= killed {
+                (*at - killed).as_secs_f64()
+            } else {
+                -(killed - *at).as_secs_f64()
+            };
+            format!(
+                "{rel:.3} {:?} {:?}",
+                h.state,
+                h.last_fault.as_ref().map(|f| f.kind)
+            )
+        })
+        .collect();
+    assert_eq!(
+        fault.kind,
+        FaultKind::TorqueTimeout,
+        "sim health: {seen:#?}"
+    );
+    // At rest within 50 ms of the timeout (+ 20 ms for a loaded machine's
+    // late ticks), and still at rest until the controller is back.
+    let rest_from = joints
+        .iter()
+        .rposition(|j| j.qd.iter().any(|v| v.abs() >= REST))
+        .map_or(t_dead, |i| joints[i].t);
+    let rest_after = rest_from - t_dead;
+    let drift = joints
+        .iter()
+        .flat_map(|j| j.q.iter().zip(&q_dead).map(|(a, b)| (a - b).abs()))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "controller killed: stop {:.1} ms, at rest {:.1} ms after its last command, drift {:.4} rad",
+        (fault.t - t_dead) * 1e3,
+        rest_after * 1e3,
+        drift
+    );
+    assert!(
+        rest_after <= 0.02 + 0.05 + 0.02,
+        "at rest {rest_after} s after"
+    );
+    assert!(drift <= 0.02, "joints drifted {drift} rad");
+    assert!(back - rest_from > 0.5, "stayed at rest until the restart");
+    // The restarted controller: gentle, and the motion completes.
+    let peak = ee
+        .iter()
+        .filter(|(at, _)| *at >= restarted)
+        .map(|(_, e)| norm(e.velocity))
+        .fold(0.0, f64::max);
+    eprintln!("controller restarted: peak tip speed {peak:.3} m/s");
+    assert!(peak <= 0.25, "peak tip speed {peak} m/s after the restart");
+    assert_completes(&msgs, &sc);
+}
+
+#[test]
+fn a_killed_selector_or_planner_is_picked_up_again_and_the_motion_completes() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for peer in ["selector", "planner"] {
+        let (msgs, killed, _, sc) = kill_and_restart(peer, Duration::from_secs(1));
+        let step = max_reference_step(&msgs, killed);
+        let peak = ee_states(&msgs)
+            .iter()
+            .map(|(_, e)| norm(e.velocity))
+            .fold(0.0, f64::max);
+        eprintln!(
+            "{peer} restarted: largest reference step {step:.4} m, peak tip speed {peak:.3} m/s"
+        );
+        assert!(step <= D_MAX, "{peer}: reference step {step} m");
+        assert!(peak <= 0.25, "{peer}: peak tip speed {peak} m/s");
+        assert_completes(&msgs, &sc);
+        if peer == "planner" {
+            // The selector went on with the last horizon and said so.
+            let said = healths(&msgs, "selector").into_iter().any(|(at, h)| {
+                at >= killed
+                    && h.last_fault
+                        .is_some_and(|f| f.kind == FaultKind::PlannerSilent)
+            });
+            assert!(said, "the selector reports the silent planner");
+        }
+    }
+}
+
+#[test]
+fn while_the_sim_is_gone_the_others_hold_and_the_motion_completes_once_it_is_back() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (msgs, killed, restarted, sc) = kill_and_restart("sim", Duration::from_secs(1));
+    let during = |peer: &str, kind: FaultKind| {
+        healths(&msgs, peer).into_iter().any(|(at, h)| {
+            at >= killed
+                && at <= restarted
+                && h.state == PeerState::Holding
+                && h.last_fault.is_some_and(|f| f.kind == kind)
+        })
+    };
+    assert!(
+        during("controller", FaultKind::JointStateStale),
+        "controller holds"
+    );
+    assert!(during("selector", FaultKind::EeStale), "selector holds");
+    let skipped = msgs.iter().any(|(at, m)| {
+        *at >= killed
+            && *at <= restarted
+            && matches!(m, Msg::PlannerStatus(s) if s.status == RunStatus::Skipped)
+    });
+    assert!(skipped, "the planner skips its runs");
+    // The new sim starts at the home pose: the controller holds it, the
+    // selector locks, the planner re-plans from there.
+    let peak = ee_states(&msgs)
+        .iter()
+        .filter(|(at, _)| *at >= restarted)
+        .map(|(_, e)| norm(e.velocity))
+        .fold(0.0, f64::max);
+    eprintln!("sim restarted: peak tip speed {peak:.3} m/s");
+    assert!(peak <= 0.25, "peak tip speed {peak} m/s");
+    assert_completes(&msgs, &sc);
+}
