@@ -35,16 +35,16 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-/// A wall-clock free motion (10 s, run until 22 s) with `peer` killed at
-/// t = 4 s and restarted `down` later; returns the traffic and when the
-/// peer was killed and restarted (wall instants).
+/// A wall-clock free motion (10 s) with `peer` killed at t = 4 s and
+/// restarted `down` later, run until it completes; returns the traffic and
+/// when the peer was killed and restarted (wall instants).
 fn kill_and_restart(
     peer: &str,
     down: Duration,
 ) -> (Vec<(Instant, Msg)>, Instant, Instant, Scenario) {
     let dir = harness::scratch(&format!("fault-{peer}"));
     let mut sc = Scenario::builtin("free").unwrap();
-    sc.run_time = 22.0;
+    sc.run_time = 60.0;
     let mut run = Run::new_wall(&sc, sc.params(), &dir);
     let stream = Stream::new(
         &run.session,
@@ -67,34 +67,11 @@ fn kill_and_restart(
     std::thread::sleep(down);
     run.start(peer);
     let restarted = Instant::now();
-    // The restarted sim counts from its own start; the others on the active clock.
-    let end = if peer == "sim" { 21.0 } else { 21.5 };
-    stream.wait_joint_t(end, T);
+    // Until the motion completes (a loaded machine makes it later).
+    stream.wait_reached(sc.target_offset, 1e-3, T);
     run.stop_all();
     let msgs = stream.snapshot();
-    if let Ok(path) = std::env::var("DTP_DUMP") {
-        let lines: Vec<String> = msgs
-            .iter()
-            .map(|(at, m)| {
-                let rel = if *at >= restarted {
-                    (*at - restarted).as_secs_f64()
-                } else {
-                    -(restarted - *at).as_secs_f64()
-                };
-                let kind = format!("{:?}", m.topic());
-                let body = match m {
-                    Msg::EeState(e) => serde_json::to_string(e).unwrap(),
-                    Msg::Reference(r) => serde_json::to_string(r).unwrap(),
-                    Msg::Health(h) => serde_json::to_string(h).unwrap(),
-                    Msg::PlannerStatus(h) => serde_json::to_string(h).unwrap(),
-                    Msg::JointState(j) => serde_json::to_string(j).unwrap(),
-                    _ => String::new(),
-                };
-                format!("{rel:.4} {kind} {body}")
-            })
-            .collect();
-        std::fs::write(path, lines.join("\n")).unwrap();
-    }
+    stream.dump();
     (msgs, killed, restarted, sc)
 }
 

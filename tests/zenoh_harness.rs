@@ -234,6 +234,26 @@ impl Stream {
         self.msgs.lock().unwrap().clone()
     }
 
+    /// With `DTP_DUMP=FILE` set, writes every message as a line
+    /// `<s since the first> <topic> <json>` (for looking at a failure).
+    pub fn dump(&self) {
+        let Ok(path) = std::env::var("DTP_DUMP") else {
+            return;
+        };
+        let msgs = self.snapshot();
+        let Some(t0) = msgs.first().map(|(at, _)| *at) else {
+            return;
+        };
+        let lines: Vec<String> = msgs
+            .iter()
+            .map(|(at, m)| {
+                let json = String::from_utf8(m.encode().unwrap_or_default()).unwrap_or_default();
+                format!("{:.4} {:?} {json}", (*at - t0).as_secs_f64(), m.topic())
+            })
+            .collect();
+        std::fs::write(path, lines.join("\n")).unwrap();
+    }
+
     /// The newest joint-state time seen.
     pub fn last_joint_t(&self) -> f64 {
         self.msgs
@@ -258,6 +278,41 @@ impl Stream {
                 self.last_joint_t()
             );
             std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Waits until an EE state is within `tol` of `start + offset`, where
+    /// `start` is the first EE position seen (the motion completed).
+    pub fn wait_reached(&self, offset: [f64; 3], tol: f64, timeout: Duration) {
+        let start = Instant::now();
+        loop {
+            let done = {
+                let m = self.msgs.lock().unwrap();
+                let mut ee = m.iter().filter_map(|(_, m)| match m {
+                    dtp_interfaces::Msg::EeState(e) => Some(e.position),
+                    _ => None,
+                });
+                let first = ee.next();
+                let last = ee.last();
+                match (first, last) {
+                    (Some(f), Some(l)) => {
+                        (0..3)
+                            .map(|i| (l[i] - f[i] - offset[i]).powi(2))
+                            .sum::<f64>()
+                            .sqrt()
+                            <= tol
+                    }
+                    _ => false,
+                }
+            };
+            if done {
+                return;
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "the motion did not complete within {timeout:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
         }
     }
 

@@ -415,7 +415,10 @@ impl ControllerMachine {
             .answered
             .as_ref()
             .is_some_and(|a| t_us < self.sched.reference_tick_of_step(a.seq));
-        if !on_grid || r.t < 0.0 {
+        // Ahead of the step by more than the selector can be (its ticks come
+        // a window ahead at most): not for this run.
+        let ahead = self.last_ee.is_some_and(|e| r.t > e.t + 1.0);
+        if !on_grid || r.t < 0.0 || ahead {
             self.health.dropped(DropReason::OutOfStep);
             return;
         }

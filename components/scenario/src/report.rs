@@ -147,6 +147,8 @@ pub struct Summary {
     pub max_reference_rate_mps: f64,
     /// Largest force between the end-effector and its holder/pusher.
     pub max_interaction_force_n: f64,
+    /// Largest measured tip speed, m/s.
+    pub max_tip_speed_mps: f64,
     pub max_tracking_error_m: f64,
     /// Total time the selector spent locked.
     pub locked_time_s: f64,
@@ -246,6 +248,7 @@ pub fn summarize(tr: &Trace) -> Summary {
         max_reference_acceleration_mps2: amax(|r| r.ref_a),
         max_reference_rate_mps: max_rate,
         max_interaction_force_n: tr.rows.iter().map(|r| norm(r.force)).fold(0.0, f64::max),
+        max_tip_speed_mps: tr.rows.iter().map(|r| norm(r.v)).fold(0.0, f64::max),
         max_tracking_error_m: tr
             .rows
             .iter()

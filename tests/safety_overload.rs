@@ -1,0 +1,85 @@
+//! Overload: several `dtp up --realtime` runs of the held motion
+//! (`interrupted`: a person holds the arm from 2 s to 10.5 s) side by side
+//! on this machine, each arm under its own `--robot`, until deadlines are
+//! missed. Every run either completes or stops safely, and none pushes the
+//! holder with more than 60 N or moves the tip faster than 0.25 m/s.
+//! `DTP_OVERLOAD_RUNS` sets how many (default 4: two arms per core).
+
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
+#[path = "zenoh_harness.rs"]
+mod harness;
+
+use std::process::{Command, Stdio};
+
+use dtp_interfaces::PeerState;
+use dtp_scenario::Summary;
+
+#[test]
+fn arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
+    let n: usize = std::env::var("DTP_OVERLOAD_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(4);
+    let dir = harness::scratch("overload");
+    let children: Vec<_> = (0..n)
+        .map(|k| {
+            Command::new(harness::dtp_exe())
+                .args([
+                    "up",
+                    "--realtime",
+                    "--scenario",
+                    "interrupted",
+                    "--until",
+                    "25",
+                ])
+                .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--robot"])
+                .arg(format!("arm{k}"))
+                .arg("--out")
+                .arg(dir.join(format!("arm{k}")))
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let mut late = 0;
+    let mut stops = 0;
+    for (k, c) in children.into_iter().enumerate() {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "run {k} failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: Summary = serde_json::from_slice(&out.stdout).unwrap();
+        let sim = s.faults.get("sim");
+        let stopped = sim.is_some_and(|h| h.faults > 0 || h.state == PeerState::Stopped);
+        late += sim.map_or(0, |h| h.deadlines_missed);
+        stops += sim.map_or(0, |h| h.faults);
+        eprintln!(
+            "arm{k}: reached {} (error {:.4} m), peak force {:.1} N, peak tip speed {:.3} m/s, sim: {} stops, {} late commands",
+            s.reached,
+            s.final_position_error_m,
+            s.max_interaction_force_n,
+            s.max_tip_speed_mps,
+            sim.map_or(0, |h| h.faults),
+            sim.map_or(0, |h| h.deadlines_missed),
+        );
+        assert!(
+            s.max_interaction_force_n <= 60.0,
+            "arm{k}: {} N on the holder",
+            s.max_interaction_force_n
+        );
+        assert!(
+            s.max_tip_speed_mps <= 0.25,
+            "arm{k}: tip at {} m/s",
+            s.max_tip_speed_mps
+        );
+        assert!(
+            s.reached || stopped,
+            "arm{k} neither completed nor stopped safely: {s:?}"
+        );
+    }
+    eprintln!("{n} arms: {late} late commands, {stops} protective stops in all");
+}
