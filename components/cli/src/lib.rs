@@ -7,9 +7,13 @@ pub mod bench_loop;
 pub mod goal;
 pub mod interfaces_cmd;
 pub mod plan_cmd;
+pub mod record_cmd;
+pub mod replay_cmd;
+pub mod report_cmd;
 pub mod robot_cmd;
 pub mod scenario_cmd;
 pub mod up;
+pub mod view_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -48,6 +52,14 @@ pub enum Command {
     Interfaces(crate::interfaces_cmd::Args),
     /// Measure the 1 kHz sim -> controller -> sim loop over zenoh.
     BenchLoop(crate::bench_loop::Args),
+    /// Record a running system into an MCAP file (until Ctrl-C or --until).
+    Record(crate::record_cmd::Args),
+    /// Summary, trace and plots of a recording (as `dtp up` writes them).
+    Report(crate::report_cmd::Args),
+    /// Republish a recording with its original timing (under `replay/` by default).
+    Replay(crate::replay_cmd::Args),
+    /// Serve a running system live to Foxglove (WebSocket, ws://HOST:8765).
+    View(crate::view_cmd::Args),
 }
 
 /// Runs the parsed command; returns the exit code.
@@ -64,6 +76,10 @@ pub fn dispatch(cli: Cli) -> i32 {
         Command::Goal(a) => goal::run(a),
         Command::Interfaces(a) => interfaces_cmd::run(a),
         Command::BenchLoop(a) => bench_loop::run(a),
+        Command::Record(a) => record_cmd::run(a),
+        Command::Report(a) => report_cmd::run(a),
+        Command::Replay(a) => replay_cmd::run(a),
+        Command::View(a) => view_cmd::run(a),
     }
 }
 

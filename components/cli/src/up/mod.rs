@@ -23,7 +23,10 @@ use dtp_interfaces::Keys;
 use dtp_scenario::{Params, Scenario};
 
 pub use launch::{free_ports, Launch, PeerProc, PEERS};
-pub use observe::{run_peers, RunOptions, RunOutcome};
+pub use observe::{run_peers, RunOptions, RunOutcome, RunRecord};
+
+/// File name of `dtp up --record`'s recording in the output folder.
+pub const RECORDING: &str = "run.mcap";
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -72,6 +75,11 @@ pub struct Args {
     /// Do not write PNG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Also record every key into `run.mcap` in the output folder (see
+    /// `dtp record`); the summary, trace and plots are then made from that
+    /// file, as `dtp report run.mcap` makes them.
+    #[arg(long)]
+    pub record: bool,
 }
 
 /// The Python simulator program: `--python` or `./.venv/bin/python`.
@@ -150,6 +158,10 @@ fn up(a: &Args) -> anyhow::Result<()> {
         robot: a.robot.clone(),
         stall_timeout: a.stall_timeout,
         progress: !a.quiet,
+        record: a.record.then(|| observe::RunRecord {
+            path: a.out.join(RECORDING),
+            scenario: sc.clone(),
+        }),
     };
     let outcome = run_peers(&params, &opts)?;
     let rec = &outcome.recording;
@@ -163,7 +175,24 @@ fn up(a: &Args) -> anyhow::Result<()> {
             rec.horizons.len()
         );
     }
-    let trace = report::trace(&sc, &params, rec, !a.realtime).context("rebuilding the trace")?;
+    let trace = match &outcome.record_stats {
+        // One way from traffic to a trace: the file read back, as `dtp report`.
+        Some(st) => {
+            let path = a.out.join(RECORDING);
+            let loaded = dtp_record::read(&path)?;
+            if !a.quiet {
+                eprintln!(
+                    "  recorded {} samples into {} ({} bytes, {} dropped)",
+                    st.written,
+                    path.display(),
+                    st.file_bytes,
+                    st.dropped
+                );
+            }
+            crate::report_cmd::trace_of(&loaded, None).context("rebuilding the trace")?
+        }
+        None => report::trace(&sc, &params, rec, !a.realtime).context("rebuilding the trace")?,
+    };
     report::write(&a.out, &trace, !a.no_plots, a.quiet)?;
     Ok(())
 }

@@ -31,6 +31,15 @@ pub struct RunOptions {
     pub progress: bool,
     /// See [`Launch::sim_program`].
     pub sim_program: Option<(PathBuf, Vec<String>)>,
+    /// Also record every key into an MCAP file.
+    pub record: Option<RunRecord>,
+}
+
+/// `dtp up --record`: where, and the scenario to store with the traffic.
+#[derive(Debug, Clone)]
+pub struct RunRecord {
+    pub path: PathBuf,
+    pub scenario: dtp_scenario::Scenario,
 }
 
 /// Outcome of [`run_peers`].
@@ -38,6 +47,8 @@ pub struct RunOutcome {
     pub recording: Recording,
     /// Wall time of the run, s.
     pub wall_seconds: f64,
+    /// What the recording kept (with `RunOptions::record`).
+    pub record_stats: Option<dtp_record::Stats>,
 }
 
 /// The first peer that has exited, with its status and last log lines.
@@ -99,6 +110,36 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
     let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
     let session = ZenohArgs::loopback(Some(ports[3]), &others).open()?;
     let observer = Observer::new(&session, &keys)?;
+    // Subscribed before any peer starts, so the file starts at step 0.
+    let recorder = match &o.record {
+        Some(r) => {
+            let time = if o.lockstep {
+                dtp_interfaces::TimeMode::Sim
+            } else {
+                dtp_interfaces::TimeMode::Wall
+            };
+            let info = crate::record_cmd::run_info(
+                &o.prefix,
+                &o.robot,
+                keys.all(),
+                Some(r.scenario.clone()),
+                Some(params.clone()),
+                Some(time),
+                "dtp up",
+            )?;
+            Some(
+                dtp_record::Recorder::start(
+                    &session,
+                    &r.path,
+                    &info,
+                    &dtp_record::WriteOptions::default(),
+                    dtp_record::recorder::DEFAULT_QUEUE,
+                )
+                .with_context(|| r.path.display().to_string())?,
+            )
+        }
+        None => None,
+    };
     if o.progress {
         eprintln!(
             "  endpoints: planner tcp/127.0.0.1:{}, selector :{}, controller :{}, sim :{}, dtp up :{}",
@@ -194,6 +235,11 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         let s = p.stop(Duration::from_secs(3));
         stopped.push((p.name.clone(), s));
     }
+    // Everything the peers sent has arrived by now: close the file.
+    let record_stats = match recorder {
+        Some(r) => Some(r.stop()?),
+        None => None,
+    };
     result?;
     for (name, s) in stopped {
         match s {
@@ -204,5 +250,6 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
     Ok(RunOutcome {
         recording: observer.snapshot(),
         wall_seconds,
+        record_stats,
     })
 }

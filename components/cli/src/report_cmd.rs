@@ -1,0 +1,80 @@
+//! `dtp report`: the report of any recording — `summary.json`, `trace.csv`,
+//! `mpc_runs.csv`, `horizons.json` and the plots — rebuilt from the MCAP
+//! file exactly as `dtp up --record` rebuilds its own (the file carries the
+//! scenario, the parameters and the clock).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use dtp_scenario::Scenario;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The recording (`dtp record`, `dtp up --record`).
+    pub file: PathBuf,
+    /// Output directory.
+    #[arg(long, default_value = "out/report")]
+    pub out: PathBuf,
+    /// Scenario to report against when the file has none (built-in name or file).
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Do not write PNG plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// No "wrote" line.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn run(a: Args) -> i32 {
+    match report(&a) {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("dtp report: {e:#}");
+            if e.is::<crate::BadInput>() {
+                2
+            } else {
+                1
+            }
+        }
+    }
+}
+
+/// The trace of a recording read back (the one rebuilding of `dtp up`).
+pub fn trace_of(
+    loaded: &dtp_record::Loaded,
+    scenario: Option<Scenario>,
+) -> anyhow::Result<dtp_scenario::Trace> {
+    let sc = scenario
+        .or_else(|| loaded.scenario.clone())
+        .ok_or_else(|| {
+            anyhow::Error::new(crate::BadInput(format!(
+                "{}: no scenario stored in the recording; pass --scenario",
+                loaded.path.display()
+            )))
+        })?;
+    let params = loaded.params.clone().unwrap_or_else(|| sc.params());
+    crate::up::report::trace(&sc, &params, &loaded.recording, loaded.time().lockstep())
+}
+
+fn report(a: &Args) -> anyhow::Result<()> {
+    let scenario = match &a.scenario {
+        Some(s) => Some(
+            Scenario::load(s)
+                .map_err(|e| anyhow::Error::new(crate::BadInput(format!("--scenario: {e}"))))?,
+        ),
+        None => None,
+    };
+    let loaded = dtp_record::read(&a.file)
+        .map_err(|e| anyhow::Error::new(crate::BadInput(e.to_string())))?;
+    if let Some(why) = &loaded.truncated {
+        eprintln!(
+            "dtp report: {} was cut short ({why}); reporting the {} messages before the cut",
+            a.file.display(),
+            loaded.entries.len()
+        );
+    }
+    let trace = trace_of(&loaded, scenario).context("rebuilding the trace")?;
+    crate::up::report::write(&a.out, &trace, !a.no_plots, a.quiet)?;
+    Ok(())
+}
