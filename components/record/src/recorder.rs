@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, TryRecvError, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -216,31 +216,94 @@ struct Shared {
 }
 
 fn write_loop(mut sink: McapSink, rx: Receiver<Item>, sh: &Shared) -> Result<Stats, RecordError> {
+    // Drain in batches and sleep between them rather than blocking on the
+    // queue: a blocked receiver costs a futex wake-up per sample on both
+    // sides (measured: most of the writer's CPU at 1 kHz × every key).
     loop {
-        match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(item) => {
-                sink.write(&item.key, &item.payload, item.ns)?;
-                let s = sink.stats();
-                sh.last_t.store(s.last_t.to_bits(), Ordering::Relaxed);
-                if s.lockstep {
-                    sh.lockstep.store(true, Ordering::Relaxed);
+        let stopping = sh.stop.load(Ordering::Relaxed);
+        let mut n = 0;
+        loop {
+            match rx.try_recv() {
+                Ok(item) => {
+                    sink.write(&item.key, &item.payload, item.ns)?;
+                    n += 1;
+                }
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    return sink.finish(sh.dropped.load(Ordering::Relaxed));
                 }
             }
-            Err(RecvTimeoutError::Timeout) => {
-                if sh.stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                sink.flush_if_due()?;
-            }
-            Err(RecvTimeoutError::Disconnected) => break,
         }
-        if sh.stop.load(Ordering::Relaxed) {
-            // The subscriber is gone: write what is left, then finish.
-            while let Ok(item) = rx.try_recv() {
-                sink.write(&item.key, &item.payload, item.ns)?;
+        if n > 0 {
+            let s = sink.stats();
+            sh.last_t.store(s.last_t.to_bits(), Ordering::Relaxed);
+            if s.lockstep {
+                sh.lockstep.store(true, Ordering::Relaxed);
             }
+        }
+        if stopping {
+            // The subscriber was gone before this last drain.
             break;
         }
+        sink.flush_if_due()?;
+        std::thread::sleep(BATCH);
     }
     sink.finish(sh.dropped.load(Ordering::Relaxed))
+}
+
+/// How long the writer sleeps between drains of the queue.
+const BATCH: Duration = Duration::from_millis(5);
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use dtp_interfaces::{Clock, Keys, Msg};
+
+    fn info(keys: &Keys) -> RunInfo {
+        RunInfo {
+            prefix: "dtp".into(),
+            robot: "arm6".into(),
+            key_expr: keys.all(),
+            time: None,
+            params: dtp_scenario::Params::default(),
+            scenario: None,
+            urdf: dtp_robot::arm6::URDF.into(),
+            writer: "test".into(),
+            version: crate::meta::VERSION.into(),
+        }
+    }
+
+    /// A queue too small for a burst: what cannot be kept is counted, and
+    /// written + dropped = published, in the stats and in the file.
+    #[test]
+    fn a_full_queue_drops_and_counts() {
+        let session = dtp_peer::session::ZenohArgs::loopback(None, &[])
+            .open()
+            .unwrap();
+        let keys = Keys::default();
+        let dir = std::env::temp_dir().join(format!("dtp-record-drop-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("drop.mcap");
+        let rec =
+            Recorder::start(&session, &path, &info(&keys), &WriteOptions::default(), 4).unwrap();
+        let publisher = session.declare_publisher(keys.clock()).wait().unwrap();
+        let n = 5000u64;
+        for k in 0..n {
+            let m = Msg::Clock(Clock { t: k as f64 * 1e-3 });
+            publisher.put(m.encode().unwrap()).wait().unwrap();
+        }
+        let st = rec.stop().unwrap();
+        assert_eq!(st.written + st.dropped, n, "{st:?}");
+        assert!(
+            st.dropped > 0,
+            "a 4-sample queue kept up with a burst of {n}?"
+        );
+        let back = crate::read(&path).unwrap();
+        let file = back.stats.unwrap();
+        assert_eq!(file["dropped"], st.dropped.to_string());
+        assert_eq!(file["written"], st.written.to_string());
+        assert_eq!(back.counts["dtp/arm6/clock"], st.written);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

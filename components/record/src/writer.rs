@@ -108,6 +108,12 @@ struct Chan {
     seq: u32,
 }
 
+struct KeyChans {
+    topic: Option<Topic>,
+    /// Known, malformed, unknown.
+    by_kind: [Option<Chan>; 3],
+}
+
 /// An open MCAP file receiving dtp samples.
 pub struct McapSink {
     path: PathBuf,
@@ -115,7 +121,8 @@ pub struct McapSink {
     keys: Keys,
     schemas: serde_json::Map<String, serde_json::Value>,
     schema_ids: HashMap<&'static str, u16>,
-    channels: HashMap<(String, u8), Chan>,
+    /// Per key: its dtp topic (looked up once) and its channels by kind.
+    channels: HashMap<String, KeyChans>,
     scene: Option<Scene>,
     scene_chans: Option<(u16, u16)>,
     scene_seq: u32,
@@ -232,7 +239,11 @@ impl McapSink {
         topic: Option<Topic>,
         json: bool,
     ) -> Result<u16, RecordError> {
-        if let Some(c) = self.channels.get(&(key.to_string(), kind)) {
+        if let Some(c) = self
+            .channels
+            .get(key)
+            .and_then(|k| k.by_kind[kind as usize].as_ref())
+        {
             return Ok(c.id);
         }
         let mut md = BTreeMap::new();
@@ -271,8 +282,15 @@ impl McapSink {
             .w
             .add_channel(schema_id, key, enc, &md)
             .map_err(|e| self.mc(e))?;
-        self.channels
-            .insert((key.to_string(), kind), Chan { id, seq: 0 });
+        let keys = &self.keys;
+        let k = self
+            .channels
+            .entry(key.to_string())
+            .or_insert_with(|| KeyChans {
+                topic: topic_of(keys, key),
+                by_kind: [None, None, None],
+            });
+        k.by_kind[kind as usize] = Some(Chan { id, seq: 0 });
         Ok(id)
     }
 
@@ -287,7 +305,8 @@ impl McapSink {
     ) -> Result<(), RecordError> {
         let c = self
             .channels
-            .get_mut(&(key.to_string(), kind))
+            .get_mut(key)
+            .and_then(|k| k.by_kind[kind as usize].as_mut())
             .ok_or_else(|| RecordError::Invalid {
                 path: self.path.clone(),
                 reason: format!("no channel for {key}"),
@@ -316,8 +335,16 @@ impl McapSink {
         self.last_log = log;
         self.stats.received += 1;
         self.stats.written += 1;
-        *self.stats.per_key.entry(key.to_string()).or_default() += 1;
-        let topic = topic_of(&self.keys, key);
+        match self.stats.per_key.get_mut(key) {
+            Some(n) => *n += 1,
+            None => {
+                self.stats.per_key.insert(key.to_string(), 1);
+            }
+        }
+        let topic = match self.channels.get(key) {
+            Some(k) => k.topic,
+            None => topic_of(&self.keys, key),
+        };
         let decoded = topic.map(|t| Msg::decode(t, payload));
         match decoded {
             Some(Ok(m)) => {
@@ -466,5 +493,88 @@ impl McapSink {
         drop(buf);
         self.stats.file_bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
         Ok(self.stats)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use dtp_interfaces::{Clock, Disturbance, DisturbanceKind, JointState};
+
+    /// Written and read back: channels per key with the protocol's schema,
+    /// malformed and foreign payloads kept apart and counted, publish times
+    /// from the messages (the newest t for a disturbance), log times
+    /// monotonic even if the receive clock is not.
+    #[test]
+    fn round_trip() {
+        let dir = std::env::temp_dir().join(format!("dtp-record-rt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("rt.mcap");
+        let info = RunInfo {
+            prefix: "dtp".into(),
+            robot: "arm6".into(),
+            key_expr: "dtp/arm6/**".into(),
+            time: Some(dtp_interfaces::TimeMode::Sim),
+            params: dtp_scenario::Params::default(),
+            scenario: dtp_scenario::Scenario::builtin("free"),
+            urdf: dtp_robot::arm6::URDF.into(),
+            writer: "test".into(),
+            version: meta::VERSION.into(),
+        };
+        let mut w = McapSink::create(&path, &info, &WriteOptions::default(), 1000).unwrap();
+        let js = Msg::JointState(JointState {
+            t: 0.5,
+            seq: 500,
+            q: dtp_robot::arm6::HOME_Q.to_vec(),
+            qd: vec![0.0; 6],
+            tau: vec![],
+            interaction_force: [0.0; 3],
+        });
+        let d = Msg::Disturbance(Disturbance {
+            t_start: 3.0,
+            t_end: 4.0,
+            kind: DisturbanceKind::Push {
+                force: [1.0, 0.0, 0.0],
+                ramp: 0.0,
+            },
+        });
+        w.write("dtp/arm6/joint_state", &js.encode().unwrap(), 2000)
+            .unwrap();
+        w.write("dtp/arm6/disturbance", &d.encode().unwrap(), 1500)
+            .unwrap();
+        w.write("dtp/arm6/clock", b"{\"schema\": 2, \"t\": null}", 3000)
+            .unwrap();
+        w.write("dtp/arm6/other", b"\x00\x01", 4000).unwrap();
+        let c = Msg::Clock(Clock { t: 0.6 });
+        w.write("dtp/arm6/clock", &c.encode().unwrap(), 5000)
+            .unwrap();
+        let st = w.finish(0).unwrap();
+        assert_eq!((st.written, st.malformed, st.unknown), (5, 1, 1));
+        assert_eq!(st.scene_messages, 2);
+        let back = crate::read(&path).unwrap();
+        assert!(back.truncated.is_none());
+        assert_eq!(back.scenario.unwrap().name, "free");
+        assert_eq!(back.params.unwrap(), info.params);
+        assert_eq!(back.run["time"], "sim");
+        let e: Vec<_> = back
+            .entries
+            .iter()
+            .filter(|e| !e.topic.starts_with('/'))
+            .map(|e| (e.topic.as_str(), e.log_time, e.publish_time))
+            .collect();
+        assert_eq!(
+            e,
+            [
+                ("dtp/arm6/joint_state", 2000, 500_000_000),
+                ("dtp/arm6/disturbance", 2000, 500_000_000),
+                ("dtp/arm6/clock", 3000, 500_000_000),
+                ("dtp/arm6/other", 4000, 500_000_000),
+                ("dtp/arm6/clock", 5000, 600_000_000),
+            ]
+        );
+        assert_eq!(back.recording.joints.len(), 1);
+        assert_eq!(back.counts["/dtp/arm6/tf"], 1);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
