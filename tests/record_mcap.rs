@@ -135,7 +135,7 @@ fn up_record_is_reported_from_the_file_and_dtp_report_equals_it() {
 }
 
 /// `dtp record` as its own process, connected to every peer's endpoint.
-fn spawn_recorder(ports: &[u16], out: &Path, extra: &[&str]) -> Child {
+fn spawn_recorder(ports: &[u16], name: &str, out: &Path, extra: &[&str]) -> Child {
     let mut cmd = Command::new(harness::dtp_exe());
     cmd.arg("record");
     for p in ports {
@@ -146,7 +146,7 @@ fn spawn_recorder(ports: &[u16], out: &Path, extra: &[&str]) -> Child {
         "peer",
         "--no-multicast-scouting",
         "--announce",
-        "record",
+        name,
     ])
     .args(["--scenario", "interrupted", "--out"])
     .arg(out)
@@ -157,24 +157,31 @@ fn spawn_recorder(ports: &[u16], out: &Path, extra: &[&str]) -> Child {
     .expect("start dtp record")
 }
 
-/// Starts the four peers and the recorder, and lets the sim start once the
-/// recorder is subscribed too.
-fn run_with_recorder(
+/// Starts the four peers and one recorder per `(name, flags)` (file
+/// `<name>.mcap`), and lets the sim start once the recorders are subscribed
+/// too.
+fn run_with_recorders(
     sc: &Scenario,
     dir: &Path,
-    extra: &[&str],
+    recorders: &[(&'static str, &[&str])],
 ) -> (
     harness::Run,
-    Child,
+    Vec<Child>,
     dtp_peer::zenoh::liveliness::LivelinessToken,
 ) {
     let mut run = harness::Run::new(sc, dir);
     for p in harness_peers() {
         run.start(p);
     }
-    let rec = spawn_recorder(&run.launch.ports, &dir.join("run.mcap"), extra);
+    let recs = recorders
+        .iter()
+        .map(|(name, extra)| {
+            let out = dir.join(format!("{name}.mcap"));
+            spawn_recorder(&run.launch.ports, name, &out, extra)
+        })
+        .collect();
     let mut all: Vec<&str> = harness_peers().to_vec();
-    all.push("record");
+    all.extend(recorders.iter().map(|(n, _)| *n));
     let token = wait_then_announce(
         &run.session,
         &Keys::default(),
@@ -183,8 +190,8 @@ fn run_with_recorder(
         Duration::from_secs(60),
         || true,
     )
-    .expect("peers and recorder ready");
-    (run, rec, token)
+    .expect("peers and recorders ready");
+    (run, recs, token)
 }
 
 fn harness_peers() -> [&'static str; 4] {
@@ -202,53 +209,109 @@ fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
     }
 }
 
+/// Sends SIGINT to `child` (the `kill` command: no unsafe code here).
+fn sigint(child: &Child) {
+    let ok = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+}
+
+fn stdout_of(child: &mut Child) -> String {
+    let mut s = String::new();
+    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut s).unwrap();
+    s
+}
+
+/// Two recorders on one run: one stops itself at `--until`, the other is
+/// stopped with SIGINT; both files are complete and hold every message.
 #[test]
 fn dtp_record_keeps_every_message_of_a_lockstep_run() {
     let dir = harness::scratch("record-standalone");
     let sc = scenario(3.0);
-    let (mut run, mut rec, _token) = run_with_recorder(&sc, &dir, &["--until", "3"]);
-    run.wait_until(sc.run_time, T);
-    let status = wait_exit(&mut rec, Duration::from_secs(30));
-    let mut stdout = String::new();
-    std::io::Read::read_to_string(rec.stdout.as_mut().unwrap(), &mut stdout).unwrap();
-    assert!(status.success(), "dtp record: {status}\n{stdout}");
-    let observed = run.finish_at(sc.run_time);
-    let stats: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-    assert_eq!(stats["dropped"], 0, "{stats}");
-    let loaded = dtp_record::read(&dir.join("run.mcap")).unwrap();
-    assert!(loaded.truncated.is_none());
-    let want = counts(&in_process(&sc));
-    assert_eq!(counts(&loaded.recording), want);
-    assert_eq!(counts(&observed), want);
-    // Every joint state exactly once (no resends in a healthy run), and
-    // clock, EE state and torque once per step too.
-    let steps = (sc.run_time / sc.params().timing.dt).round() as u64 + 1;
-    for k in ["joint_state", "clock", "ee_state", "torque"] {
-        assert_eq!(loaded.counts[&format!("dtp/arm6/{k}")], steps, "{k}");
-    }
-    // Scene: one frame per 20 ms of simulated time.
-    assert_eq!(loaded.counts["/dtp/arm6/tf"], 151);
-    assert_eq!(loaded.counts["/dtp/arm6/scene"], 151);
-    // The trace from the file is the in-process trace.
-    let tr = dtp_scenario::trace_from_lockstep(
+    let (mut run, mut recs, _token) = run_with_recorders(
         &sc,
-        PlantKind::Arm,
-        &dtp_interfaces::Schedule::new(&sc.params().timing),
-        &loaded.recording,
-    )
-    .unwrap();
-    let want = dtp_scenario::run(&sc, PlantKind::Arm, |_| {}).unwrap();
-    assert_eq!(tr.rows, want.rows);
+        &dir,
+        &[("until", &["--until", "3"][..]), ("sigint", &[][..])],
+    );
+    run.wait_until(sc.run_time, T);
+    let status = wait_exit(&mut recs[0], Duration::from_secs(30));
+    let out_until = stdout_of(&mut recs[0]);
+    assert!(
+        status.success(),
+        "dtp record --until: {status}\n{out_until}"
+    );
+    let observed = run.finish_at(sc.run_time);
+    sigint(&recs[1]);
+    let status = wait_exit(&mut recs[1], Duration::from_secs(30));
+    let out_sigint = stdout_of(&mut recs[1]);
+    assert!(
+        status.success(),
+        "dtp record after SIGINT: {status}\n{out_sigint}"
+    );
+    let want = counts(&in_process(&sc));
+    assert_eq!(counts(&observed), want);
+    for (name, out) in [("until", out_until), ("sigint", out_sigint)] {
+        let stats: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(stats["dropped"], 0, "{name}: {stats}");
+        let loaded = dtp_record::read(&dir.join(format!("{name}.mcap"))).unwrap();
+        assert!(loaded.truncated.is_none(), "{name}: closed cleanly");
+        assert_eq!(loaded.stats.as_ref().unwrap()["dropped"], "0");
+        assert_eq!(counts(&loaded.recording), want, "{name}");
+        // Every joint state exactly once (no resends in a healthy run), and
+        // clock, EE state and torque once per step too.
+        let steps = (sc.run_time / sc.params().timing.dt).round() as u64 + 1;
+        for k in ["joint_state", "clock", "ee_state", "torque"] {
+            assert_eq!(
+                loaded.counts[&format!("dtp/arm6/{k}")],
+                steps,
+                "{name}: {k}"
+            );
+        }
+        // Scene: one frame per 20 ms of simulated time.
+        assert_eq!(loaded.counts["/dtp/arm6/tf"], 151, "{name}");
+        assert_eq!(loaded.counts["/dtp/arm6/scene"], 151, "{name}");
+        // The trace from the file is the in-process trace.
+        let tr = dtp_scenario::trace_from_lockstep(
+            &sc,
+            PlantKind::Arm,
+            &dtp_interfaces::Schedule::new(&sc.params().timing),
+            &loaded.recording,
+        )
+        .unwrap();
+        let want = dtp_scenario::run(&sc, PlantKind::Arm, |_| {}).unwrap();
+        assert_eq!(tr.rows, want.rows, "{name}");
+    }
+}
+
+#[test]
+fn bad_input_exits_2_naming_the_flag() {
+    let exe = harness::dtp_exe();
+    for (args, field) in [
+        (vec!["record", "--robot", "a/*"], "robot"),
+        (vec!["record", "--until", "inf"], "--until"),
+        (vec!["report", "/nonexistent.mcap"], "/nonexistent.mcap"),
+        (vec!["replay", "/nonexistent.mcap"], "/nonexistent.mcap"),
+        (vec!["replay", "x.mcap", "--speed=-1"], "--speed"),
+        (vec!["view", "--prefix", ""], "prefix"),
+    ] {
+        let out = Command::new(&exe).args(&args).output().expect("run");
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(field), "{args:?}: {err}");
+    }
 }
 
 #[test]
 fn a_recording_killed_with_sigkill_reads_up_to_its_last_chunk() {
     let dir = harness::scratch("record-sigkill");
     let sc = scenario(8.0);
-    let (mut run, mut rec, _token) = run_with_recorder(&sc, &dir, &["--flush-ms", "100"]);
+    let (mut run, mut recs, _token) =
+        run_with_recorders(&sc, &dir, &[("run", &["--flush-ms", "100"][..])]);
     run.wait_until(4.0, T);
-    rec.kill().unwrap(); // SIGKILL
-    rec.wait().unwrap();
+    recs[0].kill().unwrap(); // SIGKILL
+    recs[0].wait().unwrap();
     run.wait_until(sc.run_time, T);
     run.stop_all();
     let loaded = dtp_record::read(&dir.join("run.mcap")).unwrap();
