@@ -36,16 +36,52 @@ use dtp_scenario::{PlantKind, Recording, Scenario};
 
 const T: Duration = Duration::from_secs(120);
 
-/// Messages per topic the trace is rebuilt from.
+/// Messages per topic the trace is rebuilt from: every message, and the
+/// distinct ones (by `seq`, time or id). A lockstep sim re-publishes a step
+/// nobody answered within 500 ms (a loaded machine), and the peers answer
+/// again, so only the distinct messages are deterministic.
 fn counts(r: &Recording) -> BTreeMap<&'static str, usize> {
+    use std::collections::BTreeSet;
+    let us = dtp_interfaces::schedule::us;
+    let distinct = |ts: Vec<f64>| ts.into_iter().map(us).collect::<BTreeSet<u64>>().len();
     BTreeMap::from([
         ("joint_state (distinct seq)", r.joints.len()),
-        ("ee_state", r.ee.len()),
-        ("reference", r.references.len()),
-        ("lock", r.locks.len()),
-        ("horizon", r.horizons.len()),
-        ("planner_status", r.statuses.len()),
+        (
+            "ee_state (distinct t)",
+            distinct(r.ee.iter().map(|e| e.t).collect()),
+        ),
+        (
+            "reference (distinct t)",
+            distinct(r.references.iter().map(|e| e.t).collect()),
+        ),
+        (
+            "lock (distinct t)",
+            distinct(r.locks.iter().map(|e| e.t).collect()),
+        ),
+        (
+            "horizon (distinct id)",
+            r.horizons
+                .iter()
+                .map(|h| h.id)
+                .collect::<BTreeSet<_>>()
+                .len(),
+        ),
+        (
+            "planner_status (distinct t)",
+            distinct(r.statuses.iter().map(|e| e.t).collect()),
+        ),
     ])
+}
+
+/// Every message of each topic, resends included.
+fn raw_counts(r: &Recording) -> [usize; 5] {
+    [
+        r.ee.len(),
+        r.references.len(),
+        r.locks.len(),
+        r.horizons.len(),
+        r.statuses.len(),
+    ]
 }
 
 /// What the in-process run (the same machines) publishes.
@@ -252,6 +288,7 @@ fn dtp_record_keeps_every_message_of_a_lockstep_run() {
     );
     let want = counts(&in_process(&sc));
     assert_eq!(counts(&observed), want);
+    let steps = (sc.run_time / sc.params().timing.dt).round() as u64 + 1;
     for (name, out) in [("until", out_until), ("sigint", out_sigint)] {
         let stats: serde_json::Value = serde_json::from_str(&out).unwrap();
         assert_eq!(stats["dropped"], 0, "{name}: {stats}");
@@ -259,16 +296,18 @@ fn dtp_record_keeps_every_message_of_a_lockstep_run() {
         assert!(loaded.truncated.is_none(), "{name}: closed cleanly");
         assert_eq!(loaded.stats.as_ref().unwrap()["dropped"], "0");
         assert_eq!(counts(&loaded.recording), want, "{name}");
-        // Every joint state exactly once (no resends in a healthy run), and
-        // clock, EE state and torque once per step too.
-        let steps = (sc.run_time / sc.params().timing.dt).round() as u64 + 1;
-        for k in ["joint_state", "clock", "ee_state", "torque"] {
-            assert_eq!(
-                loaded.counts[&format!("dtp/arm6/{k}")],
-                steps,
-                "{name}: {k}"
-            );
-        }
+        // The recorder kept exactly what the observer received, resends
+        // included: one clock per joint state, one torque per EE state.
+        assert_eq!(
+            raw_counts(&loaded.recording),
+            raw_counts(&observed),
+            "{name}"
+        );
+        let n = |k: &str| loaded.counts[&format!("dtp/arm6/{k}")];
+        assert!(n("joint_state") >= steps, "{name}");
+        assert_eq!(n("clock"), n("joint_state"), "{name}");
+        assert_eq!(n("torque"), n("ee_state"), "{name}");
+        assert_eq!(n("ee_state") as usize, loaded.recording.ee.len());
         // Scene: one frame per 20 ms of simulated time.
         assert_eq!(loaded.counts["/dtp/arm6/tf"], 151, "{name}");
         assert_eq!(loaded.counts["/dtp/arm6/scene"], 151, "{name}");

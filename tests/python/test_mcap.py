@@ -92,20 +92,25 @@ def validators(summary):
 
 
 def check_messages(reader_iter, vals):
-    """Validates every message; returns counts per topic and checks
-    monotone times per channel."""
+    """Validates every message and checks monotone times per channel;
+    returns the messages per topic and the distinct ones (by `seq`, `t` or
+    `id`: a lockstep sim re-publishes a step nobody answered within 500 ms,
+    and the peers answer again)."""
     counts = defaultdict(int)
+    distinct = defaultdict(set)
     last = {}
     for schema, ch, msg in reader_iter:
         assert ch.message_encoding == "json", ch.topic
         assert ch.id in vals, f"{ch.topic}: no schema"
-        vals[ch.id].validate(json.loads(msg.data))
+        m = json.loads(msg.data)
+        vals[ch.id].validate(m)
+        distinct[ch.topic].add(m.get("seq", m.get("id", json.dumps(m.get("t", msg.publish_time)))))
         lt, pt = last.get(ch.id, (0, 0))
         assert msg.log_time >= lt, f"{ch.topic}: log time goes back"
         assert msg.publish_time >= pt, f"{ch.topic}: publish time goes back"
         last[ch.id] = (msg.log_time, msg.publish_time)
         counts[ch.topic] += 1
-    return counts
+    return counts, {k: len(v) for k, v in distinct.items()}
 
 
 def test_recording_channels_counts_schemas_and_times(recording):
@@ -121,21 +126,26 @@ def test_recording_channels_counts_schemas_and_times(recording):
         assert names["/dtp/arm6/tf"] == "foxglove.FrameTransforms"
         assert names["/dtp/arm6/scene"] == "foxglove.SceneUpdate"
         vals = validators(summary)
-        counts = check_messages(r.iter_messages(log_time_order=False), vals)
+        counts, distinct = check_messages(r.iter_messages(log_time_order=False), vals)
         # The file's own statistics agree with what was read.
         stat = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
         assert stat == dict(counts)
 
+        # What the lockstep schedule publishes, once each.
         steps = round(UNTIL / DT) + 1
         for k in ["joint_state", "clock", "ee_state", "torque"]:
-            assert counts[f"dtp/arm6/{k}"] == steps, k
+            assert distinct[f"dtp/arm6/{k}"] == steps, k
         ticks = int(UNTIL * 320) + 1
-        assert counts["dtp/arm6/reference"] == ticks
-        assert counts["dtp/arm6/lock"] == ticks
-        assert counts["dtp/arm6/planner_status"] == int(UNTIL * 5) + 1
+        assert distinct["dtp/arm6/reference"] == ticks
+        assert distinct["dtp/arm6/lock"] == ticks
+        assert distinct["dtp/arm6/planner_status"] == int(UNTIL * 5) + 1
         assert counts["dtp/arm6/goal/active"] == 1
-        assert 0 < counts["dtp/arm6/horizon"] <= int(UNTIL * 5) + 1
+        assert 0 < distinct["dtp/arm6/horizon"] <= int(UNTIL * 5) + 1
         assert counts["/dtp/arm6/tf"] == counts["/dtp/arm6/scene"] == int(UNTIL * 50) + 1
+        # Resends come in whole steps: a clock with every joint state, a
+        # torque with every EE state.
+        assert counts["dtp/arm6/clock"] == counts["dtp/arm6/joint_state"] >= steps
+        assert counts["dtp/arm6/torque"] == counts["dtp/arm6/ee_state"] >= steps
 
         meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
         assert meta["dtp"]["time"] == "sim"

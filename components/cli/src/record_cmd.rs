@@ -132,6 +132,10 @@ fn record(a: &Args) -> anyhow::Result<()> {
     )?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // The first signal stops cleanly; a second one (the flag already
+        // set) exits at once.
+        signal_hook::flag::register_conditional_shutdown(sig, 1, stop.clone())
+            .context("installing the signal handler")?;
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
     }
     let session = a.zenoh.open().map_err(|e| bad(e.to_string()))?;

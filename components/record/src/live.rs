@@ -105,7 +105,8 @@ pub fn serve(
         }
         let key = t.key(keys);
         let name = Msg::type_name(t);
-        let data = serde_json::to_vec(&schemas[name]).unwrap_or_default();
+        let data = serde_json::to_vec(schemas.get(name).unwrap_or(&serde_json::Value::Null))
+            .unwrap_or_default();
         chans.insert(key.clone(), channel(&key, Some((name, data)))?);
     }
 
@@ -139,7 +140,11 @@ pub fn serve(
         if !chans.contains_key(&key) {
             let schema = topic.map(|t| {
                 let name = Msg::type_name(t);
-                (name, serde_json::to_vec(&schemas[name]).unwrap_or_default())
+                (
+                    name,
+                    serde_json::to_vec(schemas.get(name).unwrap_or(&serde_json::Value::Null))
+                        .unwrap_or_default(),
+                )
             });
             chans.insert(key.clone(), channel(&key, schema)?);
         }

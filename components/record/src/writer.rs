@@ -254,7 +254,10 @@ impl McapSink {
                 match self.schema_ids.get(name) {
                     Some(id) => *id,
                     None => {
-                        let data = serde_json::to_vec(&self.schemas[name]).unwrap_or_default();
+                        let data = serde_json::to_vec(
+                            self.schemas.get(name).unwrap_or(&serde_json::Value::Null),
+                        )
+                        .unwrap_or_default();
                         let id = self
                             .w
                             .add_schema(name, "jsonschema", &data)
