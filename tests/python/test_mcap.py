@@ -52,6 +52,28 @@ def free_ports(n):
     return ports
 
 
+def free_base_port(n=5):
+    """A port p with p .. p+n-1 all free (`dtp up --base-port` takes n
+    consecutive ones)."""
+    for _ in range(50):
+        p = free_ports(1)[0]
+        if p + n > 65535:
+            continue
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", p + i))
+            return p
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise AssertionError("no run of free ports")
+
+
 def connect_flags(ports):
     flags = ["--mode", "peer", "--no-multicast-scouting"]
     for p in ports:
@@ -187,14 +209,13 @@ def test_scene_draws_the_arm_and_turns_red_while_held(recording):
 
 
 def test_recording_cut_by_sigkill_reads_up_to_its_last_chunk(tmp_path):
-    ports = free_ports(5)
+    port = free_base_port()
     up = subprocess.Popen(
-        [str(DTP), "up", "--realtime", "--until", "6", "--base-port", str(ports[0]),
+        [str(DTP), "up", "--realtime", "--until", "6", "--base-port", str(port),
          "--quiet", "--no-plots", "--out", str(tmp_path / "up")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "up.err", "w"),
     )
-    # --base-port uses five consecutive ports from it.
-    base = [ports[0] + i for i in range(5)]
+    base = [port + i for i in range(5)]
     rec = subprocess.Popen(
         [str(DTP), "record", *connect_flags(base), "--flush-ms", "200", "--out", str(tmp_path / "cut.mcap")],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -221,6 +242,7 @@ def test_recording_cut_by_sigkill_reads_up_to_its_last_chunk(tmp_path):
             cut = False
         except Exception:  # the reader stops at the cut
             cut = True
+    assert up.returncode == 0, (tmp_path / "up.err").read_text()
     assert cut, "a killed recorder leaves no footer"
     assert counts["dtp/arm6/joint_state"] > 500, dict(counts)
 
@@ -273,8 +295,8 @@ async def foxglove_client(url, want_topics, n_each, timeout):
 
 
 def test_dtp_view_serves_the_foxglove_websocket_protocol(tmp_path):
-    ports = free_ports(5)
-    base = [ports[0] + i for i in range(5)]
+    port = free_base_port()
+    base = [port + i for i in range(5)]
     view = subprocess.Popen(
         [str(DTP), "view", *connect_flags(base), "--port", "0"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
@@ -284,9 +306,9 @@ def test_dtp_view_serves_the_foxglove_websocket_protocol(tmp_path):
         url = view.stdout.readline().strip()
         assert url.startswith("ws://127.0.0.1:"), url
         up = subprocess.Popen(
-            [str(DTP), "up", "--realtime", "--until", "8", "--base-port", str(ports[0]),
+            [str(DTP), "up", "--realtime", "--until", "8", "--base-port", str(port),
              "--quiet", "--no-plots", "--out", str(tmp_path / "up")],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "up.err", "w"),
         )
         want = ["dtp/arm6/joint_state", "/dtp/arm6/tf", "/dtp/arm6/scene"]
         info, channels, got = asyncio.run(foxglove_client(url, want, 20, 60))
@@ -295,6 +317,7 @@ def test_dtp_view_serves_the_foxglove_websocket_protocol(tmp_path):
             up.wait(timeout=120)
         view.send_signal(signal.SIGINT)
         view.wait(timeout=30)
+    assert up.returncode == 0, (tmp_path / "up.err").read_text()
     assert info is not None and info["op"] == "serverInfo"
     topics = {c["topic"]: c for c in channels.values()}
     for k in ["joint_state", "torque", "reference", "horizon", "ee_state", "lock", "clock", "planner_status"]:
