@@ -293,7 +293,7 @@ impl Stream {
                     _ => None,
                 });
                 let first = ee.next();
-                let last = ee.last();
+                let last = ee.next_back();
                 match (first, last) {
                     (Some(f), Some(l)) => {
                         (0..3)

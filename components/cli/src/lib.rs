@@ -7,10 +7,14 @@ pub mod bench_loop;
 pub mod goal;
 pub mod interfaces_cmd;
 pub mod plan_cmd;
+pub mod record_cmd;
+pub mod replay_cmd;
+pub mod report_cmd;
 pub mod robot_cmd;
 pub mod scenario_cmd;
 pub mod status;
 pub mod up;
+pub mod view_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -51,6 +55,14 @@ pub enum Command {
     Status(status::Args),
     /// Measure the 1 kHz sim -> controller -> sim loop over zenoh.
     BenchLoop(crate::bench_loop::Args),
+    /// Record a running system into an MCAP file (until Ctrl-C or --until).
+    Record(crate::record_cmd::Args),
+    /// Summary, trace and plots of a recording (as `dtp up` writes them).
+    Report(crate::report_cmd::Args),
+    /// Republish a recording with its original timing (under `replay/` by default).
+    Replay(crate::replay_cmd::Args),
+    /// Serve a running system live to Foxglove (WebSocket, ws://HOST:8765).
+    View(crate::view_cmd::Args),
 }
 
 /// Runs the parsed command; returns the exit code.
@@ -68,6 +80,10 @@ pub fn dispatch(cli: Cli) -> i32 {
         Command::Interfaces(a) => interfaces_cmd::run(a),
         Command::Status(a) => status::run(a),
         Command::BenchLoop(a) => bench_loop::run(a),
+        Command::Record(a) => record_cmd::run(a),
+        Command::Report(a) => report_cmd::run(a),
+        Command::Replay(a) => replay_cmd::run(a),
+        Command::View(a) => view_cmd::run(a),
     }
 }
 
