@@ -12,6 +12,7 @@ fn bench(c: &mut Criterion) {
         qd: vec![0.01, -0.02, 0.03, 0.004, -0.005, 0.006],
         tau: vec![0.5, -24.1, -17.0, -1.8, 0.01, 0.0],
         interaction_force: [1.0, -2.0, 3.0],
+        interaction_torque: [0.0; 3],
     };
     let ee = EeState {
         t: 12.345,
@@ -19,6 +20,8 @@ fn bench(c: &mut Criterion) {
         velocity: [0.01, 0.02, 0.03],
         acceleration: [0.1, 0.2, 0.3],
         quaternion_xyzw: [0.6, 0.8, 0.0, 0.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     };
     let tc = TorqueCommand {
         t: 12.345,
@@ -32,6 +35,8 @@ fn bench(c: &mut Criterion) {
         velocity: [0.01, -0.01, 0.002],
         acceleration: [0.0, 0.0, 0.0],
         quaternion_xyzw: [0.6, 0.8, 0.0, 0.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
         locked: false,
         t_cum: 0.0,
     };
@@ -41,6 +46,7 @@ fn bench(c: &mut Criterion) {
         kind: HorizonKind::Plan,
         t: (0..12).map(|i| 6.0 + 0.4 * i as f64).collect(),
         x: (0..12).map(|i| [0.1 * i as f64; STATE_DIM]).collect(),
+        rotation: None,
     };
     fn pair<M: Message>(c: &mut Criterion, name: &str, m: &M) {
         let bytes = encode(m).expect("encode");

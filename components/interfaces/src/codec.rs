@@ -18,7 +18,10 @@ use serde_json::{Map, Value};
 use crate::msg::*;
 
 /// Version of the message schema; every payload carries it as `"schema"`.
-/// Version 2: `planner_status` may say `skipped`; the `health` key.
+/// Version 2: `planner_status` may say `skipped`; the `health` key; goals
+/// without a duration (time-optimal) and with an orientation; horizons with
+/// a rotation plan; angular rates in references and EE states; the
+/// interaction torque in joint states; holds of the orientation.
 pub const SCHEMA_VERSION: u64 = 2;
 /// Zenoh encoding of every payload.
 pub const ENCODING: &str = "application/json";
@@ -341,10 +344,43 @@ const GOAL_FIELDS: &[Field] = &[
     ),
     f(
         "duration",
-        Ty::F64,
-        "time to reach the target after acceptance, s (> 0)",
+        Ty::Optional(&Ty::F64),
+        "time to reach the target after acceptance, s (> 0); null or absent: as soon as the limits allow",
+    ),
+    f(
+        "orientation",
+        Ty::Optional(&QUAT),
+        "orientation to reach, xyzw, base frame (unit within 1e-3); null or absent: keep the orientation",
     ),
 ];
+
+const ROTATION_FIELDS: &[Field] = &[
+    f(
+        "origin_xyzw",
+        QUAT,
+        "q_0: orientation the rotation vectors are relative to, base frame (unit)",
+    ),
+    f(
+        "x",
+        Ty::F64ArrayVec(STATE_DIM),
+        "rotation-vector states [phx,phxd,phxdd,phy,..] (rad, rad/s, rad/s^2), q(t_i) = exp(phi_i) * q_0, as many as t",
+    ),
+];
+
+/// A quaternion must be a unit one within this (it is normalised on use).
+pub const QUATERNION_NORM_TOL: f64 = 1e-3;
+
+fn unit_quaternion(field: &str, q: &[f64; 4]) -> Result<(), CodecError> {
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if (n - 1.0).abs() <= QUATERNION_NORM_TOL {
+        Ok(())
+    } else {
+        Err(CodecError::invalid(
+            field,
+            format!("must be a unit quaternion (norm {n})"),
+        ))
+    }
+}
 
 impl Message for Horizon {
     const NAME: &'static str = "Horizon";
@@ -362,8 +398,23 @@ impl Message for Horizon {
             Ty::F64ArrayVec(STATE_DIM),
             "x_{k,0..N}, [X,Xd,Xdd,Y,Yd,Ydd,Z,Zd,Zdd]",
         ),
+        f(
+            "rotation",
+            Ty::Optional(&Ty::Struct(ROTATION_FIELDS)),
+            "orientation plan (goals with an orientation); absent: hold the orientation",
+        ),
     ];
     fn check(&self) -> Result<(), CodecError> {
+        if let Some(r) = &self.rotation {
+            if r.x.len() != self.t.len() {
+                return Err(CodecError::WrongSize {
+                    field: "rotation.x".into(),
+                    expected: self.t.len(),
+                    found: r.x.len(),
+                });
+            }
+            unit_quaternion("rotation.origin_xyzw", &r.origin_xyzw)?;
+        }
         if self.t.is_empty() {
             return Err(CodecError::invalid("t", "must hold at least one time"));
         }
@@ -397,7 +448,21 @@ impl Message for Reference {
         f("velocity", V3, "m/s"),
         f("acceleration", V3, "m/s^2"),
         f("quaternion_xyzw", QUAT, "orientation reference"),
-        f("locked", Ty::Bool, "locking condition (eq. 13) active"),
+        f(
+            "angular_velocity",
+            V3,
+            "of the orientation reference, rad/s",
+        ),
+        f(
+            "angular_acceleration",
+            V3,
+            "of the orientation reference, rad/s^2",
+        ),
+        f(
+            "locked",
+            Ty::Bool,
+            "locking condition (eq. 13, or theta_max) active",
+        ),
         f("t_cum", Ty::F64, "locked time on horizon_id (eq. 14), s"),
     ];
 }
@@ -423,6 +488,8 @@ impl Message for EeState {
         f("velocity", V3, "m/s"),
         f("acceleration", V3, "m/s^2"),
         f("quaternion_xyzw", QUAT, "tip orientation"),
+        f("angular_velocity", V3, "rad/s, base frame"),
+        f("angular_acceleration", V3, "rad/s^2 (filtered estimate)"),
     ];
 }
 
@@ -430,7 +497,13 @@ impl Message for Goal {
     const NAME: &'static str = "Goal";
     const FIELDS: &'static [Field] = GOAL_FIELDS;
     fn check(&self) -> Result<(), CodecError> {
-        positive("duration", self.duration)
+        if let Some(d) = self.duration {
+            positive("duration", d)?;
+        }
+        if let Some(q) = &self.orientation {
+            unit_quaternion("orientation", q)?;
+        }
+        Ok(())
     }
 }
 
@@ -481,6 +554,11 @@ impl Message for JointState {
             V3,
             "force of the environment on the tip, N",
         ),
+        f(
+            "interaction_torque",
+            V3,
+            "moment of the environment on the tip (about its origin), N m",
+        ),
     ];
     fn check(&self) -> Result<(), CodecError> {
         let n = self.q.len();
@@ -520,6 +598,16 @@ impl Message for TorqueCommand {
 const HOLD_FIELDS: &[Field] = &[
     f("stiffness", Ty::F64, "N/m (>= 0)"),
     f("damping", Ty::F64, "N s/m (>= 0)"),
+    f(
+        "rot_stiffness",
+        Ty::Optional(&Ty::F64),
+        "N m/rad (>= 0); null or absent: 0 (the orientation is free)",
+    ),
+    f(
+        "rot_damping",
+        Ty::Optional(&Ty::F64),
+        "N m s/rad (>= 0); null or absent: 0",
+    ),
 ];
 const PUSH_FIELDS: &[Field] = &[
     f("force", V3, "N, base frame"),
@@ -534,7 +622,7 @@ impl Message for Disturbance {
         f(
             "kind",
             Ty::Tagged(&[("hold", HOLD_FIELDS), ("push", PUSH_FIELDS)]),
-            "{\"hold\": {stiffness, damping}} or {\"push\": {force, ramp}}",
+            "{\"hold\": {stiffness, damping, rot_stiffness?, rot_damping?}} or {\"push\": {force, ramp}}",
         ),
     ];
     fn check(&self) -> Result<(), CodecError> {
@@ -542,9 +630,16 @@ impl Message for Disturbance {
             return Err(CodecError::invalid("t_end", "must be >= t_start"));
         }
         match self.kind {
-            DisturbanceKind::Hold { stiffness, damping } => {
+            DisturbanceKind::Hold {
+                stiffness,
+                damping,
+                rot_stiffness,
+                rot_damping,
+            } => {
                 non_negative("kind.hold.stiffness", stiffness)?;
-                non_negative("kind.hold.damping", damping)
+                non_negative("kind.hold.damping", damping)?;
+                non_negative("kind.hold.rot_stiffness", rot_stiffness.unwrap_or(0.0))?;
+                non_negative("kind.hold.rot_damping", rot_damping.unwrap_or(0.0))
             }
             DisturbanceKind::Push { ramp, .. } => non_negative("kind.push.ramp", ramp),
         }
@@ -561,7 +656,14 @@ impl Message for ActiveGoal {
     fn check(&self) -> Result<(), CodecError> {
         self.goal
             .check()
-            .map_err(|e| CodecError::invalid("goal", e.to_string()))
+            .map_err(|e| CodecError::invalid("goal", e.to_string()))?;
+        if self.goal.duration.is_none() {
+            return Err(CodecError::invalid(
+                "goal.duration",
+                "an active goal has its chosen duration",
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -37,6 +37,25 @@ pub struct Horizon {
     pub t: Vec<f64>,
     /// `x_{k,i}`, N+1 states.
     pub x: Vec<CartState>,
+    /// The orientation plan, when the goal has an orientation (absent
+    /// otherwise: the selector then holds the orientation it has).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotation: Option<RotationPlan>,
+}
+
+/// The orientation part of a horizon: the rotation from the goal's start
+/// orientation `q_0` as a rotation vector φ (base frame), planned as three
+/// more decoupled triple-integrator axes on the horizon's times:
+/// `q(t_{k,i}) = exp(φ_{k,i}) ⊗ q_0`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotationPlan {
+    /// `q_0`, the orientation the rotation vectors are relative to (the
+    /// orientation measured when the goal was accepted), xyzw, base frame.
+    pub origin_xyzw: [f64; 4],
+    /// `[φx, φ̇x, φ̈x, φy, φ̇y, φ̈y, φz, φ̇z, φ̈z]` at each `t_{k,i}` (rad, rad/s,
+    /// rad/s²); as many as `t`.
+    pub x: Vec<CartState>,
 }
 
 /// Reference fed to the controller by the selector at each tick.
@@ -49,9 +68,15 @@ pub struct Reference {
     pub position: [f64; 3],
     pub velocity: [f64; 3],
     pub acceleration: [f64; 3],
-    /// Orientation reference, held at the initial end-effector orientation.
+    /// Orientation reference: the planned orientation, or, while no horizon
+    /// carries a rotation, the one held (initially the measured one).
     pub quaternion_xyzw: [f64; 4],
-    /// Locking condition (eq. 13) active at this tick.
+    /// Angular velocity of the orientation reference, base frame, rad/s.
+    pub angular_velocity: [f64; 3],
+    /// Angular acceleration of the orientation reference, base frame, rad/s².
+    pub angular_acceleration: [f64; 3],
+    /// Locking condition (eq. 13, or the orientation error reaching
+    /// `theta_max`) active at this tick.
     pub locked: bool,
     /// Locked time accumulated on `horizon_id` (t_cum of eq. 14).
     pub t_cum: f64,
@@ -69,6 +94,8 @@ impl Reference {
             velocity: [0.0; 3],
             acceleration: [0.0; 3],
             quaternion_xyzw: ee.quaternion_xyzw,
+            angular_velocity: [0.0; 3],
+            angular_acceleration: [0.0; 3],
             locked: false,
             t_cum: 0.0,
         }
@@ -95,6 +122,10 @@ pub struct EeState {
     pub velocity: [f64; 3],
     pub acceleration: [f64; 3],
     pub quaternion_xyzw: [f64; 4],
+    /// Angular velocity, base frame, rad/s.
+    pub angular_velocity: [f64; 3],
+    /// Angular acceleration estimate, base frame, rad/s².
+    pub angular_acceleration: [f64; 3],
 }
 
 impl EeState {
@@ -111,12 +142,31 @@ impl EeState {
 }
 
 /// A point-to-point goal: reach `target` (position, at rest) `duration`
-/// seconds after the goal is accepted.
+/// seconds after the goal is accepted, or, without a duration, as soon as
+/// the planner's limits allow; with an `orientation`, reach that too, at
+/// the same time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Goal {
     pub target: [f64; 3],
-    pub duration: f64,
+    /// Time to reach the target after acceptance, s; `None` (null or absent):
+    /// the shortest the limits allow (the planner's reply says which).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f64>,
+    /// Orientation to reach, xyzw, base frame; `None`: keep the orientation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<[f64; 4]>,
+}
+
+impl Goal {
+    /// A position goal with a duration (no orientation).
+    pub fn at(target: [f64; 3], duration: f64) -> Goal {
+        Goal {
+            target,
+            duration: Some(duration),
+            orientation: None,
+        }
+    }
 }
 
 /// Joint state of the arm (simulator → controller), with the interaction
@@ -133,6 +183,9 @@ pub struct JointState {
     pub tau: Vec<f64>,
     /// Force the environment (holder, pusher) applies on the tip, base frame, N.
     pub interaction_force: [f64; 3],
+    /// Moment the environment applies on the tip (about the tip origin),
+    /// base frame, N·m.
+    pub interaction_torque: [f64; 3],
 }
 
 /// Joint torque command (controller → simulator).
@@ -150,11 +203,32 @@ pub struct TorqueCommand {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum DisturbanceKind {
     /// A stiff spring-damper anchoring the tip where it is at `t_start`
-    /// (a person holding the arm); released at `t_end`.
-    Hold { stiffness: f64, damping: f64 },
+    /// (a person holding the arm); released at `t_end`. With `rot_stiffness`
+    /// / `rot_damping` (N·m/rad, N·m·s/rad; absent or null = 0) it anchors
+    /// the tip's orientation too.
+    Hold {
+        stiffness: f64,
+        damping: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        rot_stiffness: Option<f64>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        rot_damping: Option<f64>,
+    },
     /// A force on the tip, base frame, ramped linearly from zero over `ramp`
     /// seconds (0 = a step), then held until `t_end`.
     Push { force: [f64; 3], ramp: f64 },
+}
+
+impl DisturbanceKind {
+    /// A hold of the position only.
+    pub const fn hold(stiffness: f64, damping: f64) -> DisturbanceKind {
+        DisturbanceKind::Hold {
+            stiffness,
+            damping,
+            rot_stiffness: None,
+            rot_damping: None,
+        }
+    }
 }
 
 /// A scripted disturbance active on `[t_start, t_end)`.
@@ -272,6 +346,7 @@ pub struct PlannerStatus {
 #[serde(deny_unknown_fields)]
 pub struct ActiveGoal {
     pub goal_id: u64,
+    /// The goal, its duration the one chosen (always present).
     pub goal: Goal,
     /// Active-clock time the goal was accepted; it is due at
     /// `t_accepted + goal.duration`.

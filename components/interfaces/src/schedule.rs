@@ -24,7 +24,30 @@
 //!
 //! A planner instant that is not also a selector tick reads the lock state
 //! of the last tick before it (with the paper's rates every MPC instant is a
-//! selector tick: 0.2 s is 64 periods of 1/320 s).
+//! selector tick: 0.2 s is 64 periods of 1/320 s; at 50 Hz they are not:
+//! 20 ms is 6.4 periods).
+//!
+//! **Invariants for any planner rate up to the selector's.** (i) A run at
+//! `P` waits only for the lock state of tick `last_selector_tick(P) ≤ P`,
+//! and a tick `s` waits only for runs `P` with `P + latency ≤ s` and, without
+//! latency, `P < s` ([`Schedule::planner_needed_by`]): nobody waits for
+//! something that waits for it, whether or not `P` is a tick. (ii) At most
+//! one run is in flight: [`Timing::validate`] requires `planner_latency`
+//! shorter than the planner period, so the horizon of the run at `P` is out
+//! before the run at `P + period` starts (the first tick at or after its
+//! release can still come later when `P` is not a tick; the selector then
+//! adopts both in run order, [`Schedule::planner_needed_by`] naming the
+//! newest). A run therefore always plans from the horizon it published last,
+//! and the locked time the selector reports is on that horizon or on the one
+//! before it, never older (the planner counts `t_cum` only on its newest, as
+//! eq. (16)–(17) read).
+//!
+//! Precisely, (ii) is [`Schedule::one_run_in_flight`]: the first tick that
+//! adopts the horizon of the run at `P` is at or before the tick whose lock
+//! state the run at `P + period` reads. With instants on ticks (e.g. 5 Hz or
+//! 320 Hz with the 320 Hz selector) that is `latency ≤ period`; at 50 Hz,
+//! where the last tick before the next run is 17.5–20 ms after a run,
+//! `latency ≤ 17.5 ms`.
 
 use serde::{Deserialize, Serialize};
 
@@ -125,12 +148,33 @@ impl Timing {
                 );
             }
         }
+        if self.planner_hz > self.selector_hz * (1.0 + 1e-9) {
+            return bad(
+                "timing.planner_hz",
+                format!(
+                    "{} Hz is faster than the selector ({} Hz): horizons would be computed that no tick uses",
+                    self.planner_hz, self.selector_hz
+                ),
+            );
+        }
         if !(self.planner_latency.is_finite() && self.planner_latency >= 0.0) {
             return bad(
                 "timing.planner_latency",
                 format!(
                     "must be a finite number >= 0 (got {})",
                     self.planner_latency
+                ),
+            );
+        }
+        if let Err(p_us) = Schedule::new(self).one_run_in_flight() {
+            return bad(
+                "timing.planner_latency",
+                format!(
+                    "{} s at {} Hz: the horizon of the run at {} s would reach the selector after \
+                     the next run starts (one run in flight at a time; shorten the latency)",
+                    self.planner_latency,
+                    self.planner_hz,
+                    secs(p_us)
                 ),
             );
         }
@@ -150,6 +194,14 @@ pub fn us(t: f64) -> u64 {
 /// Seconds of a time in microseconds.
 pub fn secs(t_us: u64) -> f64 {
     t_us as f64 * 1e-6
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 {
+        a.max(1)
+    } else {
+        gcd(b, a % b)
+    }
 }
 
 /// Periods in microseconds and the instants of each peer (see the module docs).
@@ -257,6 +309,28 @@ impl Schedule {
         p_us + self.delay_us
     }
 
+    /// Whether every run's horizon is adopted by the selector at or before
+    /// the tick whose lock state the next run reads (module docs, (ii));
+    /// `Err` with the first run instant (µs) for which it is not. Checked
+    /// over one common period of the two grids (capped at 10⁶ instants).
+    pub fn one_run_in_flight(&self) -> Result<(), u64> {
+        let g = gcd(self.mpc_us, self.sel_us);
+        let instants = (self.sel_us / g).min(1_000_000);
+        for j in 0..instants {
+            let p = j * self.mpc_us;
+            // First tick s with planner_needed_by(s) >= p.
+            let r = self.release_us(p);
+            let mut s = r.div_ceil(self.sel_us) * self.sel_us;
+            if self.delay_us == 0 && s <= p {
+                s += self.sel_us;
+            }
+            if s > self.last_selector_tick(p + self.mpc_us) {
+                return Err(p);
+            }
+        }
+        Ok(())
+    }
+
     /// Simulated computation time of one planner run, s.
     pub fn planner_latency(&self) -> f64 {
         self.latency_s
@@ -350,6 +424,39 @@ mod tests {
         .unwrap_err();
         assert_eq!(e.field, "timing.planner_hz");
         assert_eq!("sim".parse::<TimeMode>(), Ok(TimeMode::Sim));
+        // Faster than the selector: refused.
+        let e = Timing {
+            planner_hz: 400.0,
+            ..Timing::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(e.field, "timing.planner_hz");
+        // One run in flight: the latency must let the next run see the horizon.
+        let at = |planner_hz, planner_latency| Timing {
+            planner_hz,
+            planner_latency,
+            ..Timing::default()
+        };
+        for (hz, lat, ok) in [
+            (5.0, 0.015, true),
+            (5.0, 0.2, true),
+            (5.0, 0.2001, false),
+            (50.0, 0.015, true),
+            (50.0, 0.0175, true),
+            (50.0, 0.018, false),
+            (320.0, 0.0, true),
+            (320.0, 0.002, true),
+            (320.0, 0.003125, true),
+            (320.0, 0.0032, false),
+            (320.0, 0.015, false),
+        ] {
+            let r = at(hz, lat).validate();
+            assert_eq!(r.is_ok(), ok, "{hz} Hz, {lat} s: {r:?}");
+            if let Err(e) = r {
+                assert_eq!(e.field, "timing.planner_latency");
+            }
+        }
         assert!("lockstep".parse::<TimeMode>().is_err());
     }
 }

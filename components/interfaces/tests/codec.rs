@@ -38,6 +38,15 @@ fn v4() -> impl Strategy<Value = [f64; 4]> {
 fn cart() -> impl Strategy<Value = CartState> {
     proptest::array::uniform9(num())
 }
+/// A unit quaternion (normalised from a random direction in R⁴).
+fn unit_quat() -> impl Strategy<Value = [f64; 4]> {
+    [-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64]
+        .prop_filter("not tiny", |q| q.iter().map(|v| v * v).sum::<f64>() > 1e-3)
+        .prop_map(|q| {
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            q.map(|v| v / n)
+        })
+}
 
 fn horizon() -> impl Strategy<Value = Horizon> {
     (
@@ -45,15 +54,18 @@ fn horizon() -> impl Strategy<Value = Horizon> {
         any::<u64>(),
         prop_oneof![Just(HorizonKind::Plan), Just(HorizonKind::Hold)],
         -10.0..10.0f64,
-        proptest::collection::vec((1e-6..1.0f64, cart()), 1..40),
+        proptest::collection::vec((1e-6..1.0f64, cart(), cart()), 1..40),
+        proptest::option::of(unit_quat()),
     )
-        .prop_map(|(id, goal_id, kind, t0, steps)| {
+        .prop_map(|(id, goal_id, kind, t0, steps, origin)| {
             let mut t = Vec::new();
             let mut x = Vec::new();
+            let mut r = Vec::new();
             let mut ti = t0;
-            for (dt, xi) in steps {
+            for (dt, xi, ri) in steps {
                 t.push(ti);
                 x.push(xi);
+                r.push(ri);
                 ti += dt;
             }
             Horizon {
@@ -62,6 +74,7 @@ fn horizon() -> impl Strategy<Value = Horizon> {
                 kind,
                 t,
                 x,
+                rotation: origin.map(|origin_xyzw| RotationPlan { origin_xyzw, x: r }),
             }
         })
 }
@@ -75,15 +88,19 @@ fn joint_state() -> impl Strategy<Value = JointState> {
             proptest::collection::vec(num(), n),
             proptest::collection::vec(num(), n),
             v3(),
+            v3(),
         )
-            .prop_map(|(t, seq, q, qd, tau, interaction_force)| JointState {
-                t,
-                seq,
-                q,
-                qd,
-                tau,
-                interaction_force,
-            })
+            .prop_map(
+                |(t, seq, q, qd, tau, interaction_force, interaction_torque)| JointState {
+                    t,
+                    seq,
+                    q,
+                    qd,
+                    tau,
+                    interaction_force,
+                    interaction_torque,
+                },
+            )
     })
 }
 
@@ -92,8 +109,20 @@ fn disturbance() -> impl Strategy<Value = Disturbance> {
         -10.0..10.0f64,
         0.0..10.0f64,
         prop_oneof![
-            (0.0..1e5f64, 0.0..1e3f64)
-                .prop_map(|(stiffness, damping)| DisturbanceKind::Hold { stiffness, damping }),
+            (
+                0.0..1e5f64,
+                0.0..1e3f64,
+                proptest::option::of(0.0..1e3f64),
+                proptest::option::of(0.0..1e2f64)
+            )
+                .prop_map(|(stiffness, damping, rot_stiffness, rot_damping)| {
+                    DisturbanceKind::Hold {
+                        stiffness,
+                        damping,
+                        rot_stiffness,
+                        rot_damping,
+                    }
+                }),
             (v3(), 0.0..2.0f64).prop_map(|(force, ramp)| DisturbanceKind::Push { force, ramp }),
         ],
     )
@@ -123,9 +152,10 @@ proptest! {
 
     #[test]
     fn reference_roundtrip(t in num(), id in any::<u64>(), p in v3(), v in v3(), a in v3(),
-                           q in v4(), locked in any::<bool>(), t_cum in num()) {
+                           q in v4(), w in v3(), dw in v3(), locked in any::<bool>(), t_cum in num()) {
         roundtrip(&Reference { t, horizon_id: id, position: p, velocity: v, acceleration: a,
-                               quaternion_xyzw: q, locked, t_cum });
+                               quaternion_xyzw: q, angular_velocity: w,
+                               angular_acceleration: dw, locked, t_cum });
     }
 
     #[test]
@@ -134,8 +164,9 @@ proptest! {
     }
 
     #[test]
-    fn ee_roundtrip(t in num(), p in v3(), v in v3(), a in v3(), q in v4()) {
-        roundtrip(&EeState { t, position: p, velocity: v, acceleration: a, quaternion_xyzw: q });
+    fn ee_roundtrip(t in num(), p in v3(), v in v3(), a in v3(), q in v4(), w in v3(), dw in v3()) {
+        roundtrip(&EeState { t, position: p, velocity: v, acceleration: a, quaternion_xyzw: q,
+                             angular_velocity: w, angular_acceleration: dw });
     }
 
     #[test]
@@ -148,11 +179,13 @@ proptest! {
 
     #[test]
     fn goal_roundtrip(target in v3(), duration in 1e-3..1e3f64, accepted in any::<bool>(),
-                      id in any::<u64>(), reason in "[ -~]{0,40}", some in any::<bool>()) {
-        let g = Goal { target, duration };
+                      id in any::<u64>(), reason in "[ -~]{0,40}", some in any::<bool>(),
+                      timed in any::<bool>(), orientation in proptest::option::of(unit_quat())) {
+        let g = Goal { target, duration: timed.then_some(duration), orientation };
         roundtrip(&g);
         roundtrip(&GoalReply { accepted, goal_id: id, reason, goal: some.then_some(g) });
-        roundtrip(&ActiveGoal { goal_id: id, goal: g, t_accepted: duration });
+        let chosen = Goal { duration: Some(duration), ..g };
+        roundtrip(&ActiveGoal { goal_id: id, goal: chosen, t_accepted: duration });
     }
 
     #[test]
@@ -188,7 +221,8 @@ proptest! {
 
 fn ee_json() -> Value {
     json!({"schema": 2, "t": 0.5, "position": [0.1, 0.2, 0.3], "velocity": [0, 0, 0],
-           "acceleration": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]})
+           "acceleration": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1],
+           "angular_velocity": [0, 0, 0], "angular_acceleration": [0, 0, 0]})
 }
 
 fn dec_ee(v: &Value) -> Result<EeState, CodecError> {
@@ -268,7 +302,8 @@ fn rejects_shape_problems_naming_the_field() {
 #[test]
 fn rejects_python_nan_tokens() {
     let text = r#"{"schema": 2, "t": NaN, "position": [0,0,0], "velocity": [0,0,0],
-                   "acceleration": [0,0,0], "quaternion_xyzw": [0,0,0,1]}"#;
+                   "acceleration": [0,0,0], "quaternion_xyzw": [0,0,0,1],
+                   "angular_velocity": [0,0,0], "angular_acceleration": [0,0,0]}"#;
     assert!(matches!(
         decode::<EeState>(text.as_bytes()),
         Err(CodecError::NonFiniteToken(_))
@@ -325,6 +360,30 @@ fn rejects_inconsistent_horizons() {
         Err(CodecError::Invalid { field, .. }) if field == "kind"));
     h4["kind"] = json!("hold");
     assert!(decode::<Horizon>(h4.to_string().as_bytes()).is_ok());
+    // A rotation plan: as many states as times, a unit origin.
+    let mut h5 = h4.clone();
+    h5["rotation"] = json!({"origin_xyzw": [0, 0, 0, 1], "x": [[0, 0, 0, 0, 0, 0, 0, 0, 0]]});
+    assert_eq!(
+        decode::<Horizon>(h5.to_string().as_bytes()),
+        Err(CodecError::WrongSize {
+            field: "rotation.x".into(),
+            expected: 2,
+            found: 1
+        })
+    );
+    h5["rotation"]["x"] = h4["x"].clone();
+    assert!(decode::<Horizon>(h5.to_string().as_bytes())
+        .unwrap()
+        .rotation
+        .is_some());
+    h5["rotation"]["origin_xyzw"] = json!([0, 0, 0, 2]);
+    assert!(matches!(decode::<Horizon>(h5.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "rotation.origin_xyzw"));
+    h5["rotation"] = Value::Null;
+    assert!(decode::<Horizon>(h5.to_string().as_bytes())
+        .unwrap()
+        .rotation
+        .is_none());
 }
 
 #[test]
@@ -332,16 +391,49 @@ fn rejects_bad_goals_and_disturbances() {
     let g = json!({"schema": 2, "target": [0.4, 0.0, 0.5], "duration": -1.0});
     assert!(matches!(decode::<Goal>(g.to_string().as_bytes()),
         Err(CodecError::Invalid { field, .. }) if field == "duration"));
+    // Without a duration (null or absent): as soon as the limits allow.
+    for g in [
+        json!({"schema": 2, "target": [0.4, 0.0, 0.5], "duration": null}),
+        json!({"schema": 2, "target": [0.4, 0.0, 0.5]}),
+    ] {
+        let goal = decode::<Goal>(g.to_string().as_bytes()).unwrap();
+        assert_eq!(goal.duration, None);
+        assert_eq!(goal.orientation, None);
+    }
+    let g = json!({"schema": 2, "target": [0.4, 0.0, 0.5], "orientation": [0, 0, 0.6, 0.8]});
+    assert!(decode::<Goal>(g.to_string().as_bytes())
+        .unwrap()
+        .orientation
+        .is_some());
+    let g = json!({"schema": 2, "target": [0.4, 0.0, 0.5], "orientation": [0, 0, 0, 0]});
+    assert!(matches!(decode::<Goal>(g.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "orientation"));
+    // An active goal always has its chosen duration.
+    let a = json!({"schema": 2, "goal_id": 1, "t_accepted": 0.0, "goal": {"target": [0, 0, 0]}});
+    assert!(matches!(decode::<ActiveGoal>(a.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "goal.duration"));
     let d = json!({"schema": 2, "t_start": 2.0, "t_end": 10.5,
                    "kind": {"hold": {"stiffness": 5000.0, "damping": 100.0}}});
     let dist = decode::<Disturbance>(d.to_string().as_bytes()).unwrap();
+    assert_eq!(dist.kind, DisturbanceKind::hold(5000.0, 100.0));
+    // Holding the orientation too; a negative rotational stiffness is refused.
+    let mut dr = d.clone();
+    dr["kind"]["hold"]["rot_stiffness"] = json!(50.0);
+    dr["kind"]["hold"]["rot_damping"] = Value::Null;
     assert_eq!(
-        dist.kind,
+        decode::<Disturbance>(dr.to_string().as_bytes())
+            .unwrap()
+            .kind,
         DisturbanceKind::Hold {
             stiffness: 5000.0,
-            damping: 100.0
+            damping: 100.0,
+            rot_stiffness: Some(50.0),
+            rot_damping: None
         }
     );
+    dr["kind"]["hold"]["rot_stiffness"] = json!(-1.0);
+    assert!(matches!(decode::<Disturbance>(dr.to_string().as_bytes()),
+        Err(CodecError::Invalid { field, .. }) if field == "kind.hold.rot_stiffness"));
     let mut d2 = d.clone();
     d2["kind"] = json!({"push": {"force": [1, 2], "ramp": 0.0}});
     assert_eq!(
@@ -364,7 +456,7 @@ fn rejects_bad_goals_and_disturbances() {
 #[test]
 fn rejects_ragged_joint_states() {
     let js = json!({"schema": 2, "t": 0.0, "seq": 0, "q": [0, 0, 0], "qd": [0, 0],
-                    "tau": [], "interaction_force": [0, 0, 0]});
+                    "tau": [], "interaction_force": [0, 0, 0], "interaction_torque": [0, 0, 0]});
     assert_eq!(
         decode::<JointState>(js.to_string().as_bytes()),
         Err(CodecError::WrongSize {
@@ -394,6 +486,8 @@ fn description_matches_encoding() {
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     };
     let v: Value = serde_json::from_slice(&encode(&ee).unwrap()).unwrap();
     let schema = json_schema::<EeState>();
