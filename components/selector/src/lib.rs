@@ -3,36 +3,160 @@
 //! At each tick (320 Hz or faster) the selector interpolates the newest
 //! predictive horizon at `t_m = t − t_cum` (eqs. 11, 14) and *locks* — holds the
 //! reference still — while the end-effector is `d_max` or more away from it
-//! (eq. 13). The time spent locked, `t_cum`, accumulates per horizon and
+//! (eq. 13), or its orientation `theta_max` or more from the reference
+//! orientation. The time spent locked, `t_cum`, accumulates per horizon and
 //! restarts when a newer horizon is adopted, because the planner has already
 //! accounted for it (Sec. IV-B).
 //!
 //! **The locking rule** ([`Selector::step`]): the reference the selector would
 //! output at this tick (the horizon at `t − t_cum`) is compared with the
-//! measured position. If `‖p_ref − p_actual‖ ≥ d_max`, the tick's elapsed time
-//! is added to `t_cum` instead, so `t_m` — and the reference position — stay
-//! where they were at the previous tick. While locked the reference velocity
-//! and acceleration are zero: the reference is standing still, waiting.
+//! measured pose. If `‖p_ref − p_actual‖ ≥ d_max` or the angle between the
+//! reference and measured orientations is `≥ theta_max`, the tick's elapsed
+//! time is added to `t_cum` instead, so `t_m` — and the reference pose — stay
+//! where they were at the previous tick. One `t_cum` serves both. While
+//! locked the reference velocity and acceleration (linear and angular) are
+//! zero: the reference is standing still, waiting.
+//!
+//! **Orientation.** A horizon with a rotation plan ([`RotationPlan`]) carries
+//! rotation-vector states φ on the same times; the reference orientation is
+//! `exp(φ(t_m)) ⊗ q_0` with φ interpolated as the positions are (eq. 11), its
+//! angular velocity `J_l(φ) φ̇` and acceleration as in [`rotation`]. A
+//! horizon without one keeps the orientation the reference had (the first
+//! measured orientation before any rotation plan).
+//!
+//! **Thresholds from forces** ([`SelectorParams`], eqs. 21–22): `d_max` may be
+//! given as the largest admissible force `f_max` instead, `d_max =
+//! √3 F_max / √(K_X² + K_Y² + K_Z²)` with the controller's translational
+//! stiffness (= F_max / K for an isotropic K), and `theta_max` as a torque
+//! `tau_max` with the rotational stiffness.
 
-use dtp_interfaces::{CartState, EeState, Horizon, LockState, Reference, STATE_DIM};
+pub mod rotation;
+
+use dtp_interfaces::{CartState, EeState, Horizon, LockState, Reference, RotationPlan, STATE_DIM};
 use serde::{Deserialize, Serialize};
 
-/// Selector parameters.
+/// Selector parameters (resolved thresholds; see [`SelectorParams`] for the
+/// file form).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SelectorConfig {
     /// Locking threshold d_max of eq. (13), metres. Paper: 0.05.
     pub d_max: f64,
+    /// Locking threshold on the orientation error, rad. Default 0.1.
+    pub theta_max: f64,
     /// `false` disables locking (the baseline scheme of Sec. V-A).
     pub locking: bool,
 }
 
+/// Default `d_max`, m (the paper's).
+pub const DEFAULT_D_MAX: f64 = 0.05;
+/// Default `theta_max`, rad (≈ 5.7°; 15 N·m with Table I's 150 N·m/rad).
+pub const DEFAULT_THETA_MAX: f64 = 0.1;
+
 impl Default for SelectorConfig {
     fn default() -> Self {
         SelectorConfig {
-            d_max: 0.05,
+            d_max: DEFAULT_D_MAX,
+            theta_max: DEFAULT_THETA_MAX,
             locking: true,
         }
+    }
+}
+
+/// The selector section of a parameter or scenario file: each threshold as a
+/// distance/angle or as the force/torque it stands for (eqs. 21–22), at most
+/// one of each pair. [`SelectorParams::resolve`] gives the
+/// [`SelectorConfig`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SelectorParams {
+    /// d_max, m; null: from `f_max`, or [`DEFAULT_D_MAX`] (0.05).
+    pub d_max: Option<f64>,
+    /// Largest admissible force F_max, N (eq. 22): d_max = √3 F_max / ‖K_xyz‖.
+    /// Null (default): d_max is given (or its default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub f_max: Option<f64>,
+    /// theta_max, rad; null: from `tau_max`, or [`DEFAULT_THETA_MAX`] (0.1).
+    pub theta_max: Option<f64>,
+    /// Largest admissible torque, N·m: theta_max = √3 tau_max / ‖K_rpy‖.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tau_max: Option<f64>,
+    /// `false` disables locking (the baseline scheme of Sec. V-A). Default true.
+    pub locking: bool,
+}
+
+impl Default for SelectorParams {
+    fn default() -> Self {
+        SelectorParams {
+            d_max: None,
+            f_max: None,
+            theta_max: None,
+            tau_max: None,
+            locking: true,
+        }
+    }
+}
+
+impl SelectorParams {
+    /// Explicit thresholds (no forces).
+    pub fn from_config(c: &SelectorConfig) -> Self {
+        SelectorParams {
+            d_max: Some(c.d_max),
+            theta_max: Some(c.theta_max),
+            locking: c.locking,
+            ..SelectorParams::default()
+        }
+    }
+
+    /// The thresholds, with forces turned into distances by eq. (22) for the
+    /// controller's diagonal `stiffness` `[K_X, K_Y, K_Z, K_roll, K_pitch,
+    /// K_yaw]` (N/m, N·m/rad). Errors name the field: both of a pair given,
+    /// or a bad value.
+    pub fn resolve(&self, stiffness: &[f64; 6]) -> Result<SelectorConfig, SelectorError> {
+        let pick = |dist: Option<f64>,
+                    force: Option<f64>,
+                    k: &[f64],
+                    names: (&'static str, &'static str),
+                    default: f64|
+         -> Result<f64, SelectorError> {
+            match (dist, force) {
+                (Some(_), Some(_)) => Err(SelectorError::BothGiven {
+                    field: names.0,
+                    alternative: names.1,
+                }),
+                (Some(d), None) => Ok(d),
+                (None, Some(f)) => {
+                    if !(f.is_finite() && f > 0.0) {
+                        return Err(SelectorError::NotPositive {
+                            field: names.1,
+                            value: f,
+                        });
+                    }
+                    let kn = k.iter().map(|v| v * v).sum::<f64>().sqrt();
+                    Ok(3f64.sqrt() * f / kn)
+                }
+                (None, None) => Ok(default),
+            }
+        };
+        let cfg = SelectorConfig {
+            d_max: pick(
+                self.d_max,
+                self.f_max,
+                &stiffness[..3],
+                ("d_max", "f_max"),
+                DEFAULT_D_MAX,
+            )?,
+            theta_max: pick(
+                self.theta_max,
+                self.tau_max,
+                &stiffness[3..],
+                ("theta_max", "tau_max"),
+                DEFAULT_THETA_MAX,
+            )?,
+            locking: self.locking,
+        };
+        cfg.validate()?;
+        Ok(cfg)
     }
 }
 
@@ -40,6 +164,13 @@ impl Default for SelectorConfig {
 pub enum SelectorError {
     #[error("d_max must be a finite number > 0 (got {0})")]
     DMax(f64),
+    #[error("{field} must be a finite number > 0 (got {value})")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("{field} and {alternative} are both given: give one (the other follows from the controller's stiffness, eq. 22)")]
+    BothGiven {
+        field: &'static str,
+        alternative: &'static str,
+    },
     #[error("horizon {id}: {reason}")]
     BadHorizon { id: u64, reason: String },
     #[error("horizon has {got} points, the selector was built for at most {max}")]
@@ -50,6 +181,12 @@ impl SelectorConfig {
     pub fn validate(&self) -> Result<(), SelectorError> {
         if !(self.d_max.is_finite() && self.d_max > 0.0) {
             return Err(SelectorError::DMax(self.d_max));
+        }
+        if !(self.theta_max.is_finite() && self.theta_max > 0.0) {
+            return Err(SelectorError::NotPositive {
+                field: "theta_max",
+                value: self.theta_max,
+            });
         }
         Ok(())
     }
@@ -101,6 +238,19 @@ pub fn check_horizon(h: &Horizon) -> Result<(), SelectorError> {
     if h.t.windows(2).any(|w| w[1] <= w[0]) {
         return Err(bad("times not strictly increasing"));
     }
+    if let Some(r) = &h.rotation {
+        if r.x.len() != h.t.len() {
+            return Err(bad("rotation.x and t lengths differ"));
+        }
+        if r.x
+            .iter()
+            .flatten()
+            .chain(&r.origin_xyzw)
+            .any(|v| !v.is_finite())
+        {
+            return Err(bad("non-finite number in the rotation plan"));
+        }
+    }
     Ok(())
 }
 
@@ -110,6 +260,10 @@ pub struct Selector {
     cfg: SelectorConfig,
     t: Vec<f64>,
     x: Vec<CartState>,
+    /// Rotation-vector states of the current horizon (empty: none) and
+    /// their origin q_0.
+    rot_x: Vec<CartState>,
+    rot_origin: Option<[f64; 4]>,
     horizon_id: u64,
     has_horizon: bool,
     t_cum: f64,
@@ -120,6 +274,8 @@ pub struct Selector {
     last_tick: Option<f64>,
     /// Position held before the first horizon (the first measured position).
     hold: Option<[f64; 3]>,
+    /// Orientation held while the horizon has no rotation plan (the first
+    /// measured one, then the last reference orientation).
     quaternion: Option<[f64; 4]>,
     last_ref: Option<Reference>,
 }
@@ -132,6 +288,8 @@ impl Selector {
             cfg: *cfg,
             t: Vec::with_capacity(max_points),
             x: Vec::with_capacity(max_points),
+            rot_x: Vec::with_capacity(max_points),
+            rot_origin: None,
             horizon_id: 0,
             has_horizon: false,
             t_cum: 0.0,
@@ -166,6 +324,20 @@ impl Selector {
         self.t.extend_from_slice(&h.t);
         self.x.clear();
         self.x.extend_from_slice(&h.x);
+        self.rot_x.clear();
+        match &h.rotation {
+            Some(RotationPlan { origin_xyzw, x }) => {
+                self.rot_x.extend_from_slice(x);
+                self.rot_origin = Some(rotation::normalize(origin_xyzw));
+            }
+            None => {
+                // Keep the orientation the reference has.
+                if let Some(r) = &self.last_ref {
+                    self.quaternion = Some(r.quaternion_xyzw);
+                }
+                self.rot_origin = None;
+            }
+        }
         self.horizon_id = h.id;
         self.has_horizon = true;
         self.t_cum = 0.0;
@@ -192,6 +364,8 @@ impl Selector {
                 velocity: [0.0; 3],
                 acceleration: [0.0; 3],
                 quaternion_xyzw: q,
+                angular_velocity: [0.0; 3],
+                angular_acceleration: [0.0; 3],
                 locked: false,
                 t_cum: 0.0,
             };
@@ -202,19 +376,22 @@ impl Selector {
         let candidate_tm = t - self.t_cum;
         let candidate = interpolate(&self.t, &self.x, candidate_tm);
         let dist = distance(&candidate, &ee.position);
-        let lock = self.cfg.locking && dist >= self.cfg.d_max;
-        let (state, moving) = match (lock, self.t_m) {
+        let q_candidate = self.orientation_at(candidate_tm).unwrap_or(q);
+        let angle =
+            rotation::angle_between(&q_candidate, &rotation::normalize(&ee.quaternion_xyzw));
+        let lock = self.cfg.locking && (dist >= self.cfg.d_max || angle >= self.cfg.theta_max);
+        let (t_m, state, moving) = match (lock, self.t_m) {
             (true, Some(t_m)) => {
                 // Eq. (14): the reference waits at the t_m of the previous
                 // tick; all time since then is locked time.
                 self.t_cum = t - t_m;
-                (interpolate(&self.t, &self.x, t_m), false)
+                (t_m, interpolate(&self.t, &self.x, t_m), false)
             }
             _ => {
                 // Unlocked, or locked on the very first tick of a horizon
                 // (nothing to wait at yet): follow the horizon.
                 self.t_m = Some(candidate_tm);
-                (candidate, !lock)
+                (candidate_tm, candidate, !lock)
             }
         };
         self.locked = lock;
@@ -225,6 +402,8 @@ impl Selector {
             velocity: [0.0; 3],
             acceleration: [0.0; 3],
             quaternion_xyzw: q,
+            angular_velocity: [0.0; 3],
+            angular_acceleration: [0.0; 3],
             locked: lock,
             t_cum: self.t_cum,
         };
@@ -232,8 +411,33 @@ impl Selector {
             r.velocity = [state[1], state[4], state[7]];
             r.acceleration = [state[2], state[5], state[8]];
         }
+        if let Some(origin) = self.rot_origin {
+            let phi = interpolate(&self.t, &self.rot_x, t_m);
+            let v = [phi[0], phi[3], phi[6]];
+            r.quaternion_xyzw = rotation::mul(&rotation::exp(&v), &origin);
+            if moving {
+                let (w, a) = rotation::angular_rates(
+                    &v,
+                    &[phi[1], phi[4], phi[7]],
+                    &[phi[2], phi[5], phi[8]],
+                );
+                r.angular_velocity = w;
+                r.angular_acceleration = a;
+            }
+        }
         self.last_ref = Some(r);
         r
+    }
+
+    /// The planned orientation at horizon time `t_m`, if the horizon has a
+    /// rotation plan.
+    fn orientation_at(&self, t_m: f64) -> Option<[f64; 4]> {
+        let origin = self.rot_origin?;
+        let phi = interpolate(&self.t, &self.rot_x, t_m);
+        Some(rotation::mul(
+            &rotation::exp(&[phi[0], phi[3], phi[6]]),
+            &origin,
+        ))
     }
 
     /// What the planner needs from the selector (Sec. IV-B).

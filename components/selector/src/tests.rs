@@ -22,16 +22,23 @@ fn ramp(id: u64, t0: f64, big_t: f64, x0: f64, v: f64) -> Horizon {
         kind: HorizonKind::Plan,
         t,
         x,
+        rotation: None,
     }
 }
 
 fn ee(t: f64, p: [f64; 3]) -> EeState {
+    ee_q(t, p, [0.0, 0.0, 0.0, 1.0])
+}
+
+fn ee_q(t: f64, p: [f64; 3], q: [f64; 4]) -> EeState {
     EeState {
         t,
         position: p,
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+        quaternion_xyzw: q,
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     }
 }
 
@@ -69,6 +76,7 @@ fn locks_when_the_end_effector_is_held_and_accounts_locked_time() {
     let cfg = SelectorConfig {
         d_max: 0.05,
         locking: true,
+        ..SelectorConfig::default()
     };
     let mut s = Selector::new(&cfg, 12).unwrap();
     let dt = 1.0 / 320.0;
@@ -161,6 +169,7 @@ fn locking_disabled_never_locks() {
     let cfg = SelectorConfig {
         d_max: 0.05,
         locking: false,
+        ..SelectorConfig::default()
     };
     let mut s = Selector::new(&cfg, 12).unwrap();
     s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
@@ -193,11 +202,172 @@ fn malformed_horizons_are_rejected_and_do_not_replace_the_current_one() {
     assert!(Selector::new(
         &SelectorConfig {
             d_max: 0.0,
-            locking: true
+            ..SelectorConfig::default()
         },
         12
     )
     .is_err());
+}
+
+/// A horizon at rest at the origin that rotates about Z at `w` rad/s from
+/// `origin` over [t0, t0 + T].
+fn spin(id: u64, t0: f64, big_t: f64, w: f64, origin: [f64; 4]) -> Horizon {
+    let mut h = ramp(id, t0, big_t, 0.0, 0.0);
+    let x =
+        h.t.iter()
+            .map(|&ti| {
+                let mut s = [0.0; STATE_DIM];
+                s[6] = w * (ti - t0);
+                s[7] = w;
+                s
+            })
+            .collect();
+    h.rotation = Some(dtp_interfaces::RotationPlan {
+        origin_xyzw: origin,
+        x,
+    });
+    h
+}
+
+#[test]
+fn the_reference_orientation_follows_the_rotation_plan() {
+    use crate::rotation::{angle_between, exp, mul};
+    let origin = exp(&[0.3, -0.2, 0.1]);
+    let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
+    // Before a rotation plan: the first measured orientation is held.
+    let r = s.step(0.0, &ee_q(0.0, [0.0; 3], origin));
+    assert_eq!(r.quaternion_xyzw, origin);
+    s.set_horizon(&spin(1, 0.0, 2.0, 0.5, origin)).unwrap();
+    for k in 1..=100 {
+        let t = k as f64 * 0.01;
+        // The end-effector follows exactly: never locked.
+        let want = mul(&exp(&[0.0, 0.0, 0.5 * t]), &origin);
+        let r = s.step(t, &ee_q(t, [0.0; 3], want));
+        assert!(!r.locked);
+        assert!(angle_between(&r.quaternion_xyzw, &want) < 1e-12);
+        assert!((r.angular_velocity[2] - 0.5).abs() < 1e-12);
+        assert!(r.angular_velocity[0].abs() + r.angular_velocity[1].abs() < 1e-12);
+    }
+    // A horizon without a rotation plan keeps the orientation reached.
+    let reached = s.last_reference().unwrap().quaternion_xyzw;
+    s.set_horizon(&ramp(2, 1.0, 2.0, 0.0, 0.0)).unwrap();
+    let r = s.step(1.5, &ee_q(1.5, [0.0; 3], reached));
+    assert_eq!(r.quaternion_xyzw, reached);
+    assert_eq!(r.angular_velocity, [0.0; 3]);
+}
+
+#[test]
+fn locks_when_the_orientation_error_reaches_theta_max() {
+    use crate::rotation::{angle_between, exp, mul};
+    let origin = [0.0, 0.0, 0.0, 1.0];
+    let cfg = SelectorConfig {
+        theta_max: 0.1,
+        ..SelectorConfig::default()
+    };
+    let mut s = Selector::new(&cfg, 12).unwrap();
+    s.set_horizon(&spin(1, 0.0, 10.0, 0.2, origin)).unwrap();
+    let dt = 1.0 / 320.0;
+    let mut first = None;
+    let mut locked = 0u32;
+    let mut prev: Option<Reference> = None;
+    for k in 0..=640 {
+        let t = k as f64 * dt;
+        // Held at the origin orientation, the position on the plan.
+        let r = s.step(t, &ee_q(t, [0.0; 3], origin));
+        let err = angle_between(&r.quaternion_xyzw, &origin);
+        if r.locked {
+            locked += 1;
+            first.get_or_insert(t);
+            assert_eq!(r.quaternion_xyzw, prev.unwrap().quaternion_xyzw);
+            assert_eq!(r.angular_velocity, [0.0; 3]);
+        } else {
+            assert!(err < 0.1 + 1e-12, "unlocked {err} rad away at {t}");
+        }
+        assert!((r.t_cum - locked as f64 * dt).abs() < 1e-12);
+        prev = Some(r);
+    }
+    // 0.1 rad at 0.2 rad/s: after 0.5 s, as d_max for positions.
+    let first = first.unwrap();
+    assert!((first - 0.5).abs() <= dt + 1e-12, "locked at {first}");
+    assert!(s.lock_state().locked);
+    // Release: the orientation catches up, the lock ends, time resumes.
+    let q = prev.unwrap().quaternion_xyzw;
+    let r = s.step(2.0 + dt, &ee_q(2.0 + dt, [0.0; 3], q));
+    assert!(!r.locked);
+    let want = mul(&exp(&[0.0, 0.0, 0.2 * (2.0 + dt - r.t_cum)]), &origin);
+    assert!(angle_between(&r.quaternion_xyzw, &want) < 1e-12);
+}
+
+#[test]
+fn thresholds_follow_from_forces_by_eq_22() {
+    let k = [900.0, 900.0, 900.0, 150.0, 150.0, 150.0];
+    // Isotropic K: d_max = F_max / K, theta_max = tau_max / K_rot.
+    let p = SelectorParams {
+        f_max: Some(45.0),
+        tau_max: Some(15.0),
+        ..SelectorParams::default()
+    };
+    let c = p.resolve(&k).unwrap();
+    assert!((c.d_max - 0.05).abs() < 1e-15, "{}", c.d_max);
+    assert!((c.theta_max - 0.1).abs() < 1e-15);
+    // Anisotropic: √3 F / ‖K‖.
+    let c = p.resolve(&[100.0, 200.0, 200.0, 1.0, 2.0, 2.0]).unwrap();
+    assert!((c.d_max - 3f64.sqrt() * 45.0 / 300.0).abs() < 1e-15);
+    assert!((c.theta_max - 3f64.sqrt() * 15.0 / 3.0).abs() < 1e-15);
+    // Defaults and explicit values.
+    assert_eq!(
+        SelectorParams::default().resolve(&k).unwrap(),
+        SelectorConfig::default()
+    );
+    let c = SelectorConfig {
+        d_max: 0.02,
+        theta_max: 0.3,
+        locking: false,
+    };
+    assert_eq!(SelectorParams::from_config(&c).resolve(&k).unwrap(), c);
+    // Both of a pair: a clear error naming both.
+    let e = SelectorParams {
+        d_max: Some(0.05),
+        f_max: Some(45.0),
+        ..SelectorParams::default()
+    }
+    .resolve(&k)
+    .unwrap_err();
+    assert_eq!(
+        e,
+        SelectorError::BothGiven {
+            field: "d_max",
+            alternative: "f_max"
+        }
+    );
+    assert!(e.to_string().contains("d_max and f_max are both given"));
+    let e = SelectorParams {
+        theta_max: Some(0.1),
+        tau_max: Some(1.0),
+        ..SelectorParams::default()
+    }
+    .resolve(&k)
+    .unwrap_err();
+    assert!(matches!(
+        e,
+        SelectorError::BothGiven {
+            field: "theta_max",
+            ..
+        }
+    ));
+    let e = SelectorParams {
+        f_max: Some(-1.0),
+        ..SelectorParams::default()
+    }
+    .resolve(&k)
+    .unwrap_err();
+    assert!(matches!(
+        e,
+        SelectorError::NotPositive { field: "f_max", .. }
+    ));
+    // Serde: a file may give either.
+    let p: SelectorParams = serde_json::from_str(r#"{"f_max": 30}"#).unwrap();
+    assert!((p.resolve(&k).unwrap().d_max - 30.0 / 900.0).abs() < 1e-15);
 }
 
 proptest! {

@@ -25,6 +25,8 @@ fn ee(k: u64) -> EeState {
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     }
 }
 
@@ -46,6 +48,7 @@ fn horizon(id: u64, t0: f64) -> Horizon {
         kind: HorizonKind::Plan,
         t,
         x,
+        rotation: None,
     }
 }
 
@@ -175,10 +178,7 @@ fn it_answers_lock_and_active_goal_queries_and_adopts_the_horizon_it_picked_up()
     assert_eq!(out, vec![Action::Reply { to: 3, reply: None }]);
     let g = ActiveGoal {
         goal_id: 2,
-        goal: dtp_interfaces::Goal {
-            target: [0.1, 0.0, 0.0],
-            duration: 1.0,
-        },
+        goal: dtp_interfaces::Goal::at([0.1, 0.0, 0.0], 1.0),
         t_accepted: 0.0,
     };
     feed(&mut m, Msg::GoalActive(g));
