@@ -32,7 +32,7 @@ pub use qp::{
     Weights,
 };
 pub use strategy::{
-    ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep, Planner, PlannerConfig,
-    PlannerError, Scheme,
+    AcceptedGoal, AngularLimits, ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep,
+    Planner, PlannerConfig, PlannerError, Scheme,
 };
 pub use tmin::{MinTimeConfig, MinTimeError, MinTimeReport, MinTimeSolver};

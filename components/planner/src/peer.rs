@@ -41,7 +41,13 @@ use crate::strategy::{GoalRejection, Planner};
 pub struct ScheduledGoal {
     pub t: f64,
     pub target: [f64; 3],
-    pub duration: f64,
+    /// Seconds; null or absent: as soon as the limits allow.
+    #[serde(default)]
+    pub duration: Option<f64>,
+    /// Orientation to reach, xyzw, base frame (absolute, also with
+    /// `relative`); null or absent: keep the orientation.
+    #[serde(default)]
+    pub orientation: Option<[f64; 4]>,
     /// `target` is an offset from the first measured EE position (as a
     /// scenario's `target_offset`). Default false.
     #[serde(default)]
@@ -60,6 +66,7 @@ impl ScheduledGoal {
         Goal {
             target,
             duration: self.duration,
+            orientation: self.orientation,
         }
     }
 }
@@ -124,6 +131,8 @@ pub struct PlannerMachine {
     /// After a restart: the goal to resume at the first EE state.
     resume: Option<ActiveGoal>,
     pending: Option<Pending>,
+    /// Wall clock: when the last tick came.
+    last_tick: Option<f64>,
 }
 
 /// Lock states kept for the runs to come (only recent ticks are needed).
@@ -157,6 +166,7 @@ impl PlannerMachine {
             goal_offset: 0,
             resume: None,
             pending: None,
+            last_tick: None,
         }
     }
 
@@ -168,20 +178,52 @@ impl PlannerMachine {
         out.push(Action::Publish(m));
     }
 
+    /// When the first MPC run after a goal accepted at `t` is expected
+    /// (a time-optimal goal's final time counts from it): lockstep, the
+    /// first instant at or after a scripted goal's (`at_instant`), or after
+    /// the window of the newest EE state for a query; wall clock, one tick
+    /// after the last.
+    fn first_run(&self, t: f64, at_instant: bool) -> f64 {
+        let period = self.sched.mpc_us;
+        if self.lockstep() {
+            let from = if at_instant {
+                us(t)
+            } else {
+                self.sched.window_start(self.sched.step_of(t)) + self.sched.sim_us + 1
+            };
+            secs(from.div_ceil(period) * period)
+        } else {
+            self.last_tick.map_or(t, |lt| lt.max(t - secs(period))) + secs(period)
+        }
+    }
+
     fn set_goal(&mut self, t: f64, g: &Goal, ee: &EeState, out: &mut Vec<Action>) -> GoalReply {
-        match self.core.set_goal(t, g, ee) {
-            Ok(id) => {
-                let id = id + self.goal_offset;
+        self.set_goal_at(t, g, ee, false, out)
+    }
+
+    fn set_goal_at(
+        &mut self,
+        t: f64,
+        g: &Goal,
+        ee: &EeState,
+        at_instant: bool,
+        out: &mut Vec<Action>,
+    ) -> GoalReply {
+        let first_run = self.first_run(t, at_instant);
+        match self.core.set_goal_before(t, g, ee, first_run) {
+            Ok(accepted) => {
+                let id = accepted.id + self.goal_offset;
+                let g = accepted.goal;
                 out.push(Action::info(format!(
                     "goal {id} accepted at t = {t}: {g:?}"
                 )));
-                self.active = Some((id, *g));
+                self.active = Some((id, g));
                 self.goal_sent = true;
                 Self::publish(
                     out,
                     Msg::GoalActive(ActiveGoal {
                         goal_id: id,
-                        goal: *g,
+                        goal: g,
                         t_accepted: t,
                     }),
                 );
@@ -189,7 +231,7 @@ impl PlannerMachine {
                     accepted: true,
                     goal_id: id,
                     reason: String::new(),
-                    goal: Some(*g),
+                    goal: Some(g),
                 }
             }
             Err(e) => {
@@ -280,10 +322,10 @@ impl PlannerMachine {
                 self.goal_done[i] = true;
             }
         }
-        let remaining = a.t_accepted + a.goal.duration - t;
+        let remaining = a.t_accepted + a.goal.duration.unwrap_or(0.0) - t;
         let g = Goal {
-            target: a.goal.target,
-            duration: remaining,
+            duration: Some(remaining),
+            ..a.goal
         };
         match self.core.set_goal(t, &g, ee) {
             Ok(_) => {
@@ -419,7 +461,7 @@ impl PlannerMachine {
                     self.goal_done[i] = true;
                     let start = self.start.unwrap_or(ee.position);
                     let g = self.goals[i].goal(start);
-                    self.set_goal(secs(t_us), &g, &ee, out);
+                    self.set_goal_at(secs(t_us), &g, &ee, true, out);
                 }
                 Job::Plan => {
                     let tick = self.sched.last_selector_tick(t_us);
@@ -539,6 +581,7 @@ impl Machine for PlannerMachine {
                 if self.lockstep() {
                     return;
                 }
+                self.last_tick = Some(now);
                 if let Some(ee) = self.latest_ee {
                     let lock = self.latest_lock;
                     let (_, status, solved) = self.run(now, &ee, &lock, out);

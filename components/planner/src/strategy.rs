@@ -28,12 +28,72 @@
 //! **Baseline** ([15] with closed-loop initialisation): every run starts from
 //! the measured state with the fixed final time `t_f`; the selector does not
 //! lock (`SelectorConfig::locking = false`) and nothing shifts `t_N`.
+//!
+//! **Time-optimal goals** (a goal without a duration; the paper's future
+//! work): when the goal is accepted the planner searches the shortest final
+//! time ([`crate::tmin`]) from the measured state at the first run's `t_{0,0}`
+//! and from then on plans exactly as for a goal with that final time
+//! (locking, eq. 17 shifts, eq. 20). The reply says the duration chosen.
+//!
+//! **Orientation** (a goal with an orientation; the paper's future work,
+//! after [24]'s idea of planning the rotation with the translation): the
+//! rotation from the orientation `q_0` measured at acceptance to the goal's
+//! is a rotation vector φ_f (base frame, `q_f = exp(φ_f) ⊗ q_0`); its three
+//! components are planned as three more decoupled triple-integrator axes,
+//! with [`AngularLimits`], on the same times as the position (one QP per
+//! group, the same N, weights and `t_{k,0}`, `t_{k,N}`). Every rule above
+//! applies to them as to the position axes: eq. (16) interpolates the
+//! previous rotation states, eqs. (18)–(19) take the measured rotation
+//! `φ = log(q ⊗ q_0⁻¹)`, `φ̇ = J_l(φ)⁻¹ ω`, `φ̈ ≈ J_l(φ)⁻¹ α`; eq. (20) takes
+//! the larger of the position's and the rotation's times (η/ω_max on the
+//! remaining angle); the time-optimal final time is the larger of the two
+//! searches. A horizon is solved only if both groups are.
 
-use dtp_interfaces::{CartState, EeState, Goal, Horizon, HorizonKind, LockState, STATE_DIM};
+use dtp_interfaces::{
+    CartState, EeState, Goal, Horizon, HorizonKind, LockState, RotationPlan, STATE_DIM,
+};
 use dtp_selector::interpolate;
+use dtp_selector::rotation::{self, Quat};
 use serde::{Deserialize, Serialize};
 
 use crate::qp::{HorizonProblem, HorizonSolver, Limits, QpError, SolveStatus, Weights};
+use crate::tmin::{MinTimeConfig, MinTimeError, MinTimeSolver};
+
+/// Limits of the orientation plan per rotation-vector axis (base frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AngularLimits {
+    /// |φ̇| per axis, rad/s. Default 0.5.
+    pub omega_max: [f64; 3],
+    /// |φ̈| per axis, rad/s². Default 2.5.
+    pub alpha_max: [f64; 3],
+    /// |d³φ/dt³| per axis, rad/s³. Default 50.
+    pub jerk_max: [f64; 3],
+}
+
+impl Default for AngularLimits {
+    /// A careful wrist near people: 90° in about 3.3 s from rest to rest
+    /// (the paper plans no rotation, so it gives no values).
+    fn default() -> Self {
+        AngularLimits {
+            omega_max: [0.5; 3],
+            alpha_max: [2.5; 3],
+            jerk_max: [50.0; 3],
+        }
+    }
+}
+
+impl AngularLimits {
+    /// As the QP's limits (no position bound).
+    pub fn as_limits(&self) -> Limits {
+        Limits {
+            v_max: self.omega_max,
+            a_max: self.alpha_max,
+            j_max: self.jerk_max,
+            s_max: None,
+        }
+    }
+}
 
 /// Which planning scheme runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -63,6 +123,8 @@ pub struct PlannerConfig {
     pub ct_window: usize,
     /// Shortest horizon worth re-planning, seconds (see the stop rule).
     pub min_horizon: f64,
+    /// Limits of the orientation plan (goals with an orientation).
+    pub angular_limits: AngularLimits,
 }
 
 impl Default for PlannerConfig {
@@ -76,6 +138,7 @@ impl Default for PlannerConfig {
             ct_initial: 0.03,
             ct_window: 10,
             min_horizon: 0.2,
+            angular_limits: AngularLimits::default(),
         }
     }
 }
@@ -109,6 +172,18 @@ impl PlannerConfig {
         }
         if self.ct_window == 0 {
             return Err(PlannerError::Window);
+        }
+        let a = &self.angular_limits;
+        for (field, v) in [
+            ("angular_limits.omega_max", a.omega_max),
+            ("angular_limits.alpha_max", a.alpha_max),
+            ("angular_limits.jerk_max", a.jerk_max),
+        ] {
+            for value in v {
+                if !(value.is_finite() && value > 0.0) {
+                    return Err(PlannerError::NotPositive { field, value });
+                }
+            }
         }
         Ok(())
     }
@@ -173,6 +248,8 @@ pub enum GoalRejection {
     NoState,
     #[error("numerical failure while checking the goal")]
     NumericalFailure,
+    #[error("unreachable: no shortest time: {0}")]
+    NoShortestTime(String),
 }
 
 /// What one MPC run did: the wire's [`dtp_interfaces::RunStatus`] (the
@@ -194,6 +271,15 @@ pub struct PlanStep {
     pub t_cum_used: f64,
 }
 
+/// A goal as adopted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AcceptedGoal {
+    pub id: u64,
+    /// The goal with the duration chosen (`t_f − t_in`; for a time-optimal
+    /// goal, what the search found) and the orientation normalised.
+    pub goal: Goal,
+}
+
 #[derive(Debug, Clone, Copy)]
 struct ActiveGoal {
     id: u64,
@@ -202,6 +288,20 @@ struct ActiveGoal {
     t_f: f64,
     /// ‖r_f − x_{0,0}‖ of eq. (20), positions only.
     initial_distance: f64,
+    rotation: Option<GoalRotation>,
+    /// Submitted without a duration.
+    time_optimal: bool,
+}
+
+/// The orientation part of a goal.
+#[derive(Debug, Clone, Copy)]
+struct GoalRotation {
+    /// q_0: the orientation measured at acceptance.
+    origin: Quat,
+    /// φ_f: `q_goal = exp(φ_f) ⊗ q_0`.
+    target: [f64; 3],
+    /// |φ_f| (eq. 20's initial distance for the rotation).
+    initial_angle: f64,
 }
 
 /// The MPC planner core.
@@ -209,6 +309,11 @@ struct ActiveGoal {
 pub struct Planner {
     cfg: PlannerConfig,
     solver: HorizonSolver,
+    /// The rotation-vector axes (angular limits).
+    rot_solver: HorizonSolver,
+    /// Shortest final times, position and rotation.
+    tmin: MinTimeSolver,
+    rot_tmin: MinTimeSolver,
     estimator: ComputationTimeEstimator,
     goal: Option<ActiveGoal>,
     next_goal_id: u64,
@@ -222,9 +327,25 @@ pub struct Planner {
 impl Planner {
     pub fn new(cfg: &PlannerConfig) -> Result<Self, PlannerError> {
         cfg.validate()?;
+        let rot_limits = cfg.angular_limits.as_limits();
+        let min_time = |limits| {
+            MinTimeSolver::new(&MinTimeConfig {
+                n: cfg.n,
+                weights: cfg.weights,
+                limits,
+                ..MinTimeConfig::default()
+            })
+            .map_err(|e| match e {
+                MinTimeError::Qp(q) => PlannerError::Qp(q),
+                other => PlannerError::Qp(QpError::Setup(other.to_string())),
+            })
+        };
         Ok(Planner {
             cfg: *cfg,
             solver: HorizonSolver::new(cfg.n, cfg.weights, cfg.limits)?,
+            rot_solver: HorizonSolver::new(cfg.n, cfg.weights, rot_limits)?,
+            tmin: min_time(cfg.limits)?,
+            rot_tmin: min_time(rot_limits)?,
             estimator: ComputationTimeEstimator::new(cfg.ct_initial, cfg.ct_window),
             goal: None,
             next_goal_id: 1,
@@ -241,18 +362,53 @@ impl Planner {
     /// Accepts a point-to-point goal at time `t` from the measured state, after
     /// checking it: finite, positive duration, inside `s_max` if set, and
     /// reachable in time (a first horizon from the measured state is solvable).
-    pub fn set_goal(&mut self, t: f64, goal: &Goal, ee: &EeState) -> Result<u64, GoalRejection> {
+    /// The first run is taken to be at `t` (see [`Planner::set_goal_before`]).
+    pub fn set_goal(
+        &mut self,
+        t: f64,
+        goal: &Goal,
+        ee: &EeState,
+    ) -> Result<AcceptedGoal, GoalRejection> {
+        self.set_goal_before(t, goal, ee, t)
+    }
+
+    /// As [`Planner::set_goal`], with the first MPC run expected at
+    /// `first_run ≥ t`: a goal without a duration gets the shortest final
+    /// time from a horizon starting at `first_run + t_ct` (the arm is
+    /// assumed to move little meanwhile; a goal with a duration is checked
+    /// the same way).
+    pub fn set_goal_before(
+        &mut self,
+        t: f64,
+        goal: &Goal,
+        ee: &EeState,
+        first_run: f64,
+    ) -> Result<AcceptedGoal, GoalRejection> {
         if goal.target.iter().any(|v| !v.is_finite()) {
             return Err(GoalRejection::Malformed(
                 "target must be three finite numbers".into(),
             ));
         }
-        if !(goal.duration.is_finite() && goal.duration > 0.0) {
-            return Err(GoalRejection::Malformed(format!(
-                "duration must be a finite number > 0 (got {})",
-                goal.duration
-            )));
+        if let Some(d) = goal.duration {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(GoalRejection::Malformed(format!(
+                    "duration must be a finite number > 0 (got {d})"
+                )));
+            }
         }
+        let orientation = match goal.orientation {
+            Some(q) => {
+                let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if !(n.is_finite() && (n - 1.0).abs() <= dtp_interfaces::codec::QUATERNION_NORM_TOL)
+                {
+                    return Err(GoalRejection::Malformed(format!(
+                        "orientation must be a unit quaternion xyzw (norm {n})"
+                    )));
+                }
+                Some(rotation::normalize(&q))
+            }
+            None => None,
+        };
         if let Some(s) = self.cfg.limits.s_max {
             for ax in 0..3 {
                 if goal.target[ax].abs() > s[ax] {
@@ -265,15 +421,34 @@ impl Planner {
             }
         }
         let x0 = ee.cart_state();
-        if x0.iter().any(|v| !v.is_finite()) || !t.is_finite() {
+        let q0 = rotation::normalize(&ee.quaternion_xyzw);
+        let measured_ok = x0.iter().all(|v| v.is_finite())
+            && t.is_finite()
+            && ee
+                .quaternion_xyzw
+                .iter()
+                .chain(&ee.angular_velocity)
+                .chain(&ee.angular_acceleration)
+                .all(|v| v.is_finite());
+        if !(measured_ok && first_run.is_finite() && first_run >= t) {
             return Err(GoalRejection::NoState);
         }
-        let t0 = t + self.estimator.estimate();
-        let t_f = t + goal.duration;
+        let rot = orientation.map(|qf| {
+            let target = rotation::log(&rotation::mul(&qf, &rotation::conj(&q0)));
+            GoalRotation {
+                origin: q0,
+                target,
+                initial_angle: norm3(&target),
+            }
+        });
+        let rot_x0 = rot.map(|r| measured_rotation(ee, &r, &[0.0; 3]));
+        let t0 = first_run + self.estimator.estimate();
+        let t_f = match goal.duration {
+            Some(d) => t + d,
+            None => t0 + self.shortest_duration(&x0, t0, goal.target, rot.as_ref(), rot_x0)?,
+        };
         if t_f - t0 < self.cfg.min_horizon {
-            return Err(GoalRejection::TooShort {
-                duration: goal.duration,
-            });
+            return Err(GoalRejection::TooShort { duration: t_f - t });
         }
         let pb = HorizonProblem {
             x0,
@@ -281,12 +456,21 @@ impl Planner {
             t_n: t_f,
             target: goal.target,
         };
-        match self.solver.solve(&pb) {
+        let mut outcome = self.solver.solve(&pb);
+        if let (Ok(r), Some(g), Some(x)) = (&outcome, &rot, rot_x0) {
+            if r.status == SolveStatus::Solved {
+                outcome = self.rot_solver.solve(&HorizonProblem {
+                    x0: x,
+                    t0,
+                    t_n: t_f,
+                    target: g.target,
+                });
+            }
+        }
+        match outcome {
             Ok(r) if r.status == SolveStatus::Solved => {}
             Ok(r) if r.status == SolveStatus::Infeasible => {
-                return Err(GoalRejection::Unreachable {
-                    duration: goal.duration,
-                })
+                return Err(GoalRejection::Unreachable { duration: t_f - t })
             }
             Ok(_) => return Err(GoalRejection::NumericalFailure),
             Err(e) => return Err(GoalRejection::Malformed(e.to_string())),
@@ -299,10 +483,81 @@ impl Planner {
             t_in: t,
             t_f,
             initial_distance: dist3(&goal.target, &ee.position),
+            rotation: rot,
+            time_optimal: goal.duration.is_none(),
         });
         self.prev = None;
         self.idle = false;
-        Ok(id)
+        Ok(AcceptedGoal {
+            id,
+            goal: Goal {
+                target: goal.target,
+                duration: Some(t_f - t),
+                orientation,
+            },
+        })
+    }
+
+    /// The shortest duration `T` (from `t0`) for which the position and, if
+    /// any, the rotation reach their targets within the limits: the larger
+    /// of the two searches, then lengthened by 1 % steps (at most 20) until
+    /// the fixed-time QPs of both solve at `t0 + T` (the searches' horizons
+    /// use tightened sample bounds, and feasibility is not monotone in T).
+    fn shortest_duration(
+        &mut self,
+        x0: &CartState,
+        t0: f64,
+        target: [f64; 3],
+        rot: Option<&GoalRotation>,
+        rot_x0: Option<CartState>,
+    ) -> Result<f64, GoalRejection> {
+        let why = |e: MinTimeError| match e {
+            MinTimeError::TargetOutsideLimits { axis, value, limit } => {
+                GoalRejection::OutsideWorkspace {
+                    axis,
+                    value: value.abs(),
+                    limit,
+                }
+            }
+            other => GoalRejection::NoShortestTime(other.to_string()),
+        };
+        let mut d = self.tmin.solve(x0, t0, target).map_err(why)?.duration;
+        if let (Some(g), Some(x)) = (rot, rot_x0) {
+            let r = self.rot_tmin.solve(&x, t0, g.target).map_err(|e| match e {
+                MinTimeError::StartOutsideLimits { .. } | MinTimeError::NoFeasibleTime { .. } => {
+                    GoalRejection::NoShortestTime(format!("rotation: {e}"))
+                }
+                other => why(other),
+            })?;
+            d = d.max(r.duration);
+        }
+        d = d.max(self.cfg.min_horizon);
+        for _ in 0..20 {
+            let t_n = t0 + d;
+            let pos = self.solver.solve(&HorizonProblem {
+                x0: *x0,
+                t0,
+                t_n,
+                target,
+            });
+            let mut ok = matches!(pos, Ok(r) if r.status == SolveStatus::Solved);
+            if let (true, Some(g), Some(x)) = (ok, rot, rot_x0) {
+                let r = self.rot_solver.solve(&HorizonProblem {
+                    x0: x,
+                    t0,
+                    t_n,
+                    target: g.target,
+                });
+                ok = matches!(r, Ok(r) if r.status == SolveStatus::Solved);
+            }
+            if ok {
+                return Ok(d);
+            }
+            d *= 1.01;
+        }
+        Err(GoalRejection::NoShortestTime(format!(
+            "the position and rotation plans do not both solve near {d} s"
+        )))
     }
 
     /// Estimated computation time t_ct used by the next run.
@@ -355,30 +610,57 @@ impl Planner {
         let locked = self.cfg.scheme == Scheme::Proposed && lock.locked && self.prev.is_some();
         step.locked = locked;
 
-        let (x0, t_n) = match (self.cfg.scheme, &self.prev) {
-            (Scheme::Baseline, _) | (Scheme::Proposed, None) => (measured, goal.t_f),
+        // The measured rotation state, on the branch of the last plan.
+        let measured_rot = goal.rotation.map(|r| {
+            let hint = match &self.prev {
+                Some(Horizon {
+                    t: tp,
+                    rotation: Some(pr),
+                    ..
+                }) => {
+                    let x = interpolate(tp, &pr.x, t - t_cum);
+                    [x[0], x[3], x[6]]
+                }
+                _ => [0.0; 3],
+            };
+            measured_rotation(ee, &r, &hint)
+        });
+        let (x0, rot_x0, t_n) = match (self.cfg.scheme, &self.prev) {
+            (Scheme::Baseline, _) | (Scheme::Proposed, None) => (measured, measured_rot, goal.t_f),
             (Scheme::Proposed, Some(prev)) if !locked => {
                 step.t_cum_used = t_cum;
                 let x0 = interpolate(&prev.t, &prev.x, t0 - t_cum); // eq. (16)
+                let rot_x0 = match &prev.rotation {
+                    Some(r) => Some(interpolate(&prev.t, &r.x, t0 - t_cum)),
+                    None => measured_rot,
+                };
                 let t_n = prev.t[prev.t.len() - 1] + t_cum; // eq. (17)
-                (x0, t_n)
+                (x0, rot_x0, t_n)
             }
             (Scheme::Proposed, Some(_)) => {
-                // Eq. (20).
-                let v_max = self
-                    .cfg
-                    .limits
-                    .v_max
-                    .iter()
-                    .copied()
-                    .fold(f64::INFINITY, f64::min);
+                // Eq. (20), for the position and, with the angular limits,
+                // for the rotation: the longer of the two.
+                let min_of = |v: [f64; 3]| v.iter().copied().fold(f64::INFINITY, f64::min);
                 let pos = [measured[0], measured[3], measured[6]];
                 let remaining = dist3(&goal.target, &pos);
-                let mut rate = self.cfg.eta / v_max;
+                let mut rate = self.cfg.eta / min_of(self.cfg.limits.v_max);
                 if goal.initial_distance > 0.0 {
                     rate = rate.max((goal.t_f - goal.t_in) / goal.initial_distance);
                 }
-                (measured, t0 + (rate * remaining).max(self.cfg.min_horizon))
+                let mut needed = rate * remaining;
+                if let (Some(g), Some(x)) = (goal.rotation, measured_rot) {
+                    let left = dist3(&g.target, &[x[0], x[3], x[6]]);
+                    let mut rate = self.cfg.eta / min_of(self.cfg.angular_limits.omega_max);
+                    if g.initial_angle > 0.0 {
+                        rate = rate.max((goal.t_f - goal.t_in) / g.initial_angle);
+                    }
+                    needed = needed.max(rate * left);
+                }
+                (
+                    measured,
+                    measured_rot,
+                    t0 + needed.max(self.cfg.min_horizon),
+                )
             }
         };
 
@@ -395,16 +677,28 @@ impl Planner {
             return step;
         }
 
-        let pb = HorizonProblem {
-            x0,
-            t0,
-            t_n,
-            target: goal.target,
-        };
-        let status = match self.solver.solve(&pb) {
-            Ok(r) => r.status,
-            Err(_) => SolveStatus::NumericalFailure,
-        };
+        let mut status = self.solve_both(&goal, x0, rot_x0, t0, t_n);
+        if status != SolveStatus::Solved
+            && self.prev.is_none()
+            && goal.time_optimal
+            && self.cfg.scheme == Scheme::Proposed
+        {
+            // The first run of a time-optimal goal came later than expected
+            // (or the arm moved): the final time moves out by what the plan
+            // from here needs.
+            if let Ok(d) =
+                self.shortest_duration(&x0, t0, goal.target, goal.rotation.as_ref(), rot_x0)
+            {
+                if let Some(g) = self.goal.as_mut() {
+                    g.t_f = t0 + d;
+                }
+                status = self.solve_both(&goal, x0, rot_x0, t0, t0 + d);
+            }
+        }
+        let plan_rotation = goal.rotation.map(|g| RotationPlan {
+            origin_xyzw: g.origin,
+            x: self.rot_solver.states().to_vec(),
+        });
         if status == SolveStatus::Solved {
             let h = Horizon {
                 id: self.next_horizon_id,
@@ -412,6 +706,7 @@ impl Planner {
                 kind: HorizonKind::Plan,
                 t: self.solver.times().to_vec(),
                 x: self.solver.states().to_vec(),
+                rotation: plan_rotation,
             };
             self.next_horizon_id += 1;
             self.prev = Some(h.clone());
@@ -422,12 +717,19 @@ impl Planner {
             for ax in 0..3 {
                 hold[3 * ax] = measured[3 * ax];
             }
+            // Hold the measured orientation too (a rotation vector of zero
+            // from it), if the goal plans one.
+            let rotation = goal.rotation.map(|_| RotationPlan {
+                origin_xyzw: rotation::normalize(&ee.quaternion_xyzw),
+                x: vec![[0.0; STATE_DIM]],
+            });
             let h = Horizon {
                 id: self.next_horizon_id,
                 goal_id: goal.id,
                 kind: HorizonKind::Hold,
                 t: vec![t0],
                 x: vec![hold],
+                rotation,
             };
             self.next_horizon_id += 1;
             self.prev = Some(h.clone());
@@ -439,6 +741,63 @@ impl Planner {
         }
         step
     }
+}
+
+impl Planner {
+    /// Solves the position QP and, if the goal has one and the position
+    /// solved, the rotation QP on the same times.
+    fn solve_both(
+        &mut self,
+        goal: &ActiveGoal,
+        x0: CartState,
+        rot_x0: Option<CartState>,
+        t0: f64,
+        t_n: f64,
+    ) -> SolveStatus {
+        let status = |r: Result<crate::qp::SolveReport, QpError>| {
+            r.map_or(SolveStatus::NumericalFailure, |r| r.status)
+        };
+        let pos = status(self.solver.solve(&HorizonProblem {
+            x0,
+            t0,
+            t_n,
+            target: goal.target,
+        }));
+        match (pos, goal.rotation, rot_x0) {
+            (SolveStatus::Solved, Some(g), Some(x)) => {
+                status(self.rot_solver.solve(&HorizonProblem {
+                    x0: x,
+                    t0,
+                    t_n,
+                    target: g.target,
+                }))
+            }
+            _ => pos,
+        }
+    }
+}
+
+/// The measured rotation state relative to the goal's `q_0`:
+/// `φ = log(q ⊗ q_0⁻¹)` on the branch nearest `hint`, `φ̇ = J_l(φ)⁻¹ ω`,
+/// `φ̈ ≈ J_l(φ)⁻¹ α` (the `J̇_l φ̇` term is left out: it vanishes for a
+/// rotation about a fixed axis, and the acceleration estimate is a
+/// filtered difference anyway).
+fn measured_rotation(ee: &EeState, g: &GoalRotation, hint: &[f64; 3]) -> CartState {
+    let q = rotation::normalize(&ee.quaternion_xyzw);
+    let phi = rotation::log_near(&rotation::mul(&q, &rotation::conj(&g.origin)), hint);
+    let w = rotation::left_jacobian_inv_mul(&phi, &ee.angular_velocity);
+    let a = rotation::left_jacobian_inv_mul(&phi, &ee.angular_acceleration);
+    let mut x = [0.0; STATE_DIM];
+    for ax in 0..3 {
+        x[3 * ax] = phi[ax];
+        x[3 * ax + 1] = w[ax];
+        x[3 * ax + 2] = a[ax];
+    }
+    x
+}
+
+fn norm3(v: &[f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
 fn dist3(a: &[f64; 3], b: &[f64; 3]) -> f64 {

@@ -15,7 +15,8 @@ fn timing() -> Timing {
 const GOAL: ScheduledGoal = ScheduledGoal {
     t: 0.0,
     target: [0.2, -0.2, 0.05],
-    duration: 10.0,
+    duration: Some(10.0),
+    orientation: None,
     relative: true,
 };
 
@@ -31,6 +32,8 @@ fn ee(k: u64) -> EeState {
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     }
 }
 
@@ -177,10 +180,7 @@ fn a_restarted_planner_resumes_the_goal_and_continues_the_horizon_ids() {
     handle(&mut m, 0.0, Event::Answer(Reply::Lock(lock(2_996_875, 14))));
     let active = ActiveGoal {
         goal_id: 3,
-        goal: Goal {
-            target: [0.2, -0.2, 0.05],
-            duration: 10.0,
-        },
+        goal: Goal::at([0.2, -0.2, 0.05], 10.0),
         t_accepted: 0.5,
     };
     handle(&mut m, 0.0, Event::Answer(Reply::ActiveGoal(active)));
@@ -204,10 +204,7 @@ fn a_restarted_planner_resumes_the_goal_and_continues_the_horizon_ids() {
 #[test]
 fn goal_queries_wait_for_a_state_and_are_answered_with_a_reason() {
     let mut m = machine(TimeMode::Sim, &[]);
-    let goal = Goal {
-        target: [0.1, 0.0, 0.0],
-        duration: 5.0,
-    };
+    let goal = Goal::at([0.1, 0.0, 0.0], 5.0);
     let q = |id, g: Result<Goal, String>| Event::Query {
         id,
         query: Query::SubmitGoal(g),
@@ -228,10 +225,7 @@ fn goal_queries_wait_for_a_state_and_are_answered_with_a_reason() {
         matches!(out.as_slice(), [Action::Reply { to: 2, reply: Some(Reply::Goal(r)) }]
         if !r.accepted && r.reason == "malformed: target: missing")
     );
-    let far = Goal {
-        target: [1.0, 0.0, 0.0],
-        duration: 0.5,
-    };
+    let far = Goal::at([1.0, 0.0, 0.0], 0.5);
     let out = handle(&mut m, 0.0, q(3, Ok(far)));
     let r = out.iter().find_map(|a| match a {
         Action::Reply {
@@ -253,6 +247,62 @@ fn goal_queries_wait_for_a_state_and_are_answered_with_a_reason() {
         matches!(out.as_slice(), [Action::Reply { to: 4, reply: Some(Reply::Goal(r)) }]
         if r.accepted && r.goal_id == 1 && r.goal == Some(goal))
     );
+}
+
+/// A goal without a duration: the reply and `goal/active` say the duration
+/// chosen, counted from the next MPC instant, and the first horizon, planned
+/// there, ends at the final time the reply promised.
+#[test]
+fn a_time_optimal_goal_is_answered_with_the_duration_chosen() {
+    let mut m = machine(TimeMode::Sim, &[]);
+    feed(&mut m, Msg::EeState(ee(0)));
+    feed(&mut m, Msg::Lock(lock(0, 0)));
+    let goal = Goal {
+        duration: None,
+        ..Goal::at([0.2, -0.2, 0.05], 1.0)
+    };
+    let out = handle(
+        &mut m,
+        0.0,
+        Event::Query {
+            id: 1,
+            query: Query::SubmitGoal(Ok(goal)),
+        },
+    );
+    let r = out
+        .iter()
+        .find_map(|a| match a {
+            Action::Reply {
+                to: 1,
+                reply: Some(Reply::Goal(r)),
+            } => Some(r.clone()),
+            _ => None,
+        })
+        .expect("a reply");
+    assert!(r.accepted, "{r:?}");
+    let d = r
+        .goal
+        .and_then(|g| g.duration)
+        .expect("the duration chosen");
+    let mut tm = crate::MinTimeSolver::new(&crate::MinTimeConfig::default()).expect("tmin");
+    // The next instant is 0.2 s; its horizon starts t_ct = 0.03 s later.
+    let shortest = tm
+        .solve(&[0.0; 9], 0.23, goal.target)
+        .expect("shortest")
+        .duration;
+    assert!((d - (0.23 + shortest)).abs() < 1e-9, "{d} vs {shortest}");
+    let active = out.iter().find_map(|a| match a.published() {
+        Some(Msg::GoalActive(a)) => Some(*a),
+        _ => None,
+    });
+    assert_eq!(active.map(|a| a.goal.duration), Some(Some(d)));
+    for k in 1..200 {
+        feed(&mut m, Msg::EeState(ee(k)));
+    }
+    let out = feed(&mut m, Msg::Lock(lock(200_000, 0)));
+    let h = horizons(&out);
+    assert_eq!(h.len(), 1);
+    assert!((h[0].t[11] - d).abs() < 1e-12);
 }
 
 #[test]

@@ -1,6 +1,8 @@
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use super::*;
+use crate::qp::{HorizonProblem, HorizonSolver, Limits, SolveStatus, Weights};
+use crate::tmin::{MinTimeConfig, MinTimeSolver};
 
 fn ee_at(t: f64, p: [f64; 3], v: [f64; 3], a: [f64; 3]) -> EeState {
     EeState {
@@ -9,6 +11,8 @@ fn ee_at(t: f64, p: [f64; 3], v: [f64; 3], a: [f64; 3]) -> EeState {
         velocity: v,
         acceleration: a,
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     }
 }
 
@@ -17,10 +21,7 @@ fn rest(t: f64, p: [f64; 3]) -> EeState {
 }
 
 fn paper_goal() -> Goal {
-    Goal {
-        target: [0.2, -0.2, 0.05],
-        duration: 10.0,
-    }
+    Goal::at([0.2, -0.2, 0.05], 10.0)
 }
 
 fn unlocked(horizon_id: u64, t_cum: f64) -> LockState {
@@ -214,7 +215,7 @@ fn goals_that_cannot_be_met_are_rejected_with_a_reason() {
         ([f64::NAN, 0.0, 0.0], 3.0, "malformed"),
         ([0.1, 0.0, 0.0], -1.0, "malformed"),
     ] {
-        let r = p.set_goal(0.0, &Goal { target, duration }, &here);
+        let r = p.set_goal(0.0, &Goal::at(target, duration), &here);
         let e = r.expect_err("the goal must be refused");
         assert!(e.to_string().contains(reason), "{reason}: {e}");
     }
@@ -222,14 +223,7 @@ fn goals_that_cannot_be_met_are_rejected_with_a_reason() {
     let s = p.plan(0.0, &here, &LockState::default());
     assert_eq!(s.status, PlanStatus::Idle);
     assert!(p
-        .set_goal(
-            0.0,
-            &Goal {
-                target: [0.2, 0.0, 0.0],
-                duration: 3.0
-            },
-            &here
-        )
+        .set_goal(0.0, &Goal::at([0.2, 0.0, 0.0], 3.0), &here)
         .is_ok());
 }
 
@@ -248,4 +242,319 @@ fn bad_configs_are_refused_naming_the_field() {
         ..PlannerConfig::default()
     };
     assert!(Planner::new(&c).is_err());
+}
+
+// ------------------------------------------------ time-optimal goals
+
+/// The paper's motion without a duration: the final time is the shortest
+/// (`dtp_planner::tmin`'s answer from the same state, from `t + t_ct`), and
+/// the first horizon runs to it.
+#[test]
+fn a_goal_without_duration_gets_the_shortest_final_time() {
+    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
+    let goal = Goal {
+        duration: None,
+        ..paper_goal()
+    };
+    let a = p.set_goal(1.0, &goal, &rest(1.0, [0.0; 3])).unwrap();
+    let mut m = MinTimeSolver::new(&MinTimeConfig::default()).unwrap();
+    let want = m.solve(&[0.0; 9], 1.0 + 0.03, goal.target).unwrap();
+    let d = a.goal.duration.unwrap();
+    assert!(
+        (d - (0.03 + want.duration)).abs() < 1e-12,
+        "{d} vs {want:?}"
+    );
+    assert!(d < 2.0, "0.2 m at 0.2 m/s and 5 m/s²: about 1.3 s, got {d}");
+    let s = p.plan(1.0, &rest(1.0, [0.0; 3]), &LockState::default());
+    assert_eq!(s.status, PlanStatus::Solved);
+    let h = s.horizon.unwrap();
+    assert!((h.t[11] - (1.0 + d)).abs() < 1e-12);
+    // From then on as a goal with that duration: a shorter one is refused.
+    let short = Goal::at(goal.target, 0.95 * d);
+    let e = p.set_goal(1.0, &short, &rest(1.0, [0.0; 3])).unwrap_err();
+    assert!(e.to_string().contains("unreachable"), "{e}");
+    // With the first run expected later, the final time counts from it.
+    let a2 = p
+        .set_goal_before(1.0, &goal, &rest(1.0, [0.0; 3]), 1.2)
+        .unwrap();
+    assert!((a2.goal.duration.unwrap() - (0.2 + d)).abs() < 1e-9);
+}
+
+/// A first run later than expected cannot make a time-optimal goal
+/// unreachable: the final time moves out by what the plan needs.
+#[test]
+fn a_late_first_run_moves_a_time_optimal_final_time_out() {
+    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
+    let goal = Goal {
+        duration: None,
+        ..paper_goal()
+    };
+    let a = p.set_goal(0.0, &goal, &rest(0.0, [0.0; 3])).unwrap();
+    let d = a.goal.duration.unwrap();
+    let s = p.plan(0.5, &rest(0.5, [0.0; 3]), &LockState::default());
+    assert_eq!(s.status, PlanStatus::Solved);
+    let t_n = *s.horizon.unwrap().t.last().unwrap();
+    assert!((t_n - (0.5 + d)).abs() < 1e-9, "t_N {t_n}, d {d}");
+}
+
+// ------------------------------------------------ orientation
+
+use dtp_selector::rotation::{angle_between, exp, log, mul};
+
+fn ee_q(t: f64, p: [f64; 3], q: [f64; 4], w: [f64; 3]) -> EeState {
+    EeState {
+        quaternion_xyzw: q,
+        angular_velocity: w,
+        ..rest(t, p)
+    }
+}
+
+/// A start orientation, and 90° about its tool (local z) axis.
+fn tool_turn() -> ([f64; 4], [f64; 4]) {
+    let q0 = exp(&[0.4, -1.1, 0.3]);
+    let turn = exp(&[0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+    (q0, mul(&q0, &turn))
+}
+
+/// The rotation vector of a horizon at sample `i`, and its orientation.
+fn orientation_at(h: &Horizon, i: usize) -> [f64; 4] {
+    let r = h.rotation.as_ref().unwrap();
+    mul(&exp(&[r.x[i][0], r.x[i][3], r.x[i][6]]), &r.origin_xyzw)
+}
+
+/// About one axis the plan is a slerp from the start to the goal
+/// orientation with the time law of a scalar rest-to-rest motion on the same
+/// samples (a one-axis QP with the angular limits, solved separately), and
+/// it ends at the goal at rest.
+#[test]
+fn a_rotation_about_one_axis_is_a_slerp_with_the_planned_time_law() {
+    use nalgebra::{Quaternion, UnitQuaternion};
+    let (q0, qf) = tool_turn();
+    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
+    let goal = Goal {
+        orientation: Some(qf),
+        ..paper_goal()
+    };
+    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
+    p.set_goal(0.0, &goal, &here).unwrap();
+    let h = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    let r = h.rotation.as_ref().unwrap();
+    assert_eq!(r.origin_xyzw, q0);
+    assert_eq!(r.x.len(), h.t.len());
+    // Ends at the goal orientation, at rest.
+    assert!(angle_between(&orientation_at(&h, 11), &qf) < 1e-9);
+    let last = r.x[11];
+    assert!([1, 2, 4, 5, 7, 8].iter().all(|&c| last[c].abs() < 1e-9));
+    // The time law s(t): 0 -> 1 on the same times, one axis, the limits
+    // scaled by the angle (a rotation about a fixed axis u: φ = s·θ·u).
+    let phi_f = log(&mul(&qf, &rotation::conj(&q0)));
+    let theta = norm3(&phi_f);
+    let lim = AngularLimits::default().as_limits();
+    let scaled = |v: [f64; 3]| [v[0] / theta; 3];
+    let mut s = HorizonSolver::new(
+        11,
+        Weights::default(),
+        Limits {
+            v_max: scaled(lim.v_max),
+            a_max: scaled(lim.a_max),
+            j_max: scaled(lim.j_max),
+            s_max: None,
+        },
+    )
+    .unwrap();
+    let law = s
+        .solve(&HorizonProblem {
+            x0: [0.0; 9],
+            t0: h.t[0],
+            t_n: h.t[11],
+            target: [1.0, 1.0, 1.0],
+        })
+        .unwrap();
+    assert_eq!(law.status, SolveStatus::Solved);
+    let uq = |q: [f64; 4]| UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2]));
+    for i in 0..=11 {
+        let si = s.states()[i][0];
+        let want = uq(q0).slerp(&uq(qf), si);
+        let got = uq(orientation_at(&h, i));
+        assert!(
+            got.angle_to(&want) < 1e-9,
+            "sample {i}: {} rad off the slerp",
+            got.angle_to(&want)
+        );
+    }
+}
+
+/// Integrating `q̇ = ½ ω ⊗ q` with the planned angular velocity
+/// `ω = J_l(φ) φ̇` along the continuous rotation plan (jerk linear between
+/// samples) gives back the planned orientation `exp(φ) ⊗ q_0` everywhere —
+/// for a rotation whose axes are not proportional (velocity limit active on
+/// one, a moving start).
+#[test]
+fn integrating_the_planned_angular_velocity_gives_the_planned_orientation() {
+    let q0 = exp(&[0.2, 0.5, -0.3]);
+    let qf = mul(&exp(&[2.2, -0.6, 0.9]), &q0);
+    let cfg = PlannerConfig::default();
+    let mut p = Planner::new(&cfg).unwrap();
+    let goal = Goal {
+        target: [0.05, 0.0, 0.0],
+        duration: Some(6.0),
+        orientation: Some(qf),
+    };
+    let here = ee_q(0.0, [0.0; 3], q0, [0.05, -0.1, 0.02]);
+    p.set_goal(0.0, &goal, &here).unwrap();
+    let h = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    let r = h.rotation.clone().unwrap();
+    assert_eq!([r.x[0][1], r.x[0][4], r.x[0][7]], [0.05, -0.1, 0.02]);
+    // The same rotation QP again, for its jerks.
+    let mut s = HorizonSolver::new(cfg.n, cfg.weights, cfg.angular_limits.as_limits()).unwrap();
+    let phi_f = log(&mul(&qf, &rotation::conj(&q0)));
+    s.solve(&HorizonProblem {
+        x0: r.x[0],
+        t0: h.t[0],
+        t_n: h.t[11],
+        target: phi_f,
+    })
+    .unwrap();
+    assert_eq!(s.states(), &r.x[..], "the planner's rotation QP");
+    let peak = s.states().iter().map(|x| x[1].abs()).fold(0.0, f64::max);
+    assert!(
+        peak > 0.49,
+        "the X axis must run at its velocity limit ({peak})"
+    );
+    // Continuous φ(t) on each interval from x_i and the linear jerk.
+    let state = |t: f64| -> ([f64; 3], [f64; 3]) {
+        let i = (0..11).rev().find(|&i| h.t[i] <= t).unwrap_or(0);
+        let (hh, tau) = (h.t[i + 1] - h.t[i], t - h.t[i]);
+        let mut phi = [0.0; 3];
+        let mut dphi = [0.0; 3];
+        for ax in 0..3 {
+            let [p, v, a] = [r.x[i][3 * ax], r.x[i][3 * ax + 1], r.x[i][3 * ax + 2]];
+            let j0 = s.inputs()[i][ax];
+            let dj = (s.inputs()[i + 1][ax] - j0) / hh;
+            phi[ax] = p
+                + v * tau
+                + a * tau * tau / 2.0
+                + j0 * tau.powi(3) / 6.0
+                + dj * tau.powi(4) / 24.0;
+            dphi[ax] = v + a * tau + j0 * tau * tau / 2.0 + dj * tau.powi(3) / 6.0;
+        }
+        (phi, dphi)
+    };
+    let omega = |t: f64| {
+        let (phi, dphi) = state(t);
+        dtp_selector::rotation::left_jacobian_mul(&phi, &dphi)
+    };
+    let qdot = |q: [f64; 4], w: [f64; 3]| {
+        let d = mul(&[w[0], w[1], w[2], 0.0], &q);
+        d.map(|v| 0.5 * v)
+    };
+    let (t0, t_n) = (h.t[0], h.t[11]);
+    let steps = 20_000;
+    let dt = (t_n - t0) / steps as f64;
+    let mut q = q0;
+    let mut worst: f64 = 0.0;
+    for k in 0..steps {
+        let t = t0 + k as f64 * dt;
+        let add = |q: [f64; 4], d: [f64; 4], c: f64| [0, 1, 2, 3].map(|i| q[i] + c * d[i]);
+        let k1 = qdot(q, omega(t));
+        let k2 = qdot(add(q, k1, dt / 2.0), omega(t + dt / 2.0));
+        let k3 = qdot(add(q, k2, dt / 2.0), omega(t + dt / 2.0));
+        let k4 = qdot(add(q, k3, dt), omega(t + dt));
+        q = [0, 1, 2, 3].map(|i| q[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+        let (phi, _) = state(t + dt);
+        worst = worst.max(angle_between(
+            &rotation::normalize(&q),
+            &mul(&exp(&phi), &q0),
+        ));
+    }
+    assert!(
+        worst < 1e-9,
+        "integrated orientation {worst} rad off the plan"
+    );
+    assert!(angle_between(&rotation::normalize(&q), &qf) < 1e-8);
+}
+
+/// Locked, the rotation restarts from the measured orientation and rate
+/// (eq. 19), and eq. (20) gives the rotation the time its remaining angle
+/// needs when that is longer than the position's.
+#[test]
+fn a_locked_replan_restarts_the_rotation_from_the_measured_orientation() {
+    let (q0, qf) = tool_turn();
+    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
+    let goal = Goal {
+        target: [0.01, 0.0, 0.0],
+        duration: Some(10.0),
+        orientation: Some(qf),
+    };
+    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
+    p.set_goal(0.0, &goal, &here).unwrap();
+    let h1 = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    // Held at 2 s, twisted back 0.05 rad about base x, turning slowly.
+    let q = mul(&exp(&[-0.05, 0.0, 0.0]), &q0);
+    let ee = ee_q(2.0, [0.01, 0.0, 0.0], q, [0.01, 0.0, 0.0]);
+    let lock = LockState {
+        t: 2.0,
+        horizon_id: h1.id,
+        locked: true,
+        t_cum: 0.4,
+    };
+    let s = p.plan(2.0, &ee, &lock);
+    assert_eq!(s.status, PlanStatus::Solved);
+    let h = s.horizon.unwrap();
+    let r = h.rotation.as_ref().unwrap();
+    assert!(angle_between(&orientation_at(&h, 0), &q) < 1e-12);
+    assert!((r.x[0][1] - 0.01).abs() < 1e-4, "{:?}", r.x[0]);
+    // Eq. (20) on the rotation vector (φ_f − φ, as for positions): the
+    // position is already there.
+    let phi_f = log(&mul(&qf, &rotation::conj(&q0)));
+    let left = norm3(&[phi_f[0] + 0.05, phi_f[1], phi_f[2]]);
+    let rate = (10.0 / std::f64::consts::FRAC_PI_2).max(1.3 / 0.5);
+    assert!((h.t[11] - (2.03 + rate * left)).abs() < 1e-9, "{}", h.t[11]);
+    assert!(angle_between(&orientation_at(&h, 11), &qf) < 1e-9);
+}
+
+/// Without a duration, the final time is the larger of what the position
+/// and the rotation need.
+#[test]
+fn a_time_optimal_goal_with_a_rotation_takes_the_longer_of_the_two() {
+    let (q0, qf) = tool_turn();
+    let cfg = PlannerConfig::default();
+    let mut p = Planner::new(&cfg).unwrap();
+    let goal = Goal {
+        target: [0.2, -0.2, 0.05],
+        duration: None,
+        orientation: Some(qf),
+    };
+    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
+    let a = p.set_goal(0.0, &goal, &here).unwrap();
+    let rot_cfg = MinTimeConfig {
+        limits: cfg.angular_limits.as_limits(),
+        ..MinTimeConfig::default()
+    };
+    let phi_f = log(&mul(&qf, &rotation::conj(&q0)));
+    let rot = MinTimeSolver::new(&rot_cfg)
+        .unwrap()
+        .solve(&[0.0; 9], 0.03, phi_f)
+        .unwrap()
+        .duration;
+    let pos = MinTimeSolver::new(&MinTimeConfig::default())
+        .unwrap()
+        .solve(&[0.0; 9], 0.03, goal.target)
+        .unwrap()
+        .duration;
+    assert!(
+        rot > pos,
+        "90° at 0.5 rad/s ({rot} s) outlasts 0.2 m at 0.2 m/s ({pos} s)"
+    );
+    let d = a.goal.duration.unwrap() - 0.03;
+    assert!(d >= rot && d <= rot * 1.01f64.powi(3), "{d} vs {rot}");
+    let h = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    assert!(angle_between(&orientation_at(&h, 11), &qf) < 1e-9);
+    // Bad orientations are refused as malformed.
+    let bad = Goal {
+        orientation: Some([0.0, 0.0, 0.0, 0.5]),
+        ..goal
+    };
+    let e = p.set_goal(0.0, &bad, &here).unwrap_err();
+    assert!(e.to_string().starts_with("malformed"), "{e}");
 }
