@@ -38,6 +38,7 @@ fn bench(c: &mut Criterion) {
         qd: vec![0.1, -0.2, 0.3, 0.1, 0.2, -0.1],
         tau: vec![0.0; 6],
         interaction_force: [0.0; 3],
+        interaction_torque: [0.0; 3],
     };
     let ee = ctl.measure(&js).expect("measure");
     let reference = Reference {
@@ -47,6 +48,8 @@ fn bench(c: &mut Criterion) {
         velocity: [0.05, 0.0, 0.0],
         acceleration: [0.0; 3],
         quaternion_xyzw: ee.quaternion_xyzw,
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
         locked: false,
         t_cum: 0.0,
     };

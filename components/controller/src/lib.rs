@@ -4,8 +4,12 @@
 //! ```text
 //! τ = Jᵀ (K e + D ė) + g(q)            (+ C(q, q̇) q̇ when coriolis_compensation)
 //! e = [p_ref − p ; e_o],   e_o = 2 sgn(η) ε  of  q_ref ⊗ q⁻¹ = (η, ε)   (base frame)
-//! ė = [v_ref − v ; 0 − ω]                 (angular reference velocity is zero)
+//! ė = [v_ref − v ; ω_ref − ω]
 //! ```
+//!
+//! The orientation reference is the selector's (the planned orientation, or
+//! the one held), tracked with the rotational stiffness of Table I
+//! (150 N·m/rad) and its angular velocity `ω_ref` (zero while it is held).
 //!
 //! `e_o` equals the rotation vector θ·u of the error rotation to first order and
 //! is bounded (|e_o| ≤ 2) for large errors; the shortest rotation is taken.
@@ -30,9 +34,10 @@
 //! axis (largest |Wᵢⱼ|); with equal ratios (the paper's 0.7 everywhere) the
 //! matching is irrelevant.
 //!
-//! **Acceleration estimate.** The measured linear acceleration is a
-//! first-order low-pass filtered finite difference of the measured velocity
-//! `J q̇` between successive joint states (cut-off `acceleration_cutoff_hz`).
+//! **Acceleration estimate.** The measured linear and angular accelerations
+//! are a first-order low-pass filtered finite difference of the measured
+//! twist `J q̇` between successive joint states (cut-off
+//! `acceleration_cutoff_hz`).
 //! A model-based estimate from the applied torque would be wrong during a hold
 //! (it does not see the external force); the filtered difference is not.
 //!
@@ -42,8 +47,7 @@
 //! `Jᵀ (Λ ẍ_d + μ ẋ_d)`, with the task-space Coriolis/centrifugal matrix
 //! `μ = Λ (J M⁻¹ C − J̇) J⁻¹`, so that the closed loop is
 //! `Λ ë + (μ + D) ė + K e = −F_ext` and tracks exactly on an exact model.
-//! Here `ẋ_d = [v_ref; 0]`, `ẍ_d = [a_ref; 0]` (the orientation reference is
-//! at rest), `q̇_d = J^# ẋ_d` with the dynamically consistent inverse
+//! Here `ẋ_d = [v_ref; ω_ref]`, `ẍ_d = [a_ref; α_ref]`, `q̇_d = J^# ẋ_d` with the dynamically consistent inverse
 //! `J^# = M⁻¹ Jᵀ Λ` (= J⁻¹ for a square non-singular J; near singularities
 //! Λ is the regularised one, so q̇_d stays bounded), and μ is evaluated at the
 //! reference velocity. What is added:
@@ -181,8 +185,9 @@ pub struct Controller {
     pos: na::Vector3<f64>,
     rot: na::UnitQuaternion<f64>,
     twist: na::Vector6<f64>,
-    acc: na::Vector3<f64>,
-    last_vel: Option<(f64, na::Vector3<f64>)>,
+    /// Filtered linear and angular acceleration.
+    acc: na::Vector6<f64>,
+    last_vel: Option<(f64, na::Vector6<f64>)>,
     // Last computed matrices.
     damping: na::Matrix6<f64>,
     lambda: na::Matrix6<f64>,
@@ -217,7 +222,7 @@ impl Controller {
             pos: na::Vector3::zeros(),
             rot: na::UnitQuaternion::identity(),
             twist: na::Vector6::zeros(),
-            acc: na::Vector3::zeros(),
+            acc: na::Vector6::zeros(),
             last_vel: None,
             damping: na::Matrix6::zeros(),
             lambda: na::Matrix6::zeros(),
@@ -261,7 +266,7 @@ impl Controller {
         self.rot = pose.rotation;
         let qd = na::DVectorSlice::from_slice(&js.qd, js.qd.len());
         self.jac.mul_to(&qd, &mut self.twist);
-        let v = self.twist.fixed_rows::<3>(0).into_owned();
+        let v = self.twist;
         match self.last_vel {
             Some((t_prev, v_prev)) if js.t > t_prev => {
                 let dt = js.t - t_prev;
@@ -273,17 +278,20 @@ impl Controller {
             }
             Some((t_prev, _)) if js.t == t_prev => {}
             _ => {
-                self.acc = na::Vector3::zeros();
+                self.acc = na::Vector6::zeros();
                 self.last_vel = Some((js.t, v));
             }
         }
         let q = self.rot.quaternion();
+        let a = &self.acc;
         Ok(EeState {
             t: js.t,
             position: [self.pos.x, self.pos.y, self.pos.z],
-            velocity: [v.x, v.y, v.z],
-            acceleration: [self.acc.x, self.acc.y, self.acc.z],
+            velocity: [v[0], v[1], v[2]],
+            acceleration: [a[0], a[1], a[2]],
             quaternion_xyzw: [q.i, q.j, q.k, q.w],
+            angular_velocity: [v[3], v[4], v[5]],
+            angular_acceleration: [a[3], a[4], a[5]],
         })
     }
 
@@ -314,7 +322,7 @@ impl Controller {
         for r in 0..3 {
             e[r] = reference.position[r] - self.pos[r];
             ed[r] = reference.velocity[r] - self.twist[r];
-            ed[r + 3] = -self.twist[r + 3];
+            ed[r + 3] = reference.angular_velocity[r] - self.twist[r + 3];
         }
         let qe = q_ref * self.rot.inverse();
         let s = if qe.w >= 0.0 { 2.0 } else { -2.0 };
@@ -363,6 +371,8 @@ impl Controller {
         for r in 0..3 {
             xd[r] = reference.velocity[r];
             xdd[r] = reference.acceleration[r];
+            xd[r + 3] = reference.angular_velocity[r];
+            xdd[r + 3] = reference.angular_acceleration[r];
         }
         let w = self.lambda * xd;
         for i in 0..self.qd_des.len() {
@@ -477,12 +487,14 @@ impl Controller {
 
 /// Validates a reference and returns its normalised orientation.
 fn check_reference(r: &Reference) -> Result<na::UnitQuaternion<f64>, ControllerError> {
-    let fields: [(&'static str, &[f64]); 5] = [
+    let fields: [(&'static str, &[f64]); 7] = [
         ("reference.t", std::slice::from_ref(&r.t)),
         ("reference.position", &r.position),
         ("reference.velocity", &r.velocity),
         ("reference.acceleration", &r.acceleration),
         ("reference.quaternion_xyzw", &r.quaternion_xyzw),
+        ("reference.angular_velocity", &r.angular_velocity),
+        ("reference.angular_acceleration", &r.angular_acceleration),
     ];
     for (what, v) in fields {
         if !v.iter().all(|x| x.is_finite()) {

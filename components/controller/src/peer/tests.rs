@@ -31,6 +31,7 @@ fn js(seq: u64) -> JointState {
         qd: vec![0.01; 6],
         tau: vec![0.0; 6],
         interaction_force: [0.0; 3],
+        interaction_torque: [0.0; 3],
     }
 }
 

@@ -69,6 +69,7 @@ fn js(q: &[f64], qd: &[f64], t: f64) -> JointState {
         qd: qd.to_vec(),
         tau: vec![0.0; q.len()],
         interaction_force: [0.0; 3],
+        interaction_torque: [0.0; 3],
     }
 }
 
@@ -80,6 +81,8 @@ fn reference_at(ee: &EeState) -> Reference {
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: ee.quaternion_xyzw,
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
         locked: false,
         t_cum: 0.0,
     }

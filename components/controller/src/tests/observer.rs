@@ -171,10 +171,7 @@ fn hold_force_is_tracked_through_the_same_lag() {
     sim.set_disturbances(&[Disturbance {
         t_start: 0.1,
         t_end: 1.1,
-        kind: DisturbanceKind::Hold {
-            stiffness: 2e4,
-            damping: 300.0,
-        },
+        kind: DisturbanceKind::hold(2e4, 300.0),
     }])
     .expect("script");
     let mut obs = exact_observer(model.clone());
