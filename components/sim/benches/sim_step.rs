@@ -120,10 +120,7 @@ fn bench(c: &mut Criterion) {
     sim.set_disturbances(&[Disturbance {
         t_start: 0.0,
         t_end: 1e9,
-        kind: DisturbanceKind::Hold {
-            stiffness: 2e4,
-            damping: 300.0,
-        },
+        kind: DisturbanceKind::hold(2e4, 300.0),
     }])
     .expect("script");
     c.bench_function("sim_step_hold", |b| {

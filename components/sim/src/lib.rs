@@ -32,6 +32,7 @@
 //! (M + h B + h Jᵀ(D_h + h K_h)J) q̇⁺ = M q̇ + h (τ − h(q, q̇) + Jᵀ(K_h (a − p(q)) + F_push))
 //! q⁺ = q + h q̇⁺
 //! ```
+//! (with the rotational hold's terms on the angular rows likewise).
 //!
 //! which treats friction, the holder damper and the (linearised) holder spring
 //! implicitly and is unconditionally stable for them.
@@ -43,14 +44,23 @@
 //! (compared with a 1 ns tolerance, so scripted times on the `dt` grid are hit
 //! exactly): disturbances switch on the `dt` grid.
 //! * *Hold*: a spring-damper anchoring the tip position at the point where the
-//!   tip is in the first state whose time is ≥ `t_start`: `F = K_h (a − p) − D_h ṗ`
-//!   (linear force only). It is released (F = 0) from `t_end` on.
+//!   tip is in the first state whose time is ≥ `t_start`: `F = K_h (a − p) − D_h ṗ`.
+//!   With `rot_stiffness`/`rot_damping` (default 0: the orientation is free)
+//!   it anchors the tip orientation there too, with the moment
+//!   `M = K_r log(q_a ⊗ q⁻¹) − D_r ω` (rotation vector, base frame), applied
+//!   through the angular rows of the tip Jacobian: `τ += J_ωᵀ M`. It is
+//!   released (F = 0, M = 0) from `t_end` on.
 //! * *Push*: `F = force · min(1, (t − t_start)/ramp)` (`ramp = 0` is a step).
 //!
 //! Forces of simultaneously active disturbances add up.
 //! [`JointState::interaction_force`] of [`Sim::state`] is the force the
 //! environment applies on the tip at the state's time, evaluated from that
-//! state with the laws above (the arm pushes the holder with its negative).
+//! state with the laws above (the arm pushes the holder with its negative);
+//! [`JointState::interaction_torque`] is the moment `M`.
+//!
+//! The semi-implicit Euler takes the rotational damper and the linearised
+//! rotational spring implicitly too (`h (D_r + h K_r) J_ωᵀ J_ω`, the
+//! linearisation `d log(q_a q⁻¹) ≈ −ω dt` of small errors).
 //!
 //! # A plant that is not the model
 //!
@@ -326,6 +336,8 @@ struct ScriptedDisturbance {
     d: Disturbance,
     /// Anchor of a hold, captured when the hold is first seen active.
     anchor: Option<[f64; 3]>,
+    /// Orientation anchor of a hold, captured with `anchor`.
+    anchor_rot: Option<na::UnitQuaternion<f64>>,
 }
 
 /// Contribution of the active disturbances at one time.
@@ -337,6 +349,25 @@ struct ExtTerms {
     d: f64,
     /// Force without the damper term: Σ K_h (a − p) + Σ F_push, N.
     f_explicit: [f64; 3],
+    /// Sum of the active holds' rotational stiffnesses and dampings
+    /// (isotropic), N·m/rad and N·m·s/rad.
+    k_rot: f64,
+    d_rot: f64,
+    /// Moment without the damper term: Σ K_r log(q_a ⊗ q⁻¹), N·m.
+    m_explicit: [f64; 3],
+}
+
+/// Rotational stiffness and damping of a disturbance (0 unless a hold
+/// anchoring the orientation).
+fn rot_gains(kind: &DisturbanceKind) -> (f64, f64) {
+    match *kind {
+        DisturbanceKind::Hold {
+            rot_stiffness,
+            rot_damping,
+            ..
+        } => (rot_stiffness.unwrap_or(0.0), rot_damping.unwrap_or(0.0)),
+        DisturbanceKind::Push { .. } => (0.0, 0.0),
+    }
 }
 
 /// The arm simulator core. See the crate docs for the model and integrator.
@@ -360,6 +391,8 @@ pub struct Sim {
     /// Which scripted disturbances act during the current step.
     active: Vec<bool>,
     any_active: bool,
+    /// An active disturbance holds the orientation (the angular rows are needed).
+    rot_active: bool,
     state: JointState,
     tip: [f64; 3],
     // Scratch, allocated in `new`.
@@ -446,6 +479,7 @@ impl Sim {
             script: Vec::new(),
             active: Vec::new(),
             any_active: false,
+            rot_active: false,
             state: JointState {
                 t: 0.0,
                 seq: 0,
@@ -453,6 +487,7 @@ impl Sim {
                 qd: qd0,
                 tau: vec![0.0; n],
                 interaction_force: [0.0; 3],
+                interaction_torque: [0.0; 3],
             },
             tip: [0.0; 3],
             a: na::DMatrix::zeros(n, n),
@@ -493,12 +528,25 @@ impl Sim {
                 return Err(bad("t_end", "must be greater than t_start"));
             }
             match d.kind {
-                DisturbanceKind::Hold { stiffness, damping } => {
+                DisturbanceKind::Hold {
+                    stiffness,
+                    damping,
+                    rot_stiffness,
+                    rot_damping,
+                } => {
                     if !(stiffness.is_finite() && stiffness >= 0.0) {
                         return Err(bad("stiffness", "must be finite and >= 0"));
                     }
                     if !(damping.is_finite() && damping >= 0.0) {
                         return Err(bad("damping", "must be finite and >= 0"));
+                    }
+                    let k = rot_stiffness.unwrap_or(0.0);
+                    if !(k.is_finite() && k >= 0.0) {
+                        return Err(bad("rot_stiffness", "must be finite and >= 0"));
+                    }
+                    let d = rot_damping.unwrap_or(0.0);
+                    if !(d.is_finite() && d >= 0.0) {
+                        return Err(bad("rot_damping", "must be finite and >= 0"));
                     }
                 }
                 DisturbanceKind::Push { force, ramp } => {
@@ -514,11 +562,12 @@ impl Sim {
         self.script.clear();
         self.active.clear();
         self.active.resize(script.len(), false);
-        self.script.extend(
-            script
-                .iter()
-                .map(|&d| ScriptedDisturbance { d, anchor: None }),
-        );
+        self.script
+            .extend(script.iter().map(|&d| ScriptedDisturbance {
+                d,
+                anchor: None,
+                anchor_rot: None,
+            }));
         self.refresh_output()
     }
 
@@ -550,7 +599,7 @@ impl Sim {
         for (k, s) in self.script.iter().enumerate() {
             self.active[k] = Self::is_active(&s.d, t0);
         }
-        self.any_active = self.active.iter().any(|a| *a);
+        self.update_active_flags();
         self.q_new.copy_from_slice(&self.state.q);
         self.qd_new.copy_from_slice(&self.state.qd);
         for s in 0..self.substeps {
@@ -591,22 +640,46 @@ impl Sim {
         }
     }
 
-    /// External force on the tip at time `t` for tip position `p` and tip
-    /// linear velocity `v`, from the disturbances active in this step.
-    fn ext_terms(&self, t: f64, p: &[f64; 3]) -> ExtTerms {
+    /// `any_active` and `rot_active` from `active`.
+    fn update_active_flags(&mut self) {
+        self.any_active = self.active.iter().any(|a| *a);
+        self.rot_active = self.script.iter().zip(&self.active).any(|(s, a)| {
+            let (k, d) = rot_gains(&s.d.kind);
+            *a && (k > 0.0 || d > 0.0)
+        });
+    }
+
+    /// External force and moment on the tip at time `t` for tip position `p`
+    /// and orientation `rot`, from the disturbances active in this step
+    /// (without the damper terms, which need the tip's velocity).
+    fn ext_terms(&self, t: f64, p: &[f64; 3], rot: &na::UnitQuaternion<f64>) -> ExtTerms {
         let mut e = ExtTerms::default();
         for (s, active) in self.script.iter().zip(&self.active) {
             if !*active {
                 continue;
             }
             match s.d.kind {
-                DisturbanceKind::Hold { stiffness, damping } => {
+                DisturbanceKind::Hold {
+                    stiffness, damping, ..
+                } => {
                     // Anchors of active holds are captured in `refresh_output`.
                     let a = s.anchor.unwrap_or(*p);
                     e.k += stiffness;
                     e.d += damping;
                     for r in 0..3 {
                         e.f_explicit[r] += stiffness * (a[r] - p[r]);
+                    }
+                    let (kr, dr) = rot_gains(&s.d.kind);
+                    if kr > 0.0 || dr > 0.0 {
+                        e.k_rot += kr;
+                        e.d_rot += dr;
+                        if kr > 0.0 {
+                            let qa = s.anchor_rot.unwrap_or(*rot);
+                            let err = (qa * rot.inverse()).scaled_axis();
+                            for r in 0..3 {
+                                e.m_explicit[r] += kr * err[r];
+                            }
+                        }
                     }
                 }
                 DisturbanceKind::Push { force, ramp } => {
@@ -636,7 +709,7 @@ impl Sim {
             let p = pose.translation.vector;
             let jac = self.model.tip_jacobian(&mut self.data, q)?;
             self.jac.copy_from(jac);
-            let ext = self.ext_terms(t, &[p.x, p.y, p.z]);
+            let ext = self.ext_terms(t, &[p.x, p.y, p.z], &pose.rotation);
             let mut f = ext.f_explicit;
             for (r, fr) in f.iter_mut().enumerate() {
                 let mut v = 0.0;
@@ -647,6 +720,19 @@ impl Sim {
             }
             for i in 0..n {
                 self.tau_eff[i] += (0..3).map(|r| self.jac[(r, i)] * f[r]).sum::<f64>();
+            }
+            if self.rot_active {
+                let mut m = ext.m_explicit;
+                for (r, mr) in m.iter_mut().enumerate() {
+                    let mut w = 0.0;
+                    for (i, qdi) in qd.iter().enumerate() {
+                        w += self.jac[(r + 3, i)] * qdi;
+                    }
+                    *mr -= ext.d_rot * w;
+                }
+                for i in 0..n {
+                    self.tau_eff[i] += (0..3).map(|r| self.jac[(r + 3, i)] * m[r]).sum::<f64>();
+                }
             }
         }
         let a = self
@@ -711,7 +797,7 @@ impl Sim {
             let p = pose.translation.vector;
             let jac = self.model.tip_jacobian(&mut self.data, &self.q_new)?;
             self.jac.copy_from(jac);
-            self.ext_terms(t, &[p.x, p.y, p.z])
+            self.ext_terms(t, &[p.x, p.y, p.z], &pose.rotation)
         } else {
             ExtTerms::default()
         };
@@ -744,19 +830,23 @@ impl Sim {
         }
         if self.any_active {
             let c = h * (ext.d + h * ext.k);
+            let cr = h * (ext.d_rot + h * ext.k_rot);
             for i in 0..n {
                 let mut f = 0.0;
                 for r in 0..3 {
                     f += self.jac[(r, i)] * ext.f_explicit[r];
+                    f += self.jac[(r + 3, i)] * ext.m_explicit[r];
                 }
                 self.rhs[i] += h * f;
-                if c != 0.0 {
+                if c != 0.0 || cr != 0.0 {
                     for j in 0..n {
                         let mut jj = 0.0;
+                        let mut ww = 0.0;
                         for r in 0..3 {
                             jj += self.jac[(r, i)] * self.jac[(r, j)];
+                            ww += self.jac[(r + 3, i)] * self.jac[(r + 3, j)];
                         }
-                        self.a[(i, j)] += c * jj;
+                        self.a[(i, j)] += c * jj + cr * ww;
                     }
                 }
             }
@@ -790,22 +880,27 @@ impl Sim {
                 && s.anchor.is_none()
             {
                 s.anchor = Some(self.tip);
+                s.anchor_rot = Some(pose.rotation);
             }
         }
-        self.any_active = self.active.iter().any(|a| *a);
+        self.update_active_flags();
         let mut f = [0.0; 3];
+        let mut m = [0.0; 3];
         if self.any_active {
-            let ext = self.ext_terms(t, &self.tip);
+            let ext = self.ext_terms(t, &self.tip, &pose.rotation);
             let jac = self.model.tip_jacobian(&mut self.data, &self.state.q)?;
-            for (r, fr) in f.iter_mut().enumerate() {
-                let mut v = 0.0;
+            for r in 0..3 {
+                let (mut v, mut w) = (0.0, 0.0);
                 for i in 0..self.state.qd.len() {
                     v += jac[(r, i)] * self.state.qd[i];
+                    w += jac[(r + 3, i)] * self.state.qd[i];
                 }
-                *fr = ext.f_explicit[r] - ext.d * v;
+                f[r] = ext.f_explicit[r] - ext.d * v;
+                m[r] = ext.m_explicit[r] - ext.d_rot * w;
             }
         }
         self.state.interaction_force = f;
+        self.state.interaction_torque = m;
         Ok(())
     }
 
@@ -832,6 +927,15 @@ impl Sim {
     /// Anchor of scripted disturbance `index` if it is a hold that has started.
     pub fn hold_anchor(&self, index: usize) -> Option<[f64; 3]> {
         self.script.get(index).and_then(|s| s.anchor)
+    }
+
+    /// Orientation anchor (xyzw) of scripted disturbance `index` if it is a
+    /// hold that has started.
+    pub fn hold_anchor_orientation(&self, index: usize) -> Option<[f64; 4]> {
+        self.script
+            .get(index)
+            .and_then(|s| s.anchor_rot)
+            .map(|q| [q.i, q.j, q.k, q.w])
     }
 }
 

@@ -289,10 +289,7 @@ fn hold_keeps_tip_near_anchor_with_spring_damper_force_then_releases() {
     sim.set_disturbances(&[Disturbance {
         t_start: ts,
         t_end: te,
-        kind: DisturbanceKind::Hold {
-            stiffness: kh,
-            damping: dh,
-        },
+        kind: DisturbanceKind::hold(kh, dh),
     }])
     .expect("script");
     let mut ctl = Controller::new(&ControllerConfig::default(), model.clone()).expect("ctl");
@@ -305,6 +302,8 @@ fn hold_keeps_tip_near_anchor_with_spring_damper_force_then_releases() {
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: ee0.quaternion_xyzw,
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
         locked: false,
         t_cum: 0.0,
     };
@@ -367,10 +366,7 @@ fn hold_keeps_tip_near_anchor_with_spring_damper_force_then_releases() {
     sim2.set_disturbances(&[Disturbance {
         t_start: 0.0,
         t_end: 0.5,
-        kind: DisturbanceKind::Hold {
-            stiffness: kh,
-            damping: dh,
-        },
+        kind: DisturbanceKind::hold(kh, dh),
     }])
     .expect("script");
     for _ in 0..499 {
@@ -485,10 +481,7 @@ fn config_and_script_validation_name_the_field() {
     );
 
     let mut sim = Sim::new(&SimConfig::with_q0(&dtp_robot::arm6::HOME_Q), arm()).expect("sim");
-    let hold = |k: f64, d: f64| DisturbanceKind::Hold {
-        stiffness: k,
-        damping: d,
-    };
+    let hold = |k: f64, d: f64| DisturbanceKind::hold(k, d);
     let cases: [(Disturbance, &str); 6] = [
         (
             Disturbance {
@@ -835,10 +828,7 @@ fn pull_against_hold(integrator: Integrator, substeps: u32, kh: f64) -> Result<f
     sim.set_disturbances(&[Disturbance {
         t_start: 0.0,
         t_end: 5.0,
-        kind: DisturbanceKind::Hold {
-            stiffness: kh,
-            damping: 0.0,
-        },
+        kind: DisturbanceKind::hold(kh, 0.0),
     }])?;
     let a = sim.hold_anchor(0).expect("anchor at t = 0");
     let mut ctl = Controller::new(&ControllerConfig::default(), model).expect("ctl");
@@ -850,6 +840,8 @@ fn pull_against_hold(integrator: Integrator, substeps: u32, kh: f64) -> Result<f
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: ee0.quaternion_xyzw,
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
         locked: false,
         t_cum: 0.0,
     };

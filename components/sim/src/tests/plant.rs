@@ -379,10 +379,7 @@ fn default_mismatch_fields_change_nothing_bit_for_bit() {
         let hold = [Disturbance {
             t_start: 0.1,
             t_end: 0.3,
-            kind: DisturbanceKind::Hold {
-                stiffness: 2e4,
-                damping: 300.0,
-            },
+            kind: DisturbanceKind::hold(2e4, 300.0),
         }];
         let base = SimConfig {
             integrator,
