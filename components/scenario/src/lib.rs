@@ -9,10 +9,12 @@
 //! - [`point_mass`]: the point-mass test plant as a machine;
 //! - [`recording`]: a run's traffic and the one way to rebuild a [`Trace`]
 //!   from it (in-process and `dtp up` alike);
-//! - [`report`], [`plot`]: summary, CSV/JSON files and PNG plots.
+//! - [`report`], [`plot`]: summary, CSV/JSON files and PNG plots;
+//! - [`compare`]: one scenario at several MPC rates, side by side.
 //!
 //! Nothing here links zenoh.
 
+pub mod compare;
 pub mod machines;
 pub mod params;
 pub mod plot;

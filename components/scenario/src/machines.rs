@@ -37,8 +37,10 @@ pub fn planner(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError>
     Ok(PlannerMachine::new(core, &p.timing, mode, &p.goals))
 }
 
+/// The selector machine, its thresholds resolved from forces with the
+/// controller's stiffness ([`Params::selector_config`]).
 pub fn selector(p: &Params, mode: TimeMode) -> Result<SelectorMachine, BuildError> {
-    let core = Selector::new(&p.selector, p.planner.n + 1)?;
+    let core = Selector::new(&p.selector_config()?, p.planner.n + 1)?;
     Ok(SelectorMachine::new(core, &p.timing, mode))
 }
 

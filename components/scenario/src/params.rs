@@ -95,7 +95,9 @@ impl RobotSpec {
 pub struct Params {
     pub timing: Timing,
     pub planner: dtp_planner::PlannerConfig,
-    pub selector: dtp_selector::SelectorConfig,
+    /// Locking thresholds (`d_max` or `f_max`, `theta_max` or `tau_max`),
+    /// resolved with `controller.stiffness` when the selector is built.
+    pub selector: dtp_selector::SelectorParams,
     pub controller: dtp_controller::ControllerConfig,
     /// Simulator settings; `q0` empty = the arm's home pose.
     pub sim: dtp_sim::SimConfig,
@@ -146,12 +148,10 @@ impl Params {
             ));
         }
         self.planner.validate().map_err(|e| invalid("planner", e))?;
-        self.selector
-            .validate()
-            .map_err(|e| invalid("selector", e))?;
         self.controller
             .validate()
             .map_err(|e| invalid("controller", e))?;
+        self.selector_config()?;
         for (i, g) in self.goals.iter().enumerate() {
             if !g.t.is_finite() || g.target.iter().any(|v| !v.is_finite()) {
                 return Err(invalid(
@@ -159,11 +159,23 @@ impl Params {
                     "t and target must be finite",
                 ));
             }
-            if !(g.duration.is_finite() && g.duration > 0.0) {
-                return Err(invalid(
-                    format!("goals[{i}].duration"),
-                    "must be a finite number > 0",
-                ));
+            if let Some(d) = g.duration {
+                if !(d.is_finite() && d > 0.0) {
+                    return Err(invalid(
+                        format!("goals[{i}].duration"),
+                        "must be a finite number > 0 (or null: as soon as the limits allow)",
+                    ));
+                }
+            }
+            if let Some(q) = g.orientation {
+                let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if !(n.is_finite() && (n - 1.0).abs() <= dtp_interfaces::codec::QUATERNION_NORM_TOL)
+                {
+                    return Err(invalid(
+                        format!("goals[{i}].orientation"),
+                        format!("must be a unit quaternion xyzw (norm {n})"),
+                    ));
+                }
             }
         }
         for (i, d) in self.disturbances.iter().enumerate() {
@@ -171,6 +183,15 @@ impl Params {
                 .map_err(|e| invalid(format!("disturbances[{i}]"), e))?;
         }
         Ok(())
+    }
+
+    /// The selector's thresholds: `selector` with `f_max`/`tau_max` turned
+    /// into `d_max`/`theta_max` by eq. (22) with `controller.stiffness`, so
+    /// every peer and the in-process runner resolve them alike.
+    pub fn selector_config(&self) -> Result<dtp_selector::SelectorConfig, ParamsError> {
+        self.selector
+            .resolve(&self.controller.stiffness)
+            .map_err(|e| invalid("selector", e))
     }
 
     /// The simulator config for the robot: `q0` defaults to the shipped
@@ -200,6 +221,25 @@ mod tests {
         assert!(p.robot.load().is_ok(), "the embedded arm loads");
     }
 
+    /// F_max (and tau_max) resolve with the controller's stiffness (eq. 22),
+    /// here and wherever the machines are built.
+    #[test]
+    fn forces_resolve_to_thresholds_with_the_controller_stiffness() {
+        let p: Params = json5::from_str(
+            "{selector: {f_max: 30, tau_max: 6}, controller: {stiffness: [600, 600, 600, 60, 60, 60]}}",
+        )
+        .unwrap();
+        p.validate().unwrap();
+        let c = p.selector_config().unwrap();
+        assert!((c.d_max - 0.05).abs() < 1e-15 && (c.theta_max - 0.1).abs() < 1e-15);
+        let m = crate::machines::selector(&p, dtp_interfaces::TimeMode::Sim).unwrap();
+        assert_eq!(m.core().config(), &c);
+        // A time-optimal goal (duration null) is a valid goal.
+        let p: Params =
+            json5::from_str("{goals: [{t: 0, target: [0.1, 0, 0], duration: null}]}").unwrap();
+        p.validate().unwrap();
+    }
+
     fn field(e: ParamsError) -> String {
         match e {
             ParamsError::Invalid { field, .. } => field,
@@ -218,6 +258,13 @@ mod tests {
         let p: Params =
             json5::from_str("{goals: [{t: 0, target: [0.4, 0, 0.5], duration: 0}]}").unwrap();
         assert_eq!(field(p.validate().unwrap_err()), "goals[0].duration");
+        let p: Params =
+            json5::from_str("{goals: [{t: 0, target: [0.4, 0, 0.5], orientation: [0, 0, 0, 2]}]}")
+                .unwrap();
+        assert_eq!(field(p.validate().unwrap_err()), "goals[0].orientation");
+        let p: Params = json5::from_str("{selector: {d_max: 0.05, f_max: 45}}").unwrap();
+        let e = p.validate().unwrap_err();
+        assert_eq!(e.to_string(), "selector: d_max and f_max are both given: give one (the other follows from the controller's stiffness, eq. 22)");
         let p: Params = json5::from_str("{robot: {urdf: '/nonexistent.urdf'}}").unwrap();
         let e = p.robot.load().unwrap_err().to_string();
         assert!(e.starts_with("robot.urdf /nonexistent.urdf"), "{e}");

@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
-use crate::report::Trace;
+use crate::report::{Trace, TraceRow};
 
 const FONT_PATHS: [&str; 4] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -209,4 +209,119 @@ fn serde_name<T: serde::Serialize>(v: &T) -> String {
         .ok()
         .and_then(|v| v.as_str().map(str::to_owned))
         .unwrap_or_default()
+}
+
+/// One figure comparing runs of a scenario at several MPC rates (`runs`:
+/// rate and trace): the distance of the end-effector (solid) and of the
+/// reference (thin) to the target, the force on the holder, and the locking
+/// flag, over time; hold intervals shaded.
+pub fn planner_rates(path: &Path, runs: &[(f64, Trace)]) -> DrawResult {
+    let text = have_font();
+    let root = BitMapBackend::new(path, (1200, 1100)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = match (text, runs.first()) {
+        (true, Some((_, tr))) => root.titled(
+            &format!("{} at several MPC rates", tr.scenario),
+            ("sans-serif", 22),
+        )?,
+        _ => root,
+    };
+    let panels = root.split_evenly((3, 1));
+    let t_end = runs
+        .iter()
+        .filter_map(|(_, tr)| tr.rows.last().map(|r| r.t))
+        .fold(1e-3, f64::max);
+    let colours = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+    ];
+    type Series = fn(&Trace, &TraceRow) -> f64;
+    let panel_defs: [(&str, Series, Option<Series>); 3] = [
+        (
+            "distance to target [m]",
+            |tr, r| ((0..3).map(|i| (r.p[i] - tr.target[i]).powi(2)).sum::<f64>()).sqrt(),
+            Some(|tr, r| {
+                ((0..3)
+                    .map(|i| (r.ref_p[i] - tr.target[i]).powi(2))
+                    .sum::<f64>())
+                .sqrt()
+            }),
+        ),
+        (
+            "force on the holder [N]",
+            |_, r| (r.force[0].powi(2) + r.force[1].powi(2) + r.force[2].powi(2)).sqrt(),
+            None,
+        ),
+        (
+            "reference - actual [m]",
+            |_, r| ((0..3).map(|i| (r.ref_p[i] - r.p[i]).powi(2)).sum::<f64>()).sqrt(),
+            None,
+        ),
+    ];
+    for (k, (label, f, g)) in panel_defs.iter().enumerate() {
+        let hi = runs
+            .iter()
+            .flat_map(|(_, tr)| {
+                tr.rows
+                    .iter()
+                    .map(move |r| f(tr, r).max(g.map_or(0.0, |g| g(tr, r))))
+            })
+            .fold(1e-6, f64::max)
+            * 1.08;
+        let mut b = ChartBuilder::on(&panels[k]);
+        b.margin(10);
+        if text {
+            b.x_label_area_size(30).y_label_area_size(70);
+        }
+        let mut chart = b.build_cartesian_2d(0.0..t_end, 0.0..hi)?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("t [s]")
+                .y_desc(*label)
+                .light_line_style(WHITE.mix(0.0))
+                .draw()?;
+        } else {
+            chart.configure_mesh().x_labels(0).y_labels(0).draw()?;
+        }
+        if let Some((_, tr)) = runs.first() {
+            for &(a, b) in &tr.holds {
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(a, 0.0), (b.min(t_end), hi)],
+                    RGBColor(255, 200, 120).mix(0.25).filled(),
+                )))?;
+            }
+        }
+        for (j, (hz, tr)) in runs.iter().enumerate() {
+            let c = colours[j % colours.len()];
+            if let Some(g) = g {
+                chart.draw_series(LineSeries::new(
+                    tr.rows.iter().map(|r| (r.t, g(tr, r))),
+                    c.mix(0.45).stroke_width(1),
+                ))?;
+            }
+            let s = chart.draw_series(LineSeries::new(
+                tr.rows.iter().map(|r| (r.t, f(tr, r))),
+                c.stroke_width(2),
+            ))?;
+            if text {
+                s.label(format!("{hz} Hz")).legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+            }
+        }
+        if text {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()?;
+        }
+    }
+    root.present()?;
+    Ok(())
 }

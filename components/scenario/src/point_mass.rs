@@ -123,6 +123,8 @@ impl PointMass {
             velocity: self.v,
             acceleration: self.a,
             quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+            angular_velocity: [0.0; 3],
+            angular_acceleration: [0.0; 3],
         }
     }
 
@@ -135,6 +137,7 @@ impl PointMass {
             qd: self.v.to_vec(),
             tau: Vec::new(),
             interaction_force: self.force,
+            interaction_torque: [0.0; 3],
         }
     }
 }

@@ -111,11 +111,15 @@ pub fn trace_from_lockstep(
     for e in &rec.ee {
         ee_by_k.entry(sched.step_of(e.t)).or_insert(*e);
     }
-    let start = ee_by_k
-        .get(&0)
-        .map(|e| e.position)
-        .ok_or(TraceError::NoStart)?;
-    let mut tr = Trace::new(sc, plant, start, target_of(sc, start));
+    let first = ee_by_k.get(&0).ok_or(TraceError::NoStart)?;
+    let start = first.position;
+    let mut tr = Trace::new(
+        sc,
+        plant,
+        start,
+        target_of(sc, start),
+        first.quaternion_xyzw,
+    );
     let mut refs: BTreeMap<u64, Reference> = BTreeMap::new();
     for r in &rec.references {
         refs.entry(us(r.t)).or_insert(*r);
@@ -127,12 +131,13 @@ pub fn trace_from_lockstep(
             .ok_or(TraceError::MissingEe { k, tick_us: s })?;
         // The plant has stepped at every multiple of dt before this tick.
         let j = if s == 0 { 0 } else { s.div_ceil(sched.sim_us) };
-        let force = rec
-            .joints
-            .get(&j)
-            .map(|js| js.interaction_force)
-            .ok_or(TraceError::MissingJoint(j))?;
-        tr.rows.push(TraceRow::new(r, ee, force));
+        let js = rec.joints.get(&j).ok_or(TraceError::MissingJoint(j))?;
+        tr.rows.push(TraceRow::new(
+            r,
+            ee,
+            js.interaction_force,
+            js.interaction_torque,
+        ));
     }
     let mut statuses: BTreeMap<u64, &PlannerStatus> = BTreeMap::new();
     for st in &rec.statuses {
@@ -168,7 +173,13 @@ pub fn trace_from_realtime(sc: &Scenario, rec: &Recording) -> Result<Trace, Trac
     ee.sort_by(|a, b| a.t.total_cmp(&b.t));
     let first = ee.first().ok_or(TraceError::NoStart)?;
     let start = first.position;
-    let mut tr = Trace::new(sc, PlantKind::Arm, start, target_of(sc, start));
+    let mut tr = Trace::new(
+        sc,
+        PlantKind::Arm,
+        start,
+        target_of(sc, start),
+        first.quaternion_xyzw,
+    );
     let joints: Vec<&JointState> = rec.joints.values().collect();
     let mut refs: Vec<Reference> = rec.references.clone();
     refs.sort_by(|a, b| a.t.total_cmp(&b.t));
@@ -180,8 +191,10 @@ pub fn trace_from_realtime(sc: &Scenario, rec: &Recording) -> Result<Trace, Trac
         while j + 1 < joints.len() && joints[j + 1].t <= r.t {
             j += 1;
         }
-        let force = joints.get(j).map_or([0.0; 3], |js| js.interaction_force);
-        tr.rows.push(TraceRow::new(r, &ee[i], force));
+        let (force, torque) = joints.get(j).map_or(([0.0; 3], [0.0; 3]), |js| {
+            (js.interaction_force, js.interaction_torque)
+        });
+        tr.rows.push(TraceRow::new(r, &ee[i], force, torque));
     }
     let horizons: BTreeMap<u64, &Horizon> = rec.horizons.iter().map(|h| (h.id, h)).collect();
     for st in &rec.statuses {

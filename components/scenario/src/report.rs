@@ -29,10 +29,17 @@ pub struct TraceRow {
     pub v: [f64; 3],
     /// Force between the end-effector and its holder/pusher, N.
     pub force: [f64; 3],
+    /// Reference and measured orientation, xyzw.
+    pub ref_q: [f64; 4],
+    pub q: [f64; 4],
+    /// Moment between the end-effector and its holder, N·m.
+    pub torque: [f64; 3],
 }
 
 impl TraceRow {
-    pub fn new(r: &Reference, ee: &EeState, force: [f64; 3]) -> Self {
+    /// A row from the tick's reference, the EE state the selector saw, and
+    /// the environment's force and moment on the tip then.
+    pub fn new(r: &Reference, ee: &EeState, force: [f64; 3], torque: [f64; 3]) -> Self {
         TraceRow {
             t: r.t,
             horizon_id: r.horizon_id,
@@ -44,6 +51,9 @@ impl TraceRow {
             p: ee.position,
             v: ee.velocity,
             force,
+            ref_q: r.quaternion_xyzw,
+            q: ee.quaternion_xyzw,
+            torque,
         }
     }
 }
@@ -76,6 +86,8 @@ pub struct Trace {
     pub plant: PlantKind,
     pub start: [f64; 3],
     pub target: [f64; 3],
+    /// Orientation to reach, xyzw: the goal's, or the start orientation.
+    pub target_orientation: [f64; 4],
     /// Hold intervals of the scenario (for plots).
     pub holds: Vec<(f64, f64)>,
     pub v_max: [f64; 3],
@@ -86,13 +98,22 @@ pub struct Trace {
 }
 
 impl Trace {
-    pub fn new(sc: &Scenario, plant: PlantKind, start: [f64; 3], target: [f64; 3]) -> Self {
+    /// An empty trace; `start_q` is the start orientation (the target one
+    /// when the scenario has no orientation).
+    pub fn new(
+        sc: &Scenario,
+        plant: PlantKind,
+        start: [f64; 3],
+        target: [f64; 3],
+        start_q: [f64; 4],
+    ) -> Self {
         Trace {
             scenario: sc.name.clone(),
             scheme: sc.scheme,
             plant,
             start,
             target,
+            target_orientation: sc.orientation.unwrap_or(start_q),
             holds: sc
                 .disturbances
                 .iter()
@@ -119,6 +140,9 @@ pub struct Summary {
     /// Final position error ≤ 1 mm.
     pub reached: bool,
     pub final_position_error_m: f64,
+    /// Angle between the final and the target orientation (the goal's, or
+    /// the start orientation), rad.
+    pub final_orientation_error_rad: f64,
     /// Time after which the position stays within 1 mm of the target.
     pub completion_time_s: Option<f64>,
     /// t_N of the last planned (non-hold) horizon.
@@ -141,6 +165,8 @@ pub struct Summary {
     pub max_reference_rate_mps: f64,
     /// Largest force between the end-effector and its holder/pusher.
     pub max_interaction_force_n: f64,
+    /// Largest moment between the end-effector and its holder.
+    pub max_interaction_torque_nm: f64,
     pub max_tracking_error_m: f64,
     /// Total time the selector spent locked.
     pub locked_time_s: f64,
@@ -216,6 +242,12 @@ pub fn summarize(tr: &Trace) -> Summary {
         target: tr.target,
         reached,
         final_position_error_m: final_err,
+        final_orientation_error_rad: tr.rows.last().map_or(f64::NAN, |r| {
+            dtp_selector::rotation::angle_between(
+                &dtp_selector::rotation::normalize(&r.q),
+                &dtp_selector::rotation::normalize(&tr.target_orientation),
+            )
+        }),
         completion_time_s: completion,
         last_planned_tn_s: tr
             .horizons
@@ -236,6 +268,7 @@ pub fn summarize(tr: &Trace) -> Summary {
         max_reference_acceleration_mps2: amax(|r| r.ref_a),
         max_reference_rate_mps: max_rate,
         max_interaction_force_n: tr.rows.iter().map(|r| norm(r.force)).fold(0.0, f64::max),
+        max_interaction_torque_nm: tr.rows.iter().map(|r| norm(r.torque)).fold(0.0, f64::max),
         max_tracking_error_m: tr
             .rows
             .iter()
@@ -262,7 +295,7 @@ pub fn write_files(dir: &Path, tr: &Trace, summary: &Summary) -> std::io::Result
     let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("trace.csv"))?);
     writeln!(
         f,
-        "t,horizon_id,locked,t_cum,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,ref_ax,ref_ay,ref_az,x,y,z,vx,vy,vz,fx,fy,fz"
+        "t,horizon_id,locked,t_cum,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,ref_ax,ref_ay,ref_az,x,y,z,vx,vy,vz,fx,fy,fz,ref_qx,ref_qy,ref_qz,ref_qw,qx,qy,qz,qw,mx,my,mz"
     )?;
     for r in &tr.rows {
         write!(
@@ -281,6 +314,9 @@ pub fn write_files(dir: &Path, tr: &Trace, summary: &Summary) -> std::io::Result
             .chain(&r.p)
             .chain(&r.v)
             .chain(&r.force)
+            .chain(&r.ref_q)
+            .chain(&r.q)
+            .chain(&r.torque)
         {
             write!(f, ",{v}")?;
         }

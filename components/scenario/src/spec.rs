@@ -6,7 +6,8 @@ use std::path::Path;
 use dtp_interfaces::{Disturbance, DisturbanceKind, Timing};
 use dtp_planner::peer::ScheduledGoal;
 use dtp_planner::{PlannerConfig, Scheme};
-use dtp_selector::SelectorConfig;
+use dtp_selector::rotation;
+use dtp_selector::SelectorParams;
 use serde::{Deserialize, Serialize};
 
 use crate::params::{Params, RobotSpec};
@@ -71,8 +72,14 @@ pub struct Scenario {
     pub description: String,
     /// Target relative to the end-effector's start position, metres (base frame).
     pub target_offset: [f64; 3],
-    /// Desired motion time t_f − t_in, seconds.
-    pub duration: f64,
+    /// Desired motion time t_f − t_in, seconds; omitted (or null): as soon as
+    /// the planner's limits allow (the shortest final time).
+    #[serde(default)]
+    pub duration: Option<f64>,
+    /// Orientation to reach, xyzw, base frame (absolute); omitted: keep the
+    /// start orientation (the paper's setting).
+    #[serde(default)]
+    pub orientation: Option<[f64; 4]>,
     /// When the goal is submitted, seconds.
     #[serde(default)]
     pub goal_time: f64,
@@ -82,8 +89,10 @@ pub struct Scenario {
     pub scheme: Scheme,
     #[serde(default)]
     pub planner: PlannerConfig,
+    /// Locking thresholds: `d_max` or `f_max`, `theta_max` or `tau_max`
+    /// (eqs. 21–22, with the controller's stiffness), `locking`.
     #[serde(default)]
-    pub selector: SelectorConfig,
+    pub selector: SelectorParams,
     #[serde(default)]
     pub rates: Rates,
     /// Modelled computation time of each MPC run in simulated time, seconds
@@ -104,7 +113,7 @@ fn default_delay() -> f64 {
 #[non_exhaustive]
 pub enum ScenarioError {
     #[error(
-        "unknown scenario `{0}` (built in: free, interrupted, quicker; or a .toml/.json5 file)"
+        "unknown scenario `{0}` (built in: free, interrupted, quicker, fastest, reorient; or a .toml/.json5 file)"
     )]
     Unknown(String),
     #[error("cannot read {path}: {err}")]
@@ -121,10 +130,40 @@ pub enum ScenarioError {
 
 /// Hold used by the built-in scenarios: a person's grip, stiff enough to keep
 /// the tip within millimetres against the impedance force.
-pub const HOLD: DisturbanceKind = DisturbanceKind::Hold {
+pub const HOLD: DisturbanceKind = DisturbanceKind::hold(20000.0, 400.0);
+
+/// The hold of the built-in `reorient` scenario: the grip of `HOLD` that
+/// also holds the tool's orientation, twice as stiff as the controller's
+/// 150 N·m/rad. (The tool axis of the shipped arm has 2.6e-4 kg·m² of
+/// inertia: a much stiffer or more damped grip needs the semi-implicit
+/// integrator, see the sim's docs.)
+pub const HOLD_POSE: DisturbanceKind = DisturbanceKind::Hold {
     stiffness: 20000.0,
     damping: 400.0,
+    rot_stiffness: Some(300.0),
+    rot_damping: Some(0.3),
 };
+
+/// The shipped arm's tool orientation at its home pose (xyzw, base frame).
+pub fn home_orientation() -> [f64; 4] {
+    let model = dtp_robot::RobotModel::from_urdf_str(
+        dtp_robot::arm6::URDF,
+        dtp_robot::arm6::BASE_LINK,
+        dtp_robot::arm6::TIP_LINK,
+    );
+    let pose = model.and_then(|m| {
+        let mut d = m.new_data();
+        m.tip_pose(&mut d, &dtp_robot::arm6::HOME_Q)
+    });
+    match pose {
+        Ok(p) => {
+            let q = p.rotation.quaternion();
+            [q.i, q.j, q.k, q.w]
+        }
+        // The embedded arm always loads (a test says so).
+        Err(_) => rotation::IDENTITY,
+    }
+}
 
 impl Scenario {
     fn paper(name: &str, description: &str, duration: f64, hold: bool) -> Scenario {
@@ -132,12 +171,13 @@ impl Scenario {
             name: name.into(),
             description: description.into(),
             target_offset: [0.2, -0.2, 0.05],
-            duration,
+            duration: Some(duration),
+            orientation: None,
             goal_time: 0.0,
             run_time: if hold { 25.0 } else { 14.0 },
             scheme: Scheme::Proposed,
             planner: PlannerConfig::default(),
-            selector: SelectorConfig::default(),
+            selector: SelectorParams::default(),
             rates: Rates::default(),
             planner_delay: default_delay(),
             point_mass: PointMassConfig::default(),
@@ -153,7 +193,8 @@ impl Scenario {
         }
     }
 
-    /// The built-in scenarios of the paper's Sec. V.
+    /// The built-in scenarios: the paper's Sec. V, and two of its future
+    /// work (Sec. VI).
     pub fn builtin(name: &str) -> Option<Scenario> {
         match name {
             "free" => Some(Self::paper(
@@ -174,11 +215,40 @@ impl Scenario {
                 5.0,
                 true,
             )),
+            "fastest" => Some(Scenario {
+                duration: None,
+                run_time: 5.0,
+                ..Self::paper(
+                    "fastest",
+                    "Free motion as soon as the limits allow (no target time: the shortest final time).",
+                    0.0,
+                    false,
+                )
+            }),
+            "reorient" => {
+                let turn = rotation::exp(&[0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+                Some(Scenario {
+                    orientation: Some(rotation::mul(&home_orientation(), &turn)),
+                    run_time: 20.0,
+                    disturbances: vec![Disturbance {
+                        t_start: 2.0,
+                        t_end: 6.0,
+                        kind: HOLD_POSE,
+                    }],
+                    ..Self::paper(
+                        "reorient",
+                        "Interrupted motion while turning the tool 90° about its own axis: held (position and orientation) from t = 2 s to 6 s.",
+                        10.0,
+                        true,
+                    )
+                })
+            }
             _ => None,
         }
     }
 
-    pub const BUILTIN: [&'static str; 3] = ["free", "interrupted", "quicker"];
+    pub const BUILTIN: [&'static str; 5] =
+        ["free", "interrupted", "quicker", "fastest", "reorient"];
 
     /// A built-in name, or a path to a `.toml` / `.json5` / `.json` file.
     pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
@@ -227,7 +297,18 @@ impl Scenario {
         if self.target_offset.iter().any(|v| !v.is_finite()) {
             return Err(bad("target_offset", "must be three finite numbers".into()));
         }
-        pos("duration", self.duration)?;
+        if let Some(d) = self.duration {
+            pos("duration", d)?;
+        }
+        if let Some(q) = self.orientation {
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(n.is_finite() && (n - 1.0).abs() <= dtp_interfaces::codec::QUATERNION_NORM_TOL) {
+                return Err(bad(
+                    "orientation",
+                    format!("must be a unit quaternion xyzw (norm {n})"),
+                ));
+            }
+        }
         pos("run_time", self.run_time)?;
         pos("rates.mpc_hz", self.rates.mpc_hz)?;
         pos("rates.selector_hz", self.rates.selector_hz)?;
@@ -241,12 +322,7 @@ impl Scenario {
         if !(self.planner_delay.is_finite() && self.planner_delay >= 0.0) {
             return Err(bad("planner_delay", "must be ≥ 0".into()));
         }
-        if self.planner_delay * self.rates.mpc_hz >= 1.0 {
-            return Err(bad(
-                "planner_delay",
-                "must be shorter than one MPC period".into(),
-            ));
-        }
+
         for (name, hz) in [
             ("rates.mpc_hz", self.rates.mpc_hz),
             ("rates.selector_hz", self.rates.selector_hz),
@@ -261,11 +337,22 @@ impl Scenario {
                 ));
             }
         }
+        // The rates together: planner no faster than the selector, one run
+        // in flight (the delay lets the next run see the horizon).
+        self.params().timing.validate().map_err(|e| {
+            let field = match e.field {
+                "timing.planner_latency" => "planner_delay",
+                "timing.planner_hz" => "rates.mpc_hz",
+                "timing.selector_hz" => "rates.selector_hz",
+                other => other,
+            };
+            bad(field, e.reason)
+        })?;
         self.planner
             .validate()
             .map_err(|e| bad("planner", e.to_string()))?;
         self.selector
-            .validate()
+            .resolve(&dtp_controller::ControllerConfig::default().stiffness)
             .map_err(|e| bad("selector", e.to_string()))?;
         for (i, d) in self.disturbances.iter().enumerate() {
             let field = format!("disturbances[{i}]");
@@ -277,13 +364,25 @@ impl Scenario {
                 return Err(bad(&field, "needs 0 ≤ t_start < t_end".into()));
             }
             match d.kind {
-                DisturbanceKind::Hold { stiffness, damping } => {
+                DisturbanceKind::Hold {
+                    stiffness,
+                    damping,
+                    rot_stiffness,
+                    rot_damping,
+                } => {
                     if !(stiffness.is_finite()
                         && stiffness > 0.0
                         && damping.is_finite()
                         && damping >= 0.0)
                     {
                         return Err(bad(&field, "hold needs stiffness > 0, damping ≥ 0".into()));
+                    }
+                    let (kr, dr) = (rot_stiffness.unwrap_or(0.0), rot_damping.unwrap_or(0.0));
+                    if !(kr.is_finite() && kr >= 0.0 && dr.is_finite() && dr >= 0.0) {
+                        return Err(bad(
+                            &field,
+                            "hold needs rot_stiffness ≥ 0, rot_damping ≥ 0".into(),
+                        ));
                     }
                 }
                 DisturbanceKind::Push { force, ramp } => {
@@ -297,7 +396,7 @@ impl Scenario {
     }
 
     /// The scenario as the runner uses it: the scheme's selector setting.
-    pub fn effective_selector(&self) -> SelectorConfig {
+    pub fn effective_selector(&self) -> SelectorParams {
         let mut s = self.selector;
         if self.scheme == Scheme::Baseline {
             s.locking = false;
@@ -336,6 +435,7 @@ impl Scenario {
                 t: self.goal_time,
                 target: self.target_offset,
                 duration: self.duration,
+                orientation: self.orientation,
                 relative: true,
             }],
             disturbances: self.disturbances.clone(),
