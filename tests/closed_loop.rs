@@ -186,7 +186,7 @@ fn a_short_hold_shifts_the_final_time_by_the_locked_time_without_a_locked_replan
     // at 2.4 s, so the planner sees inactive locking with t_cum > 0 and
     // applies eqs. (16)-(17).
     let mut sc = Scenario::builtin("free").unwrap();
-    sc.selector.d_max = 0.005;
+    sc.selector.d_max = Some(0.005);
     sc.disturbances = vec![dtp_interfaces::Disturbance {
         t_start: 2.07,
         t_end: 2.30,

@@ -70,7 +70,13 @@ fn peers_report_bad_input_with_exit_code_2() {
         (vec!["planner", "--robot", "a/*"], "robot"),
         (vec!["sim", "--prefix", ""], "prefix"),
         (vec!["up", "--scenario", "nope"], "--scenario"),
-        (vec!["goal", "0.1", "0.2", "0.3"], "--duration"),
+        (vec!["goal", "0.1", "0.2", "0.3", "--duration", "-1"], "--duration"),
+        (vec!["goal", "0.1", "0.2", "0.3", "--quat", "0", "0", "0", "2"], "--quat"),
+        (
+            vec!["scenario", "interrupted", "--planner-hz", "320"],
+            "--planner-delay",
+        ),
+        (vec!["scenario", "interrupted", "--planner-hz", "400"], "mpc_hz"),
     ] {
         let out = Command::new(&exe).args(&args).output().expect("run");
         assert_eq!(out.status.code(), Some(2), "{args:?}");
@@ -126,17 +132,11 @@ fn goal_queries_are_answered() {
     let r = dtp::goal::send(&session, &keys, None, t).expect("reply");
     assert!(r.accepted && r.goal_id == 1, "{r:?}");
     // Too far for 0.3 s.
-    let far = dtp_interfaces::Goal {
-        target: [0.0, 0.3, 0.6],
-        duration: 0.3,
-    };
+    let far = dtp_interfaces::Goal::at([0.0, 0.3, 0.6], 0.3);
     let r = dtp::goal::send(&session, &keys, Some(&far), t).expect("reply");
     assert!(!r.accepted && r.reason.contains("unreachable"), "{r:?}");
     // A reachable one.
-    let ok = dtp_interfaces::Goal {
-        target: [-0.45, -0.15, 0.3],
-        duration: 5.0,
-    };
+    let ok = dtp_interfaces::Goal::at([-0.45, -0.15, 0.3], 5.0);
     let r = dtp::goal::send(&session, &keys, Some(&ok), t).expect("reply");
     assert!(r.accepted && r.goal_id == 2, "{r:?}");
     // Garbage on the goal key: answered as malformed, the planner lives on.

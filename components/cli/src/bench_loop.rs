@@ -94,7 +94,8 @@ fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     params.goals.push(ScheduledGoal {
         t: 0.0,
         target: [0.2, -0.2, 0.05],
-        duration: (a.seconds * 0.8).max(2.0),
+        duration: Some((a.seconds * 0.8).max(2.0)),
+        orientation: None,
         relative: true,
     });
     let params_path = a.out.join("params.json");

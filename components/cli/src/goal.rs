@@ -1,6 +1,9 @@
-//! `dtp goal X Y Z --duration T`: send a goal to the running planner and
-//! print its answer (accepted with the goal id, or rejected with the reason).
-//! Without coordinates (`dtp goal --show`), prints the active goal.
+//! `dtp goal X Y Z [--duration T] [--quat X Y Z W]`: send a goal to the
+//! running planner and print its answer (accepted with the goal id and the
+//! duration chosen, or rejected with the reason). Without `--duration` the
+//! planner reaches the target as soon as its limits allow; with `--quat` it
+//! also turns the tool to that orientation (base frame). `dtp goal --show`
+//! prints the active goal.
 
 use std::time::Duration;
 
@@ -14,9 +17,13 @@ pub struct Args {
     /// Target position in the base frame, m.
     #[arg(num_args = 3, value_names = ["X", "Y", "Z"], allow_negative_numbers = true)]
     pub target: Vec<f64>,
-    /// Time to reach the target, s.
+    /// Time to reach the target, s (default: as soon as the limits allow).
     #[arg(long, short)]
     pub duration: Option<f64>,
+    /// Orientation to reach, a unit quaternion x y z w in the base frame
+    /// (default: keep the orientation).
+    #[arg(long, num_args = 4, value_names = ["QX", "QY", "QZ", "QW"], allow_negative_numbers = true)]
+    pub quat: Option<Vec<f64>>,
     /// Print the active goal instead of sending one.
     #[arg(long)]
     pub show: bool,
@@ -72,15 +79,30 @@ pub fn run(a: Args) -> i32 {
         if let Some(i) = a.target.iter().position(|v| !v.is_finite()) {
             return bad(format!("target[{i}]: must be finite"));
         }
-        let Some(duration) = a.duration else {
-            return bad("--duration: required with a target".into());
-        };
-        if !(duration.is_finite() && duration > 0.0) {
-            return bad("--duration: must be a finite number > 0".into());
+        if let Some(d) = a.duration {
+            if !(d.is_finite() && d > 0.0) {
+                return bad("--duration: must be a finite number > 0".into());
+            }
         }
+        let orientation = match a.quat.as_deref() {
+            None => None,
+            Some([x, y, z, w]) => {
+                let q = [*x, *y, *z, *w];
+                let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if !(n.is_finite() && (n - 1.0).abs() <= dtp_interfaces::codec::QUATERNION_NORM_TOL)
+                {
+                    return bad(format!(
+                        "--quat: must be a unit quaternion x y z w (norm {n})"
+                    ));
+                }
+                Some(q)
+            }
+            Some(_) => return bad("--quat: expected X Y Z W".into()),
+        };
         Some(Goal {
             target: [a.target[0], a.target[1], a.target[2]],
-            duration,
+            duration: a.duration,
+            orientation,
         })
     };
     let session = match a.zenoh.open() {
@@ -97,7 +119,17 @@ pub fn run(a: Args) -> i32 {
             if a.json {
                 println!("{}", serde_json::to_string(&r).unwrap_or_default());
             } else if r.accepted {
-                println!("accepted: goal {} {:?}", r.goal_id, r.goal);
+                match r.goal {
+                    Some(g) => println!(
+                        "accepted: goal {} to {:?}{} in {} s",
+                        r.goal_id,
+                        g.target,
+                        g.orientation
+                            .map_or(String::new(), |q| format!(" oriented {q:?}")),
+                        g.duration.map_or("?".into(), |d| format!("{d:.4}"))
+                    ),
+                    None => println!("accepted: goal {}", r.goal_id),
+                }
             } else {
                 println!("rejected: {}", r.reason);
             }

@@ -72,6 +72,39 @@ pub struct Args {
     /// starting point for `--params` files) and exit.
     #[arg(long)]
     pub print_params: bool,
+    /// MPC rate(s), Hz, up to the selector's 320 (default: the scenario's,
+    /// 5). Several (`5,50,320`): one run each into `<out>/<hz>hz/`, then
+    /// `planner_rates.png` and `planner_rates.json` comparing them.
+    #[arg(long, value_delimiter = ',', value_name = "HZ")]
+    pub planner_hz: Vec<f64>,
+    /// Modelled computation time of an MPC run, s (default: the scenario's,
+    /// 0.015); must let the next run see the horizon (at 320 Hz: ≤ 3.125 ms).
+    #[arg(long, value_name = "S")]
+    pub planner_delay: Option<f64>,
+}
+
+/// Applies `--planner-hz` (one rate) and `--planner-delay` to a scenario.
+pub fn with_rates(
+    sc: &Scenario,
+    planner_hz: Option<f64>,
+    planner_delay: Option<f64>,
+) -> Result<Scenario, String> {
+    let mut sc = sc.clone();
+    if let Some(hz) = planner_hz {
+        sc.rates.mpc_hz = hz;
+    }
+    if let Some(d) = planner_delay {
+        sc.planner_delay = d;
+    }
+    sc.validate().map_err(|e| {
+        let hint = if planner_hz.is_some() && planner_delay.is_none() {
+            " (pass a shorter --planner-delay)"
+        } else {
+            ""
+        };
+        format!("--planner-hz/--planner-delay: {e}{hint}")
+    })?;
+    Ok(sc)
 }
 
 /// Output folder name for a run.
@@ -105,6 +138,16 @@ pub fn run(a: Args) -> i32 {
             return 2;
         }
     }
+    if a.planner_hz.len() > 1 {
+        return compare_rates(&sc, &a);
+    }
+    let sc = match with_rates(&sc, a.planner_hz.first().copied(), a.planner_delay) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("dtp scenario: {e}");
+            return 2;
+        }
+    };
     if a.print_params {
         return match serde_json::to_string_pretty(&sc.params()) {
             Ok(s) => {
@@ -153,6 +196,55 @@ pub fn run(a: Args) -> i32 {
                 Err(e) => eprintln!("dtp scenario: {e}"),
             }
             if !quiet {
+                eprintln!("  wrote {}", out.display());
+            }
+            0
+        }
+        Err(e) => {
+            eprintln!("dtp scenario: {e}");
+            1
+        }
+    }
+}
+
+/// `--planner-hz A,B,…`: the scenario at each rate (each run's files in
+/// `<out>/<hz>hz/`), then the comparison figure and table.
+fn compare_rates(sc: &Scenario, a: &Args) -> i32 {
+    let plant: PlantKind = a.plant.into();
+    let out = a.out.clone().unwrap_or_else(|| default_out(sc, plant));
+    let mut runs = Vec::new();
+    for &hz in &a.planner_hz {
+        let sc = match with_rates(sc, Some(hz), a.planner_delay) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("dtp scenario: {e}");
+                return 2;
+            }
+        };
+        if !a.quiet {
+            eprintln!("dtp scenario {} at {hz} Hz", sc.name);
+        }
+        let trace = match dtp_scenario::run(&sc, plant, |_| {}) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("dtp scenario: {hz} Hz: {e}");
+                return 1;
+            }
+        };
+        let dir = out.join(format!("{hz}hz"));
+        if let Err(e) = dtp_scenario::report(&dir, &trace, !a.no_plots) {
+            eprintln!("dtp scenario: {e}");
+            return 1;
+        }
+        runs.push((hz, trace));
+    }
+    match dtp_scenario::compare::write(&out, &runs, !a.no_plots) {
+        Ok(rows) => {
+            match serde_json::to_string_pretty(&rows) {
+                Ok(s) => println!("{s}"),
+                Err(e) => eprintln!("dtp scenario: {e}"),
+            }
+            if !a.quiet {
                 eprintln!("  wrote {}", out.display());
             }
             0

@@ -72,6 +72,13 @@ pub struct Args {
     /// Do not write PNG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// MPC rate, Hz, up to the selector's 320 (default: the scenario's, 5).
+    #[arg(long, value_name = "HZ")]
+    pub planner_hz: Option<f64>,
+    /// Lockstep: modelled computation time of an MPC run, s (default: the
+    /// scenario's, 0.015); must let the next run see the horizon.
+    #[arg(long, value_name = "S")]
+    pub planner_delay: Option<f64>,
 }
 
 /// The Python simulator program: `--python` or `./.venv/bin/python`.
@@ -113,6 +120,9 @@ fn up(a: &Args) -> anyhow::Result<()> {
     if let Some(u) = a.until {
         sc.run_time = u;
         sc.validate().map_err(|e| bad(format!("--until: {e}")))?;
+    }
+    if a.planner_hz.is_some() || a.planner_delay.is_some() {
+        sc = crate::scenario_cmd::with_rates(&sc, a.planner_hz, a.planner_delay).map_err(bad)?;
     }
     let params = match &a.params {
         Some(p) => Params::load(p).map_err(|e| bad(e.to_string()))?,
