@@ -235,15 +235,27 @@ VALID = {
         velocity=[0, 0, 0],
         acceleration=[0, 0, 0.1],
         quaternion_xyzw=[0, 0, 0, 1],
+        angular_velocity=[0, 0, 0.2],
+        angular_acceleration=[0, 0, 0],
         locked=False,
         t_cum=0.0,
     ),
-    "EeState": dict(t=1, position=[0.1, 0.2, 0.3], velocity=[0, 0, 0], acceleration=[0, 0, 0], quaternion_xyzw=[0, 0, 0, 1]),
+    "EeState": dict(
+        t=1,
+        position=[0.1, 0.2, 0.3],
+        velocity=[0, 0, 0],
+        acceleration=[0, 0, 0],
+        quaternion_xyzw=[0, 0, 0, 1],
+        angular_velocity=[0, 0, 0],
+        angular_acceleration=[0, 0, 0],
+    ),
     "Clock": dict(t=0.001),
     "PlannerStatus": dict(
         t=0.2, goal_id=1, horizon_id=2, status="solved", locked=True, estimated_ct=0.015, computation_time=0.015, t_cum_used=0.0
     ),
-    "JointState": dict(t=0.001, seq=1, q=[0.0] * 6, qd=[0.0] * 6, tau=[], interaction_force=[0, 0, 0]),
+    "JointState": dict(
+        t=0.001, seq=1, q=[0.0] * 6, qd=[0.0] * 6, tau=[], interaction_force=[0, 0, 0], interaction_torque=[0, 0, 0]
+    ),
     "TorqueCommand": dict(t=0.001, seq=1, tau=[1.0] * 6),
     "Disturbance": dict(t_start=2.0, t_end=10.5, kind={"hold": {"stiffness": 2e4, "damping": 400.0}}),
     "Horizon": dict(id=1, goal_id=1, kind="plan", t=[0.0, 0.1], x=[[0.0] * 9, [1.0] * 9]),
@@ -379,6 +391,22 @@ DI = VALID["Disturbance"]
         ("Goal", enc(VALID["Goal"], duration=0.0), "duration", "must be > 0"),
         ("GoalReply", enc(VALID["GoalReply"], goal={"target": [0, 0, 0], "duration": -1}), "goal", "duration: must be > 0"),
         ("LockState", enc(VALID["LockState"], t_cum=-0.5), "t_cum", "must be >= 0"),
+        # What came with the orientation and time-optimal goals (Rust's texts).
+        ("JointState", enc({k: v for k, v in JS.items() if k != "interaction_torque"}), "interaction_torque",
+         "interaction_torque: missing"),
+        ("Disturbance", enc(DI, kind={"hold": {"stiffness": 1.0, "damping": 1.0, "rot_stiffness": -2.0}}),
+         "kind.hold.rot_stiffness", "kind.hold.rot_stiffness: must be >= 0, got -2"),
+        ("Disturbance", enc(DI, kind={"hold": {"stiffness": 1.0, "damping": 1.0, "rot_damping": "x"}}),
+         "kind.hold.rot_damping", "expected a number"),
+        ("Goal", enc(VALID["Goal"], orientation=[0, 0, 0, 2]), "orientation",
+         "orientation: must be a unit quaternion (norm 2)"),
+        ("Goal", enc(VALID["Goal"], orientation=[0, 0, 1]), "orientation", "expected 4 elements, found 3"),
+        ("ActiveGoal", enc({"goal_id": 1, "goal": {"target": [0, 0, 0]}, "t_accepted": 0}), "goal.duration",
+         "goal.duration: an active goal has its chosen duration"),
+        ("Horizon", enc(VALID["Horizon"], rotation={"origin_xyzw": [0, 0, 0, 1], "x": [[0.0] * 9]}), "rotation.x",
+         "rotation.x: expected 2 elements, found 1"),
+        ("Horizon", enc(VALID["Horizon"], rotation={"origin_xyzw": [0, 0, 0, 0.5], "x": [[0.0] * 9] * 2}),
+         "rotation.origin_xyzw", "must be a unit quaternion"),
     ],
 )
 def test_each_rejection_names_the_field(name, payload, field, needle):
@@ -395,6 +423,15 @@ def test_round_trip(name):
     back = codec.decode(name, b)
     assert back == m
     assert json.loads(b)["schema"] == V
+
+
+def test_time_optimal_goals_rotation_plans_and_orientation_holds_decode():
+    for g in (dict(target=[0.1, 0.2, 0.3]), dict(target=[0.1, 0.2, 0.3], duration=None, orientation=[0, 0, 0.6, 0.8])):
+        assert codec.decode("Goal", enc(g)) == g
+    h = dict(VALID["Horizon"], rotation={"origin_xyzw": [0, 0, 0, 1], "x": [[0.0] * 9, [0.1] * 9]})
+    assert codec.decode("Horizon", codec.encode("Horizon", h)) == h
+    d = dict(DI, kind={"hold": {"stiffness": 1.0, "damping": 1.0, "rot_stiffness": 300.0, "rot_damping": None}})
+    assert codec.decode("Disturbance", enc(d)) == d
 
 
 def test_optional_goal_may_be_missing_or_null():

@@ -153,6 +153,78 @@ def test_hold_force_law_anchor_release_and_dynamics(model, truth):
     np.testing.assert_allclose(s.hold_anchor(0), anchor, rtol=0, atol=1e-15)
 
 
+def test_hold_of_the_orientation_moment_law_anchor_release_and_dynamics(model, truth):
+    """A hold with rot_stiffness/rot_damping: M = K_r log3(R_a R^T) - D_r w
+    through the angular rows of the Jacobian, against one RK4 step written
+    out here with Pinocchio's frame Jacobian (all six rows)."""
+    k_h, d_h, k_r, d_r = 20000.0, 400.0, 300.0, 0.3
+    t_start, t_end = 0.010, 0.040
+    tau = np.array([5.0, -20.0, 10.0, 1.0, -1.0, 0.5])  # twists the wrist too
+    s = new_sim(model)
+    s.set_disturbances([S.Disturbance.hold(t_start, t_end, k_h, d_h, k_r, d_r)])
+    anchor = [None, None]  # position, rotation
+
+    def pose6(q):
+        pin.framesForwardKinematics(truth.m, truth.d, q)
+        o = truth.d.oMf[truth.tip]
+        j = pin.computeFrameJacobian(truth.m, truth.d, q, truth.tip, pin.LOCAL_WORLD_ALIGNED)
+        return o.translation.copy(), o.rotation.copy(), j
+
+    def accel(q, v):
+        tau_eff = tau - FRICTION * v
+        p, r, j = pose6(q)
+        f = k_h * (anchor[0] - p) - d_h * (j[:3] @ v)
+        m = k_r * pin.log3(anchor[1] @ r.T) - d_r * (j[3:] @ v)
+        tau_eff = tau_eff + j[:3].T @ f + j[3:].T @ m
+        return pin.aba(truth.m, truth.d, q, v, tau_eff)
+
+    q, v = HOME.copy(), np.zeros(6)
+    held = 0
+    for k in range(60):
+        t = k * 0.001
+        on = t_start - 1e-9 <= t < t_end - 1e-9
+        js = s.step(tau)
+        h = 0.001
+        step = accel if on else (lambda q_, v_: truth.accel(q_, v_, tau))
+        a1 = step(q, v)
+        q2, v2 = q + h / 2 * v, v + h / 2 * a1
+        a2 = step(q2, v2)
+        q3, v3 = q + h / 2 * v2, v + h / 2 * a2
+        a3 = step(q3, v3)
+        q4, v4 = q + h * v3, v + h * a3
+        a4 = step(q4, v4)
+        q, v = q + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        np.testing.assert_allclose(js.q, q, rtol=0, atol=1e-12, err_msg=f"step {k}")
+        np.testing.assert_allclose(js.qd, v, rtol=0, atol=1e-9, err_msg=f"step {k}")
+        t1 = (k + 1) * 0.001
+        p, r, j = pose6(q)
+        if t_start - 1e-9 <= t1 < t_end - 1e-9:
+            if anchor[0] is None:
+                anchor = [p, r]  # the pose at the first state with t >= t_start
+            m = k_r * pin.log3(anchor[1] @ r.T) - d_r * (j[3:] @ v)
+            np.testing.assert_allclose(js.interaction_torque, m, rtol=1e-6, atol=1e-9)
+            held += np.linalg.norm(m) > 0.01
+        else:
+            assert js.interaction_torque == [0.0, 0.0, 0.0], f"t = {t1}"
+    assert held > 20, "the holder resists the twist"
+    np.testing.assert_allclose(s.hold_anchor_rotation(0), anchor[1], rtol=0, atol=1e-15)
+
+
+def test_a_hold_without_rotational_gains_is_the_position_hold(model):
+    runs = []
+    for d in (S.Disturbance.hold(0.0, 1.0, 1000.0, 10.0), S.Disturbance.hold(0.0, 1.0, 1000.0, 10.0, 0.0, 0.0)):
+        s = new_sim(model)
+        s.set_disturbances([d])
+        runs.append([s.step([1.0, -1.0, 0.5, 0.2, 0.1, 0.3]).to_msg() for _ in range(20)])
+    assert runs[0] == runs[1]
+    assert all(m["interaction_torque"] == [0.0, 0.0, 0.0] for m in runs[0])
+    # The message form: absent or null gains are 0, given ones round-trip.
+    m = {"t_start": 0.0, "t_end": 1.0, "kind": {"hold": {"stiffness": 1.0, "damping": 2.0, "rot_stiffness": None}}}
+    assert S.Disturbance.from_msg(m).rot_stiffness == 0.0
+    d = S.Disturbance.hold(0, 1, 1, 2, 3, 4)
+    assert S.Disturbance.from_msg(d.to_msg()) == d
+
+
 def test_push_ramp_and_end(model, truth):
     force = np.array([10.0, -5.0, 20.0])
     t_start, ramp, t_end = 0.005, 0.010, 0.030
@@ -287,6 +359,8 @@ def test_divergence_is_an_error_and_state_is_kept(model):
         (S.Disturbance.hold(1, 1, 1, 1), "t_end"),
         (S.Disturbance.hold(0, 1, -1, 1), "stiffness"),
         (S.Disturbance.hold(0, 1, 1, math.nan), "damping"),
+        (S.Disturbance.hold(0, 1, 1, 1, -1.0, 0.0), "rot_stiffness"),
+        (S.Disturbance.hold(0, 1, 1, 1, 1.0, math.inf), "rot_damping"),
         (S.Disturbance.push(0, 1, [0, math.nan, 0]), "force"),
         (S.Disturbance.push(0, 1, [0, 0, 0], -0.1), "ramp"),
     ],

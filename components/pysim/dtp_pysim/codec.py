@@ -286,9 +286,24 @@ def _check_horizon(m):
         raise _invalid("t", "must hold at least one time")
     if len(x) != len(t):
         raise _wrong_size("x", len(t), len(x))
+    rot = m.get("rotation")
+    if rot is not None:
+        if len(rot["x"]) != len(t):
+            raise _wrong_size("rotation.x", len(t), len(rot["x"]))
+        _unit_quaternion("rotation.origin_xyzw", rot["origin_xyzw"])
     for i in range(1, len(t)):
         if t[i] <= t[i - 1]:
             raise _invalid(f"t[{i}]", "times must be strictly increasing")
+
+
+#: A quaternion must be a unit one within this (Rust's QUATERNION_NORM_TOL).
+QUATERNION_NORM_TOL = 1e-3
+
+
+def _unit_quaternion(field, q):
+    n = math.sqrt(sum(v * v for v in q))
+    if not abs(n - 1.0) <= QUATERNION_NORM_TOL:
+        raise _invalid(field, f"must be a unit quaternion (norm {_fmt(n)})")
 
 
 def _check_joint_state(m):
@@ -309,14 +324,27 @@ def _check_disturbance(m):
         raise _invalid("t_end", "must be >= t_start")
     kind = m["kind"]
     if "hold" in kind:
-        _non_negative("kind.hold.stiffness", kind["hold"]["stiffness"])
-        _non_negative("kind.hold.damping", kind["hold"]["damping"])
+        h = kind["hold"]
+        _non_negative("kind.hold.stiffness", h["stiffness"])
+        _non_negative("kind.hold.damping", h["damping"])
+        for name in ("rot_stiffness", "rot_damping"):
+            if h.get(name) is not None:
+                _non_negative(f"kind.hold.{name}", h[name])
     else:
         _non_negative("kind.push.ramp", kind["push"]["ramp"])
 
 
 def _check_goal(g):
-    _positive("duration", g["duration"])
+    if g.get("duration") is not None:
+        _positive("duration", g["duration"])
+    if g.get("orientation") is not None:
+        _unit_quaternion("orientation", g["orientation"])
+
+
+def _check_active_goal(m):
+    _nested_goal(m["goal"])
+    if m["goal"].get("duration") is None:
+        raise _invalid("goal.duration", "an active goal has its chosen duration")
 
 
 def _nested_goal(g):
@@ -334,7 +362,7 @@ CHECKS = {
     "LockState": lambda m: _non_negative("t_cum", m["t_cum"]),
     "Goal": _check_goal,
     "GoalReply": lambda m: _nested_goal(m.get("goal")),
-    "ActiveGoal": lambda m: _nested_goal(m["goal"]),
+    "ActiveGoal": _check_active_goal,
     "JointState": _check_joint_state,
     "TorqueCommand": _check_torque,
     "Disturbance": _check_disturbance,

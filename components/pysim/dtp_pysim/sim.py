@@ -14,11 +14,15 @@ with either simulator agree to round-off:
 * Disturbances act during the step starting at ``t`` when
   ``t_start <= t < t_end`` (1 ns tolerance): they switch on the dt grid.
   Hold: ``F = K (a - p) - D p'`` with the anchor ``a`` the tip position of the
-  first state whose time is >= t_start; released from t_end on.
+  first state whose time is >= t_start; with ``rot_stiffness``/``rot_damping``
+  (default 0) also ``M = K_r log(R_a R^T) - D_r w`` on the orientation
+  anchored there (rotation vector, base frame), through the angular Jacobian
+  rows; released from t_end on.
   Push: ``F = force * min(1, (t - t_start) / ramp)`` (ramp 0 = step).
   Forces of simultaneous disturbances add up.
-* ``JointState.interaction_force`` is the force of the environment on the
-  tip at the state's time, evaluated from that state with those laws.
+* ``JointState.interaction_force`` (``interaction_torque``) is the force
+  (moment) of the environment on the tip at the state's time, evaluated from
+  that state with those laws.
 * Torques saturate at the URDF effort limits; finite position limits are
   inelastic stops (clamp, zero the velocity into the limit).
 * A plant that is not the model (same fields and meaning as the Rust
@@ -312,8 +316,9 @@ def _is_num(v):
 class Disturbance:
     """A scripted disturbance active on ``[t_start, t_end)``.
 
-    ``kind`` is ``"hold"`` (``stiffness`` N/m, ``damping`` N s/m) or ``"push"``
-    (``force`` N in the base frame, ``ramp`` s)."""
+    ``kind`` is ``"hold"`` (``stiffness`` N/m, ``damping`` N s/m, and for the
+    orientation ``rot_stiffness`` N m/rad, ``rot_damping`` N m s/rad, default
+    0) or ``"push"`` (``force`` N in the base frame, ``ramp`` s)."""
 
     t_start: float
     t_end: float
@@ -322,10 +327,20 @@ class Disturbance:
     damping: float = 0.0
     force: tuple = (0.0, 0.0, 0.0)
     ramp: float = 0.0
+    rot_stiffness: float = 0.0
+    rot_damping: float = 0.0
 
     @classmethod
-    def hold(cls, t_start, t_end, stiffness, damping):
-        return cls(float(t_start), float(t_end), "hold", stiffness=float(stiffness), damping=float(damping))
+    def hold(cls, t_start, t_end, stiffness, damping, rot_stiffness=0.0, rot_damping=0.0):
+        return cls(
+            float(t_start),
+            float(t_end),
+            "hold",
+            stiffness=float(stiffness),
+            damping=float(damping),
+            rot_stiffness=float(rot_stiffness),
+            rot_damping=float(rot_damping),
+        )
 
     @classmethod
     def push(cls, t_start, t_end, force, ramp=0.0):
@@ -336,12 +351,22 @@ class Disturbance:
         """From a decoded Disturbance message (``{"t_start", "t_end", "kind": {"hold": {...}}}``)."""
         (k, v), = m["kind"].items()
         if k == "hold":
-            return cls.hold(m["t_start"], m["t_end"], v["stiffness"], v["damping"])
+            # Absent or null rotational gains are 0 (the orientation is free).
+            return cls.hold(
+                m["t_start"],
+                m["t_end"],
+                v["stiffness"],
+                v["damping"],
+                v.get("rot_stiffness") or 0.0,
+                v.get("rot_damping") or 0.0,
+            )
         return cls.push(m["t_start"], m["t_end"], v["force"], v["ramp"])
 
     def to_msg(self) -> dict:
         if self.kind == "hold":
             kind = {"hold": {"stiffness": self.stiffness, "damping": self.damping}}
+            if self.rot_stiffness or self.rot_damping:
+                kind["hold"].update(rot_stiffness=self.rot_stiffness, rot_damping=self.rot_damping)
         else:
             kind = {"push": {"force": list(self.force), "ramp": self.ramp}}
         return {"t_start": self.t_start, "t_end": self.t_end, "kind": kind}
@@ -497,6 +522,18 @@ class RobotModel:
         j = pin.getFrameJacobian(m, d, self.tip_f, pin.LOCAL_WORLD_ALIGNED)
         return p, self._r_bo @ j[:3]
 
+    def tip_pose_and_jacobian(self, q):
+        """Tip position (m), rotation matrix and the 6 x n Jacobian (linear
+        rows, then angular; base frame) at ``q``."""
+        m, d = self.model, self.data
+        pin.computeJointJacobians(m, d, self.q_pin(q))
+        pin.updateFramePlacement(m, d, self.tip_f)
+        o = d.oMf[self.tip_f]
+        p = self._r_bo @ (o.translation - self._p_ob)
+        r = self._r_bo @ o.rotation
+        j = pin.getFrameJacobian(m, d, self.tip_f, pin.LOCAL_WORLD_ALIGNED)
+        return p, r, np.vstack((self._r_bo @ j[:3], self._r_bo @ j[3:]))
+
     def tip_position(self, q):
         m, d = self.model, self.data
         pin.forwardKinematics(m, d, self.q_pin(q))
@@ -533,7 +570,8 @@ def load_arm6() -> RobotModel:
 
 @dataclass
 class JointState:
-    """The ``JointState`` message: time, step counter, q, q', last applied torque, interaction force."""
+    """The ``JointState`` message: time, step counter, q, q', last applied
+    torque, interaction force and moment."""
 
     t: float
     seq: int
@@ -541,6 +579,7 @@ class JointState:
     qd: list
     tau: list
     interaction_force: list
+    interaction_torque: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     def to_msg(self) -> dict:
         return {
@@ -550,18 +589,32 @@ class JointState:
             "qd": list(self.qd),
             "tau": list(self.tau),
             "interaction_force": list(self.interaction_force),
+            "interaction_torque": list(self.interaction_torque),
         }
 
     def copy(self) -> "JointState":
-        return JointState(self.t, self.seq, list(self.q), list(self.qd), list(self.tau), list(self.interaction_force))
+        return JointState(
+            self.t,
+            self.seq,
+            list(self.q),
+            list(self.qd),
+            list(self.tau),
+            list(self.interaction_force),
+            list(self.interaction_torque),
+        )
 
 
 class _Scripted:
-    __slots__ = ("d", "anchor")
+    __slots__ = ("d", "anchor", "anchor_rot")
 
     def __init__(self, d):
         self.d = d
         self.anchor = None
+        self.anchor_rot = None
+
+
+def _rotates(d) -> bool:
+    return d.kind == "hold" and (d.rot_stiffness > 0.0 or d.rot_damping > 0.0)
 
 
 class Sim:
@@ -613,7 +666,9 @@ class Sim:
         self._tau = np.zeros(n)
         self._tau_sat = np.zeros(n)
         self._force = np.zeros(3)
+        self._moment = np.zeros(3)
         self.tip = np.zeros(3)
+        self.rot_active = False
         self._refresh_output()
 
     # -- public API --------------------------------------------------------
@@ -622,7 +677,13 @@ class Sim:
     def state(self) -> JointState:
         """The current state (a fresh copy)."""
         return JointState(
-            self._t, self._seq, self._q.tolist(), self._qd.tolist(), self._tau.tolist(), self._force.tolist()
+            self._t,
+            self._seq,
+            self._q.tolist(),
+            self._qd.tolist(),
+            self._tau.tolist(),
+            self._force.tolist(),
+            self._moment.tolist(),
         )
 
     def tip_position(self):
@@ -633,6 +694,12 @@ class Sim:
         """Anchor of scripted disturbance ``index`` if it is a hold that has started."""
         if 0 <= index < len(self.script) and self.script[index].anchor is not None:
             return self.script[index].anchor.copy()
+        return None
+
+    def hold_anchor_rotation(self, index: int):
+        """Orientation anchor (rotation matrix, base frame) of hold ``index`` once started."""
+        if 0 <= index < len(self.script) and self.script[index].anchor_rot is not None:
+            return self.script[index].anchor_rot.copy()
         return None
 
     def set_disturbances(self, script) -> None:
@@ -650,6 +717,10 @@ class Sim:
                     raise InvalidDisturbance(index, "stiffness", "must be finite and >= 0")
                 if not (math.isfinite(d.damping) and d.damping >= 0.0):
                     raise InvalidDisturbance(index, "damping", "must be finite and >= 0")
+                if not (math.isfinite(d.rot_stiffness) and d.rot_stiffness >= 0.0):
+                    raise InvalidDisturbance(index, "rot_stiffness", "must be finite and >= 0")
+                if not (math.isfinite(d.rot_damping) and d.rot_damping >= 0.0):
+                    raise InvalidDisturbance(index, "rot_damping", "must be finite and >= 0")
             elif d.kind == "push":
                 if len(d.force) != 3 or not all(math.isfinite(f) for f in d.force):
                     raise InvalidDisturbance(index, "force", "must be finite")
@@ -677,7 +748,7 @@ class Sim:
         t0 = self._t
         # Disturbances switch on the dt grid: the active set is the step's start's.
         self.active = [is_active(s.d, t0) for s in self.script]
-        self.any_active = any(self.active)
+        self._update_active_flags()
         q, qd = self._q.copy(), self._qd.copy()
         for s in range(self.substeps):
             t = t0 + s * h
@@ -723,10 +794,17 @@ class Sim:
             qd = np.where(hi, np.minimum(qd, 0.0), np.where(lo, np.maximum(qd, 0.0), qd))
         return q, qd
 
-    def _ext_terms(self, t, p):
-        """(sum of hold stiffnesses, sum of dampings, force without the damper term) at ``t``, tip ``p``."""
-        k = d = 0.0
+    def _update_active_flags(self):
+        self.any_active = any(self.active)
+        self.rot_active = any(a and _rotates(s.d) for s, a in zip(self.script, self.active))
+
+    def _ext_terms(self, t, p, r):
+        """At ``t``, tip ``p`` and orientation ``r``: (sum of hold stiffnesses,
+        sum of dampings, force without the damper term, sum of rotational
+        stiffnesses, sum of rotational dampings, moment without the damper term)."""
+        k = d = kr = dr = 0.0
         f = np.zeros(3)
+        m = np.zeros(3)
         for s, active in zip(self.script, self.active):
             if not active:
                 continue
@@ -735,19 +813,33 @@ class Sim:
                 k += s.d.stiffness
                 d += s.d.damping
                 f += s.d.stiffness * (a - p)
+                if _rotates(s.d):
+                    kr += s.d.rot_stiffness
+                    dr += s.d.rot_damping
+                    if s.d.rot_stiffness > 0.0:
+                        ra = s.anchor_rot if s.anchor_rot is not None else r
+                        m += s.d.rot_stiffness * pin.log3(ra @ r.T)
             else:
                 f += push_factor(t - s.d.t_start, s.d.ramp) * np.asarray(s.d.force)
-        return k, d, f
+        return k, d, f, kr, dr, m
 
     def _accel(self, t, q, qd):
         tau_eff = self._tau_sat - self.friction * qd
         if self.coulomb_on:
             tau_eff = tau_eff - self.coulomb * np.tanh(qd * self.inv_vs)
         if self.any_active:
-            p, jac = self.model.tip_position_and_jacobian(q)
-            _, dmp, f = self._ext_terms(t, p)
+            if self.rot_active:
+                p, r, j6 = self.model.tip_pose_and_jacobian(q)
+                jac = j6[:3]
+            else:
+                p, jac = self.model.tip_position_and_jacobian(q)
+                r = None
+            _, dmp, f, _, dr, m = self._ext_terms(t, p, r)
             f = f - dmp * (jac @ qd)
             tau_eff = tau_eff + jac.T @ f
+            if self.rot_active:
+                jw = j6[3:]
+                tau_eff = tau_eff + jw.T @ (m - dr * (jw @ qd))
         return self.model.forward_dynamics(q, qd, tau_eff)
 
     def _substep_rk4(self, t, h, q, qd):
@@ -773,8 +865,9 @@ class Sim:
 
     def _substep_euler(self, t, h, q, qd):
         if self.any_active:
-            p, jac = self.model.tip_position_and_jacobian(q)
-            k, dmp, f_explicit = self._ext_terms(t, p)
+            p, r, j6 = self.model.tip_pose_and_jacobian(q)
+            jac, jw = j6[:3], j6[3:]
+            k, dmp, f_explicit, kr, dr, m_explicit = self._ext_terms(t, p, r)
         a = self.model.mass_matrix(q)
         rhs = a @ qd + h * (self._tau_sat - self.model.nonlinear_effects(q, qd))
         a = a + np.diag(h * self.friction)
@@ -786,9 +879,14 @@ class Sim:
             a = a + np.diag(h * slope)
         if self.any_active:
             c = h * (dmp + h * k)
+            cr = h * (dr + h * kr)
             rhs = rhs + h * (jac.T @ f_explicit)
+            if self.rot_active:
+                rhs = rhs + h * (jw.T @ m_explicit)
             if c != 0.0:
                 a = a + c * (jac.T @ jac)
+            if cr != 0.0:
+                a = a + cr * (jw.T @ jw)
         try:
             chol = np.linalg.cholesky(a)
         except np.linalg.LinAlgError:
@@ -802,14 +900,18 @@ class Sim:
         position and the interaction force of the state."""
         self.tip = self.model.tip_position(self._q)
         t = self._t
-        for i, s in enumerate(self.script):
-            self.active[i] = is_active(s.d, t)
-            if self.active[i] and s.d.kind == "hold" and s.anchor is None:
-                s.anchor = self.tip.copy()
-        self.any_active = any(self.active)
+        self.active = [is_active(s.d, t) for s in self.script]
+        self._update_active_flags()
         f = np.zeros(3)
+        m = np.zeros(3)
         if self.any_active:
-            _, dmp, fe = self._ext_terms(t, self.tip)
-            _, jac = self.model.tip_position_and_jacobian(self._q)
-            f = fe - dmp * (jac @ self._qd)
+            _, rot, j6 = self.model.tip_pose_and_jacobian(self._q)
+            for s, a in zip(self.script, self.active):
+                if a and s.d.kind == "hold" and s.anchor is None:
+                    s.anchor = self.tip.copy()
+                    s.anchor_rot = rot.copy()
+            _, dmp, fe, _, dr, me = self._ext_terms(t, self.tip, rot)
+            f = fe - dmp * (j6[:3] @ self._qd)
+            m = me - dr * (j6[3:] @ self._qd)
         self._force = f
+        self._moment = m

@@ -383,6 +383,129 @@ fn hold_keeps_tip_near_anchor_with_spring_damper_force_then_releases() {
     assert!(x_end - ee0.position[0] > 0.03, "released tip at {x_end}");
 }
 
+/// Rotation vector of a rotation matrix (independent of the quaternion
+/// code the simulator uses): θ from the trace, the axis from the skew part.
+fn matrix_log(r: &na::Matrix3<f64>) -> [f64; 3] {
+    let c = ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    let th = c.acos();
+    let k = if th < 1e-9 {
+        0.5
+    } else {
+        th / (2.0 * th.sin())
+    };
+    [
+        k * (r[(2, 1)] - r[(1, 2)]),
+        k * (r[(0, 2)] - r[(2, 0)]),
+        k * (r[(1, 0)] - r[(0, 1)]),
+    ]
+}
+
+/// A hold of the orientation: the moment is `K_r log(q_a q⁻¹) − D_r ω`
+/// (checked against a matrix logarithm and `J_ω q̇`), the tool twists by the
+/// quasi-static share `K_c θ / (K_c + K_r)` of a turning reference, and is
+/// free again from `t_end`. With zero rotational gains the run is bit for bit
+/// the position-only hold's.
+#[test]
+fn hold_of_the_orientation_applies_its_moment_and_releases() {
+    let model = arm();
+    let (ts, te, kh, dh, kr, dr) = (0.2, 1.2, 2.0e4, 300.0, 300.0, 0.3);
+    let run = |kind: DisturbanceKind, turn: f64, law: bool| {
+        let mut sim =
+            Sim::new(&SimConfig::with_q0(&dtp_robot::arm6::HOME_Q), model.clone()).expect("sim");
+        sim.set_disturbances(&[Disturbance {
+            t_start: ts,
+            t_end: te,
+            kind,
+        }])
+        .expect("script");
+        let mut ctl = Controller::new(&ControllerConfig::default(), model.clone()).expect("ctl");
+        let ee0 = ctl.measure(sim.state()).expect("measure");
+        let q0 = na::UnitQuaternion::from_quaternion(na::Quaternion::new(
+            ee0.quaternion_xyzw[3],
+            ee0.quaternion_xyzw[0],
+            ee0.quaternion_xyzw[1],
+            ee0.quaternion_xyzw[2],
+        ));
+        // Turn about the tool's own z axis (body frame) from t = 0.3 s.
+        let q_ref = q0 * na::UnitQuaternion::from_axis_angle(&na::Vector3::z_axis(), turn);
+        let mut reference = Reference::holding(&ee0);
+        let mut d = model.new_data();
+        let mut tau = vec![0.0; 6];
+        let mut states = Vec::new();
+        let mut late_twist = 0.0;
+        for _ in 0..2500 {
+            let s = sim.state().clone();
+            let t = s.t;
+            if t >= 0.3 - 1e-9 {
+                let q = q_ref.quaternion();
+                reference.quaternion_xyzw = [q.i, q.j, q.k, q.w];
+            }
+            let active = t >= ts - 1e-9 && t < te - 1e-9;
+            let pose = model.tip_pose(&mut d, &s.q).expect("pose");
+            if active && law {
+                let qa = sim.hold_anchor_orientation(0).expect("anchor");
+                let qa = na::UnitQuaternion::from_quaternion(na::Quaternion::new(
+                    qa[3], qa[0], qa[1], qa[2],
+                ));
+                let rerr = qa.to_rotation_matrix().matrix()
+                    * pose.rotation.to_rotation_matrix().matrix().transpose();
+                let e = matrix_log(&rerr);
+                let jac = model.tip_jacobian(&mut d, &s.q).expect("J");
+                for r in 0..3 {
+                    let w: f64 = (0..6).map(|i| jac[(r + 3, i)] * s.qd[i]).sum();
+                    let law = kr * e[r] - dr * w;
+                    assert!(
+                        (s.interaction_torque[r] - law).abs() < 1e-9 * (1.0 + law.abs()),
+                        "t {t}: {} vs {law}",
+                        s.interaction_torque[r]
+                    );
+                }
+                if t > 1.0 {
+                    late_twist = (qa.inverse() * pose.rotation).angle();
+                }
+            } else if !active {
+                assert_eq!(s.interaction_torque, [0.0; 3], "t {t}");
+            }
+            states.push(s.clone());
+            ctl.step(&s, &reference, &mut tau).expect("ctl");
+            sim.step(&tau).expect("sim");
+        }
+        let end = model
+            .tip_pose(&mut d, &sim.state().q)
+            .expect("pose")
+            .rotation;
+        (states, late_twist, end.angle_to(&q_ref))
+    };
+    let turn = 0.1;
+    let rot_hold = DisturbanceKind::Hold {
+        stiffness: kh,
+        damping: dh,
+        rot_stiffness: Some(kr),
+        rot_damping: Some(dr),
+    };
+    let (_, twist, end_err) = run(rot_hold, turn, true);
+    let expected = 150.0 * turn / (150.0 + kr);
+    assert!(
+        (twist - expected).abs() < 0.15 * expected,
+        "held twist {twist} rad, expected ~{expected}"
+    );
+    assert!(
+        end_err < 1e-3,
+        "after the release the tool turns to the reference ({end_err} rad left)"
+    );
+    // Zero rotational gains: the position-only hold, bit for bit.
+    let zero = DisturbanceKind::Hold {
+        stiffness: kh,
+        damping: dh,
+        rot_stiffness: Some(0.0),
+        rot_damping: None,
+    };
+    let (a, _, _) = run(zero, turn, false);
+    let (b, _, _) = run(DisturbanceKind::hold(kh, dh), turn, false);
+    assert_eq!(a, b);
+    assert!(a.iter().all(|s| s.interaction_torque == [0.0; 3]));
+}
+
 #[test]
 fn torque_saturates_at_effort_limits() {
     let mut model = RobotModel::from_urdf_str(&gantry_urdf(10.0), "world", "tip").expect("urdf");
