@@ -22,8 +22,11 @@ pub struct RateRow {
     #[serde(rename = "last_planned_tN_s")]
     pub last_planned_tn_s: Option<f64>,
     /// After the last hold ends: how long until the selector is unlocked
-    /// and the reference moves again, s.
+    /// and the reference moves again, s (0 if it was not locked then).
     pub move_again_after_release_s: Option<f64>,
+    /// The longest the reference stood locked at a stretch (until a run
+    /// re-planned from the measured state, or the arm caught up), s.
+    pub longest_lock_s: f64,
     /// Ticks where the reference position jumped by more than [`STEP_M`],
     /// and the largest change between two ticks, m.
     pub reference_steps: usize,
@@ -53,6 +56,18 @@ pub fn row(planner_hz: f64, tr: &Trace) -> RateRow {
         .find(|r| r.t >= release && moving(r))
         .filter(|_| release.is_finite())
         .map(|r| r.t - release);
+    let mut longest: f64 = 0.0;
+    let mut since = None;
+    for r in &tr.rows {
+        match (r.locked, since) {
+            (true, None) => since = Some(r.t),
+            (false, Some(t0)) => {
+                longest = longest.max(r.t - t0);
+                since = None;
+            }
+            _ => {}
+        }
+    }
     let steps = tr
         .rows
         .windows(2)
@@ -68,6 +83,7 @@ pub fn row(planner_hz: f64, tr: &Trace) -> RateRow {
         completion_time_s: s.completion_time_s,
         last_planned_tn_s: s.last_planned_tn_s,
         move_again_after_release_s: move_again,
+        longest_lock_s: longest,
         reference_steps: steps,
         max_reference_step_m: s.max_reference_step_m,
         peak_force_n: s.max_interaction_force_n,

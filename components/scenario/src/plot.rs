@@ -45,7 +45,20 @@ pub fn write_plots(dir: &Path, tr: &Trace) -> DrawResult {
 
 fn trajectory(path: &Path, tr: &Trace) -> DrawResult {
     let text = have_font();
-    let root = BitMapBackend::new(path, (1200, 1000)).into_drawing_area();
+    // A fourth panel when the orientation is planned (the target differs
+    // from the start): the angle of reference and actual to the target.
+    let angle_to_target = |q: &[f64; 4]| {
+        dtp_selector::rotation::angle_between(
+            &dtp_selector::rotation::normalize(q),
+            &dtp_selector::rotation::normalize(&tr.target_orientation),
+        )
+    };
+    let rotates = tr
+        .rows
+        .first()
+        .is_some_and(|r| angle_to_target(&r.q) > 1e-6);
+    let height = if rotates { 1300 } else { 1000 };
+    let root = BitMapBackend::new(path, (1200, height)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = if text {
         root.titled(
@@ -60,9 +73,47 @@ fn trajectory(path: &Path, tr: &Trace) -> DrawResult {
     } else {
         root
     };
-    let panels = root.split_evenly((3, 1));
+    let panels = root.split_evenly((if rotates { 4 } else { 3 }, 1));
     let t_end = tr.rows.last().map_or(1.0, |r| r.t).max(1e-3);
-    for (ax, area) in panels.iter().enumerate() {
+    if rotates {
+        let hi = tr
+            .rows
+            .iter()
+            .flat_map(|r| [angle_to_target(&r.ref_q), angle_to_target(&r.q)])
+            .fold(1e-3, f64::max)
+            * 1.08;
+        let mut b = ChartBuilder::on(&panels[3]);
+        b.margin(10);
+        if text {
+            b.x_label_area_size(30).y_label_area_size(70);
+        }
+        let mut chart = b.build_cartesian_2d(0.0..t_end, 0.0..hi)?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("t [s]")
+                .y_desc("angle to target orientation [rad]")
+                .light_line_style(WHITE.mix(0.0))
+                .draw()?;
+        } else {
+            chart.configure_mesh().x_labels(0).y_labels(0).draw()?;
+        }
+        for &(a, b) in &tr.holds {
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(a, 0.0), (b.min(t_end), hi)],
+                RGBColor(255, 200, 120).mix(0.25).filled(),
+            )))?;
+        }
+        chart.draw_series(LineSeries::new(
+            tr.rows.iter().map(|r| (r.t, angle_to_target(&r.ref_q))),
+            BLUE.stroke_width(2),
+        ))?;
+        chart.draw_series(LineSeries::new(
+            tr.rows.iter().map(|r| (r.t, angle_to_target(&r.q))),
+            RED.stroke_width(2),
+        ))?;
+    }
+    for (ax, area) in panels.iter().take(3).enumerate() {
         let vals = tr
             .rows
             .iter()
