@@ -251,3 +251,140 @@ fn a_run_writes_the_summary_the_trace_and_the_plots() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A goal without a duration (`fastest`: the free motion, `duration`
+/// omitted) reaches the target; its final time is the shortest final time
+/// `dtp_planner::tmin` finds from the start at rest, counted from the first
+/// horizon's `t_{0,0} = t_ct` (eq. 15).
+#[test]
+fn a_goal_without_duration_reaches_the_target_at_the_shortest_final_time() {
+    let sc = Scenario::builtin("fastest").unwrap();
+    assert_eq!(sc.duration, None);
+    for plant in [PlantKind::Arm, PlantKind::PointMass] {
+        let tr = run_scenario(&sc, plant, |_| {}).unwrap();
+        let s = summarize(&tr);
+        assert!(s.reached, "{plant:?}: {s:?}");
+        assert_eq!(s.locked_runs, 0);
+        let mut x0 = [0.0; 9];
+        for ax in 0..3 {
+            x0[3 * ax] = tr.start[ax];
+        }
+        let t0 = sc.planner.ct_initial;
+        let want = dtp_planner::MinTimeSolver::new(&dtp_planner::MinTimeConfig::default())
+            .unwrap()
+            .solve(&x0, t0, tr.target)
+            .unwrap();
+        let t_n = s.last_planned_tn_s.unwrap();
+        assert!(
+            (t_n - want.t_n).abs() < 1e-9,
+            "{plant:?}: t_f {t_n} vs the shortest {}",
+            want.t_n
+        );
+        // Much sooner than the paper's 10 s, and within the limits.
+        assert!(t_n < 1.3, "{t_n}");
+        assert!(s.max_reference_speed_mps <= 0.2 * (1.0 + 1e-6));
+        let done = s.completion_time_s.unwrap();
+        assert!(done < t_n + 0.5, "{plant:?}: completed at {done}");
+    }
+}
+
+/// The interrupted motion while turning the tool 90° about its own axis,
+/// held (position and orientation) from 2 s to 6 s: the position and the
+/// orientation are reached; the holder feels about K·d_max at most and a
+/// moment of about K_rot·theta_max (150 N·m/rad × 0.1 rad), because the
+/// selector also locks on the orientation error.
+#[test]
+fn reorient_reaches_position_and_orientation_with_bounded_force_and_torque() {
+    let sc = Scenario::builtin("reorient").unwrap();
+    let tr = run_scenario(&sc, PlantKind::Arm, |_| {}).unwrap();
+    let s = summarize(&tr);
+    assert!(s.reached, "{s:?}");
+    assert!(
+        s.final_orientation_error_rad < 1e-3,
+        "{}",
+        s.final_orientation_error_rad
+    );
+    assert_eq!(s.infeasible_runs, 0);
+    assert!(s.locked_runs >= 1);
+    let (f, m) = (s.max_interaction_force_n, s.max_interaction_torque_nm);
+    assert!(f < 1.25 * K * D_MAX, "peak force {f} N");
+    assert!(m > 0.8 * 15.0 && m < 1.25 * 15.0, "peak moment {m} N·m");
+    let done = s.completion_time_s.unwrap();
+    assert!(done > 6.0 && done <= s.last_planned_tn_s.unwrap() + 0.5);
+    // Locked on the orientation alone: the position well within d_max, the
+    // orientation at theta_max (the waiting reference is the tick's before
+    // the one that reached it, so a little less).
+    use dtp_selector::rotation::{angle_between, normalize};
+    let by_angle = tr.rows.iter().filter(|r| {
+        let d: f64 = (0..3)
+            .map(|i| (r.ref_p[i] - r.p[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        r.locked && d < 0.9 * D_MAX && angle_between(&normalize(&r.ref_q), &normalize(&r.q)) > 0.095
+    });
+    assert!(by_angle.count() > 10);
+    // The reference orientation never jumps by more than the angular speed
+    // limit allows in a tick, except at locked re-plans from the measured one.
+    let steps = tr
+        .rows
+        .windows(2)
+        .map(|w| angle_between(&normalize(&w[0].ref_q), &normalize(&w[1].ref_q)))
+        .filter(|a| *a > 0.5 * 3f64.sqrt() / 320.0 + 1e-9)
+        .count();
+    assert!(steps <= s.locked_runs, "{steps} orientation steps");
+}
+
+/// `selector.f_max` instead of `d_max` (eq. 22): with Table I's stiffness,
+/// F_max = 27 N is d_max = 0.03 m, and the holder feels about F_max.
+#[test]
+fn f_max_sets_d_max_by_eq_22() {
+    let mut sc = Scenario::builtin("interrupted").unwrap();
+    sc.selector.d_max = None;
+    sc.selector.f_max = Some(27.0);
+    let tr = run_scenario(&sc, PlantKind::Arm, |_| {}).unwrap();
+    let s = summarize(&tr);
+    assert!(s.reached);
+    let f = s.max_interaction_force_n;
+    assert!(f > 0.8 * 27.0 && f < 1.25 * 27.0, "peak force {f} N");
+    sc.selector.f_max = None;
+    sc.selector.d_max = Some(0.03);
+    let d = summarize(&run_scenario(&sc, PlantKind::Arm, |_| {}).unwrap());
+    assert!((d.max_interaction_force_n - f).abs() < 1e-6 * f);
+    assert_eq!(d.completion_time_s, s.completion_time_s);
+    // Both given: refused, naming them.
+    sc.selector.f_max = Some(27.0);
+    let e = sc.validate().unwrap_err().to_string();
+    assert!(e.contains("d_max and f_max are both given"), "{e}");
+}
+
+/// The planner at 50 Hz (instants off the selector's ticks) and at the
+/// selector's 320 Hz: the scheme still completes the interrupted motion with
+/// the force near K·d_max and the final time shifted, and the reference
+/// waits less when locked the faster the planner runs.
+#[test]
+fn the_planner_runs_at_control_rate() {
+    let mut runs = Vec::new();
+    for hz in [5.0, 50.0, 320.0] {
+        let mut sc = Scenario::builtin("interrupted").unwrap();
+        sc.rates.mpc_hz = hz;
+        sc.planner_delay = 0.002;
+        sc.validate().unwrap();
+        let tr = run_scenario(&sc, PlantKind::Arm, |_| {}).unwrap();
+        check_proposed(&summarize(&tr), true, 10.0);
+        runs.push((hz, tr));
+    }
+    let dir = std::env::temp_dir().join(format!("dtp-rates-{}", std::process::id()));
+    let rows = dtp_scenario::compare::write(&dir, &runs, true).unwrap();
+    assert!(rows[0].longest_lock_s > rows[1].longest_lock_s);
+    assert!(rows[1].longest_lock_s > rows[2].longest_lock_s);
+    assert!(rows[2].longest_lock_s <= 2.0 / 320.0 + 1e-9, "{rows:?}");
+    assert!(rows[2].mpc_runs > 50 * rows[0].mpc_runs);
+    let png = std::fs::read(dir.join("planner_rates.png")).unwrap();
+    assert!(png.len() > 10_000 && png.starts_with(b"\x89PNG\r\n\x1a\n"));
+    std::fs::remove_dir_all(&dir).unwrap();
+    // More than one run in flight is refused, naming the field.
+    let mut sc = Scenario::builtin("interrupted").unwrap();
+    sc.rates.mpc_hz = 320.0;
+    let e = sc.validate().unwrap_err().to_string();
+    assert!(e.contains("planner_delay"), "{e}");
+}

@@ -70,13 +70,22 @@ fn peers_report_bad_input_with_exit_code_2() {
         (vec!["planner", "--robot", "a/*"], "robot"),
         (vec!["sim", "--prefix", ""], "prefix"),
         (vec!["up", "--scenario", "nope"], "--scenario"),
-        (vec!["goal", "0.1", "0.2", "0.3", "--duration", "-1"], "--duration"),
-        (vec!["goal", "0.1", "0.2", "0.3", "--quat", "0", "0", "0", "2"], "--quat"),
+        (
+            vec!["goal", "0.1", "0.2", "0.3", "--duration", "-1"],
+            "--duration",
+        ),
+        (
+            vec!["goal", "0.1", "0.2", "0.3", "--quat", "0", "0", "0", "2"],
+            "--quat",
+        ),
         (
             vec!["scenario", "interrupted", "--planner-hz", "320"],
             "--planner-delay",
         ),
-        (vec!["scenario", "interrupted", "--planner-hz", "400"], "mpc_hz"),
+        (
+            vec!["scenario", "interrupted", "--planner-hz", "400"],
+            "mpc_hz",
+        ),
     ] {
         let out = Command::new(&exe).args(&args).output().expect("run");
         assert_eq!(out.status.code(), Some(2), "{args:?}");
@@ -155,7 +164,90 @@ fn goal_queries_are_answered() {
     );
     let r = dtp::goal::send(&session, &keys, None, t).expect("reply");
     assert!(r.accepted && r.goal_id == 2, "{r:?}");
+    // Without a duration: accepted with the duration the planner chose
+    // (the shortest the limits allow, from the next MPC instant on).
+    let fastest = dtp_interfaces::Goal {
+        duration: None,
+        ..dtp_interfaces::Goal::at([-0.45, -0.15, 0.3], 1.0)
+    };
+    let r = dtp::goal::send(&session, &keys, Some(&fastest), t).expect("reply");
+    let d = r.goal.and_then(|g| g.duration).expect("a duration");
+    assert!(r.accepted && r.goal_id == 3 && d > 0.2 && d < 5.0, "{r:?}");
+    // `dtp goal` itself: no --duration, an orientation (90° about base z),
+    // the JSON reply.
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let out = Command::new(harness::dtp_exe())
+        .args(["goal", "-0.4", "-0.2", "0.3", "--quat", "0", "0"])
+        .arg(h.to_string())
+        .arg(h.to_string())
+        .args(["--json", "--no-multicast-scouting", "--connect"])
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .output()
+        .expect("dtp goal");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: dtp_interfaces::GoalReply = serde_json::from_slice(&out.stdout).expect("JSON reply");
+    let g = r.goal.expect("the goal");
+    assert!(r.accepted && r.goal_id == 4, "{r:?}");
+    assert!(g.duration.is_some_and(|d| d > 0.0));
+    let q = g.orientation.expect("orientation");
+    assert!(
+        (q[2] - h).abs() < 1e-12 && (q[3] - h).abs() < 1e-12,
+        "{q:?}"
+    );
+    let r = dtp::goal::send(&session, &keys, None, t).expect("reply");
+    assert!(r.accepted && r.goal_id == 4 && r.goal == Some(g), "{r:?}");
     run.finish_at(sc.run_time);
+}
+
+/// The future-work scenarios and other MPC rates go through zenoh bit for
+/// bit too: the time-optimal `fastest`, `reorient` (orientation planned,
+/// held in position and orientation), and `interrupted` with the planner at
+/// 50 Hz (its instants off the selector's ticks) and at the selector's
+/// 320 Hz. Summary and every trace row (`trace.csv`) are identical.
+#[test]
+fn up_matches_in_process_future_work_scenarios_and_planner_rates() {
+    for (name, rate) in [
+        ("fastest", None),
+        ("reorient", None),
+        ("interrupted", Some((50.0, 0.015))),
+        ("interrupted", Some((320.0, 0.002))),
+    ] {
+        let tag = rate.map_or(String::new(), |(hz, _)| format!("-{hz}hz"));
+        let dir = harness::scratch(&format!("up-{name}{tag}"));
+        let mut cmd = Command::new(harness::dtp_exe());
+        cmd.args(["up", "--scenario", name, "--quiet", "--no-plots"]);
+        let mut sc = Scenario::builtin(name).unwrap();
+        if let Some((hz, delay)) = rate {
+            cmd.args(["--planner-hz", &hz.to_string()])
+                .args(["--planner-delay", &delay.to_string()]);
+            sc.rates.mpc_hz = hz;
+            sc.planner_delay = delay;
+        }
+        let out = cmd
+            .args(["--stall-timeout", "60", "--out"])
+            .arg(&dir)
+            .output()
+            .expect("run dtp up");
+        assert!(
+            out.status.success(),
+            "{name}{tag}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let up: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+        let (ip, tr) = in_process(&sc);
+        assert!(ip.reached, "{name}{tag}: {ip:?}");
+        assert_eq!(ip, up, "{name}{tag}");
+        let ip_dir = dir.join("in-process");
+        dtp_scenario::report(&ip_dir, &tr, false).expect("report");
+        let a = std::fs::read(ip_dir.join("trace.csv")).unwrap();
+        let b = std::fs::read(dir.join("trace.csv")).unwrap();
+        assert!(a == b, "{name}{tag}: trace.csv differs");
+    }
 }
 
 /// Real-time mode (`dtp up --realtime`): the peers pace themselves on the

@@ -5,7 +5,9 @@
 //! steps, and step `k` uses the reference of the last selector tick at or
 //! before `k·dt`, exactly as the arm's controller does. Its "joint state" is
 //! the Cartesian state (q = position, q̇ = velocity) with the interaction
-//! force. A *hold* clamps the mass where it is; a *push* adds a force.
+//! force. A *hold* clamps the mass where it is; a *push* adds a force. It
+//! has no orientation of its own: it reports the reference's (tracked
+//! exactly, so the selector never locks on the orientation).
 
 // Index loops mirror the per-axis equations of the plant.
 #![allow(clippy::needless_range_loop)]
@@ -33,6 +35,9 @@ pub struct PointMass {
     v: [f64; 3],
     a: [f64; 3],
     force: [f64; 3],
+    /// Orientation and angular velocity: the last reference's.
+    q: [f64; 4],
+    w: [f64; 3],
     disturbances: Vec<Disturbance>,
     held_at: Vec<Option<[f64; 3]>>,
 }
@@ -49,6 +54,8 @@ impl PointMass {
             v: [0.0; 3],
             a: [0.0; 3],
             force: [0.0; 3],
+            q: [0.0, 0.0, 0.0, 1.0],
+            w: [0.0; 3],
             disturbances: disturbances.to_vec(),
             held_at: vec![None; disturbances.len()],
         }
@@ -112,6 +119,8 @@ impl PointMass {
             // A push is applied by someone: report it as the interaction.
             self.force = push;
         }
+        self.q = r.quaternion_xyzw;
+        self.w = r.angular_velocity;
         self.seq += 1;
         self.t = self.seq as f64 * self.dt;
     }
@@ -122,8 +131,8 @@ impl PointMass {
             position: self.p,
             velocity: self.v,
             acceleration: self.a,
-            quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-            angular_velocity: [0.0; 3],
+            quaternion_xyzw: self.q,
+            angular_velocity: self.w,
             angular_acceleration: [0.0; 3],
         }
     }

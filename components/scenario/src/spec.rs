@@ -177,7 +177,7 @@ impl Scenario {
             run_time: if hold { 25.0 } else { 14.0 },
             scheme: Scheme::Proposed,
             planner: PlannerConfig::default(),
-            selector: SelectorParams::default(),
+            selector: SelectorParams::from_config(&dtp_selector::SelectorConfig::default()),
             rates: Rates::default(),
             planner_delay: default_delay(),
             point_mass: PointMassConfig::default(),
