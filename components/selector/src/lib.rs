@@ -161,6 +161,7 @@ impl SelectorParams {
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum SelectorError {
     #[error("d_max must be a finite number > 0 (got {0})")]
     DMax(f64),
@@ -175,6 +176,8 @@ pub enum SelectorError {
     BadHorizon { id: u64, reason: String },
     #[error("horizon has {got} points, the selector was built for at most {max}")]
     HorizonTooLong { got: usize, max: usize },
+    #[error("safety.selector.{field}: must be finite and > 0 (got {value})")]
+    Safety { field: &'static str, value: f64 },
 }
 
 impl SelectorConfig {
@@ -349,6 +352,20 @@ impl Selector {
     /// Ticks must come with non-decreasing `t`; an older `t` is taken as the
     /// newest time seen (no time elapsed).
     pub fn step(&mut self, t: f64, ee: &EeState) -> Reference {
+        self.tick(t, ee, false)
+    }
+
+    /// A tick that holds the reference where it is, whatever the distance
+    /// (the locked branch of the locking rule, forced): the elapsed time is
+    /// locked time. The peer machine uses it when the EE state is stale, so
+    /// the reference waits for the arm instead of running away from it, and
+    /// the planner re-plans from the measured state once it is back. `ee`
+    /// is the newest (stale) EE state.
+    pub fn hold(&mut self, t: f64, ee: &EeState) -> Reference {
+        self.tick(t, ee, true)
+    }
+
+    fn tick(&mut self, t: f64, ee: &EeState, force_lock: bool) -> Reference {
         // Time never runs backwards for the selector.
         let t = self.last_tick.map_or(t, |t_prev| t.max(t_prev));
         self.last_tick = Some(t);
@@ -379,7 +396,8 @@ impl Selector {
         let q_candidate = self.orientation_at(candidate_tm).unwrap_or(q);
         let angle =
             rotation::angle_between(&q_candidate, &rotation::normalize(&ee.quaternion_xyzw));
-        let lock = self.cfg.locking && (dist >= self.cfg.d_max || angle >= self.cfg.theta_max);
+        let lock = force_lock
+            || (self.cfg.locking && (dist >= self.cfg.d_max || angle >= self.cfg.theta_max));
         let (t_m, state, moving) = match (lock, self.t_m) {
             (true, Some(t_m)) => {
                 // Eq. (14): the reference waits at the t_m of the previous
@@ -387,11 +405,20 @@ impl Selector {
                 self.t_cum = t - t_m;
                 (t_m, interpolate(&self.t, &self.x, t_m), false)
             }
-            _ => {
-                // Unlocked, or locked on the very first tick of a horizon
-                // (nothing to wait at yet): follow the horizon.
+            (true, None) => {
+                // Locked on the very first tick of a horizon (e.g. one a
+                // restarted selector picked up while the arm was held): the
+                // reference waits at the horizon's start x_{k,0} instead of
+                // jumping to where the horizon is now; the time since
+                // t_{k,0} is locked time.
+                let t_m = candidate_tm.min(self.t[0]);
+                self.t_m = Some(t_m);
+                self.t_cum = t - t_m;
+                (t_m, interpolate(&self.t, &self.x, t_m), false)
+            }
+            (false, _) => {
                 self.t_m = Some(candidate_tm);
-                (candidate_tm, candidate, !lock)
+                (candidate_tm, candidate, true)
             }
         };
         self.locked = lock;
