@@ -44,7 +44,8 @@
 //! group, the same N, weights and `t_{k,0}`, `t_{k,N}`). Every rule above
 //! applies to them as to the position axes: eq. (16) interpolates the
 //! previous rotation states, eqs. (18)–(19) take the measured rotation
-//! `φ = log(q ⊗ q_0⁻¹)`, `φ̇ = J_l(φ)⁻¹ ω`, `φ̈ ≈ J_l(φ)⁻¹ α`; eq. (20) takes
+//! `φ = log(q ⊗ q_0⁻¹)`, `φ̇ = J_l(φ)⁻¹ ω`, `φ̈ ≈ J_l(φ)⁻¹ α` (rates
+//! saturated to what the angular limits can bring back); eq. (20) takes
 //! the larger of the position's and the rotation's times (η/ω_max on the
 //! remaining angle); the time-optimal final time is the larger of the two
 //! searches. A horizon is solved only if both groups are.
@@ -441,7 +442,7 @@ impl Planner {
                 initial_angle: norm3(&target),
             }
         });
-        let rot_x0 = rot.map(|r| measured_rotation(ee, &r, &[0.0; 3]));
+        let rot_x0 = rot.map(|r| measured_rotation(ee, &r, &[0.0; 3], &self.cfg.angular_limits));
         let t0 = first_run + self.estimator.estimate();
         let t_f = match goal.duration {
             Some(d) => t + d,
@@ -623,7 +624,7 @@ impl Planner {
                 }
                 _ => [0.0; 3],
             };
-            measured_rotation(ee, &r, &hint)
+            measured_rotation(ee, &r, &hint, &self.cfg.angular_limits)
         });
         let (x0, rot_x0, t_n) = match (self.cfg.scheme, &self.prev) {
             (Scheme::Baseline, _) | (Scheme::Proposed, None) => (measured, measured_rot, goal.t_f),
@@ -782,16 +783,37 @@ impl Planner {
 /// `φ̈ ≈ J_l(φ)⁻¹ α` (the `J̇_l φ̇` term is left out: it vanishes for a
 /// rotation about a fixed axis, and the acceleration estimate is a
 /// filtered difference anyway).
-fn measured_rotation(ee: &EeState, g: &GoalRotation, hint: &[f64; 3]) -> CartState {
+///
+/// The rates are then saturated to what the angular limits can bring back
+/// (`|φ̇| ≤ ω_max`, `|φ̈| ≤ α_max` and `|φ̇ + φ̈|φ̈|/(2 j_max)| ≤ ω_max`): a
+/// grip on the tool's small inertia (2.6e-4 kg·m² about the shipped arm's
+/// tool axis) makes the measured angular acceleration ring far beyond
+/// α_max, and a start the limits cannot bring back makes every horizon
+/// infeasible however long (eq. 19 would then hold the arm for good).
+fn measured_rotation(
+    ee: &EeState,
+    g: &GoalRotation,
+    hint: &[f64; 3],
+    lim: &AngularLimits,
+) -> CartState {
     let q = rotation::normalize(&ee.quaternion_xyzw);
     let phi = rotation::log_near(&rotation::mul(&q, &rotation::conj(&g.origin)), hint);
     let w = rotation::left_jacobian_inv_mul(&phi, &ee.angular_velocity);
     let a = rotation::left_jacobian_inv_mul(&phi, &ee.angular_acceleration);
     let mut x = [0.0; STATE_DIM];
     for ax in 0..3 {
+        let (wm, am, jm) = (lim.omega_max[ax], lim.alpha_max[ax], lim.jerk_max[ax]);
+        let v = w[ax].clamp(-wm, wm);
+        // Braking at j_max from a (same sign as v) adds a²/(2 j) to |v|.
+        let room = if a[ax] * v > 0.0 {
+            wm - v.abs()
+        } else {
+            wm + v.abs()
+        };
+        let a_lim = am.min((2.0 * jm * room).sqrt());
         x[3 * ax] = phi[ax];
-        x[3 * ax + 1] = w[ax];
-        x[3 * ax + 2] = a[ax];
+        x[3 * ax + 1] = v;
+        x[3 * ax + 2] = a[ax].clamp(-a_lim, a_lim);
     }
     x
 }

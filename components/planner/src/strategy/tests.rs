@@ -558,3 +558,42 @@ fn a_time_optimal_goal_with_a_rotation_takes_the_longer_of_the_two() {
     let e = p.set_goal(0.0, &bad, &here).unwrap_err();
     assert!(e.to_string().starts_with("malformed"), "{e}");
 }
+
+/// A grip ringing on the tool's small inertia: a measured angular
+/// acceleration far beyond the limits would make every locked re-plan
+/// infeasible; the rates are saturated to what the limits can bring back.
+#[test]
+fn a_ringing_angular_acceleration_does_not_make_the_locked_replan_infeasible() {
+    let (q0, qf) = tool_turn();
+    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
+    let goal = Goal {
+        orientation: Some(qf),
+        ..paper_goal()
+    };
+    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
+    p.set_goal(0.0, &goal, &here).unwrap();
+    let h1 = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    let ee = EeState {
+        angular_acceleration: [40.0, -60.0, 30.0],
+        ..ee_q(3.0, [0.01, -0.01, 0.0], q0, [0.45, -0.7, 0.1])
+    };
+    let lock = LockState {
+        t: 3.0,
+        horizon_id: h1.id,
+        locked: true,
+        t_cum: 0.5,
+    };
+    let s = p.plan(3.0, &ee, &lock);
+    assert_eq!(s.status, PlanStatus::Solved);
+    let x = s.horizon.unwrap().rotation.unwrap().x[0];
+    let lim = AngularLimits::default();
+    for ax in 0..3 {
+        let (v, a) = (x[3 * ax + 1], x[3 * ax + 2]);
+        assert!(v.abs() <= lim.omega_max[ax] && a.abs() <= lim.alpha_max[ax]);
+        assert!((v + a * a.abs() / (2.0 * lim.jerk_max[ax])).abs() <= lim.omega_max[ax] + 1e-12);
+    }
+    assert!(
+        (x[1] - 0.45).abs() < 0.05,
+        "a rate within the limits is kept: {x:?}"
+    );
+}
