@@ -113,7 +113,8 @@ impl Keys {
     }
 
     /// `…/horizon`: a predictive horizon ([`crate::Horizon`]).
-    /// Publisher: planner, on every MPC run that yields one (≤ 5 Hz).
+    /// Publisher: planner, on every MPC run that yields one (≤ `planner_hz`:
+    /// 5 Hz by default, up to the selector's 320 Hz).
     /// Subscribers: selector (adopts newer ids), observers.
     /// The planner also answers queries on this key with its newest horizon,
     /// so a selector that starts late or restarts gets it at once.
@@ -155,7 +156,8 @@ impl Keys {
     }
 
     /// `…/goal`: queryable. A `get` whose payload is a [`crate::Goal`] is answered
-    /// with a [`crate::GoalReply`] (accepted with the goal id, or rejected with
+    /// with a [`crate::GoalReply`] (accepted with the goal id and the duration
+    /// chosen — the shortest the limits allow when the goal has none —, or rejected with
     /// a reason). Queryable: planner. Callers: `dtp goal`, `dtp up`, anyone.
     /// A `get` without payload returns the active goal as a `GoalReply`.
     pub fn goal(&self) -> String {
@@ -186,7 +188,7 @@ impl Keys {
     }
 
     /// `…/planner_status`: one report per MPC run ([`crate::PlannerStatus`]).
-    /// Publisher: planner, 5 Hz. Subscribers: selector (in lockstep it waits
+    /// Publisher: planner, `planner_hz` (5 Hz by default). Subscribers: selector (in lockstep it waits
     /// for the outcome of each run it must see), `dtp up`, observers.
     pub fn planner_status(&self) -> String {
         self.k("planner_status")
@@ -240,7 +242,7 @@ impl Keys {
                 self.horizon(),
                 "planner (also queryable: newest horizon)",
                 "selector",
-                "<= 5 Hz (one per MPC run)",
+                "<= planner_hz (5 Hz; one per MPC run)",
                 "Horizon",
             ),
             put(
@@ -322,7 +324,7 @@ impl Keys {
                 self.planner_status(),
                 "planner",
                 "selector (lockstep), dtp up",
-                "5 Hz",
+                "planner_hz (5 Hz)",
                 "PlannerStatus",
             ),
             put(
