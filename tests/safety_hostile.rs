@@ -33,6 +33,8 @@ fn hostile(t: f64) -> Vec<Msg> {
         velocity: [0.0; 3],
         acceleration: [0.0; 3],
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+        angular_velocity: [0.0; 3],
+        angular_acceleration: [0.0; 3],
     };
     let js = |t: f64, seq: u64| JointState {
         t,
@@ -41,6 +43,7 @@ fn hostile(t: f64) -> Vec<Msg> {
         qd: vec![0.0; 6],
         tau: vec![0.0; 6],
         interaction_force: [0.0; 3],
+        interaction_torque: [0.0; 3],
     };
     let far = Reference {
         position: [home[0] + 0.5, home[1], home[2]],
@@ -53,6 +56,7 @@ fn hostile(t: f64) -> Vec<Msg> {
         kind: HorizonKind::Plan,
         t: vec![t, t + 1.0],
         x: vec![[0.0; 9]; 2],
+        rotation: None,
     };
     let status = |t: f64| PlannerStatus {
         t,
@@ -285,10 +289,7 @@ fn wall_clock_survives_hostile_and_malformed_messages_and_keeps_torques_in_limit
     let far: Vec<dtp_interfaces::GoalReply> = dtp_peer::link::query(
         &stranger,
         &Keys::default().goal(),
-        Some(&Goal {
-            target: [0.0, 0.3, 0.6],
-            duration: 0.3,
-        }),
+        Some(&Goal::at([0.0, 0.3, 0.6], 0.3)),
         Duration::from_secs(5),
     )
     .unwrap();

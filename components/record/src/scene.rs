@@ -281,6 +281,7 @@ mod tests {
             qd: vec![0.0; q.len()],
             tau: vec![],
             interaction_force: f,
+            interaction_torque: [0.0; 3],
         })
     }
 

@@ -533,6 +533,7 @@ mod tests {
             qd: vec![0.0; 6],
             tau: vec![],
             interaction_force: [0.0; 3],
+            interaction_torque: [0.0; 3],
         });
         let d = Msg::Disturbance(Disturbance {
             t_start: 3.0,

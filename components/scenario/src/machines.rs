@@ -43,8 +43,10 @@ pub fn planner(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError>
     ))
 }
 
+/// The selector machine, its thresholds resolved from forces with the
+/// controller's stiffness ([`Params::selector_config`]).
 pub fn selector(p: &Params, mode: TimeMode) -> Result<SelectorMachine, BuildError> {
-    let core = Selector::new(&p.selector, p.planner.n + 1)?;
+    let core = Selector::new(&p.selector_config()?, p.planner.n + 1)?;
     Ok(SelectorMachine::new(
         core,
         &p.timing,
@@ -60,7 +62,7 @@ pub fn controller(p: &Params, mode: TimeMode) -> Result<ControllerMachine, Build
         &p.timing,
         mode,
         &p.safety.controller,
-        p.selector.d_max,
+        p.selector_config()?.d_max,
     ))
 }
 
