@@ -130,7 +130,7 @@ impl Launch {
     /// Port of each participant: `ports[0..3]` the planner, selector and
     /// controller, `ports[3]` the observer (`dtp up` or a test), `ports[4]`
     /// the sim.
-    fn port_of(&self, i: usize) -> u16 {
+    pub fn port_of(&self, i: usize) -> u16 {
         if PEERS[i] == "sim" {
             self.ports[4]
         } else {
@@ -142,12 +142,27 @@ impl Launch {
     /// every other participant's (a full mesh that forms whatever the start
     /// order: unreachable endpoints are retried in the background).
     pub fn args(&self, i: usize) -> Vec<String> {
-        let name = PEERS[i];
         let own = self.port_of(i);
         let listen = Some(own);
         let others: Vec<u16> = self.ports.iter().copied().filter(|p| *p != own).collect();
         let connect = &others[..];
         let z = ZenohArgs::loopback(listen, connect);
+        self.args_with(i, z)
+    }
+
+    /// Flags of peer `i` with its zenoh session given by a config file
+    /// (`dtp up --secure`: endpoints, credentials and access control are
+    /// in it).
+    pub fn args_with_config(&self, i: usize, config: &Path) -> Vec<String> {
+        let z = ZenohArgs {
+            config: Some(config.to_path_buf()),
+            ..Default::default()
+        };
+        self.args_with(i, z)
+    }
+
+    fn args_with(&self, i: usize, z: ZenohArgs) -> Vec<String> {
+        let name = PEERS[i];
         let mut v = z.to_flags();
         v.extend([
             "--params".into(),
@@ -173,14 +188,24 @@ impl Launch {
     }
 
     pub fn spawn(&self, i: usize) -> anyhow::Result<PeerProc> {
+        self.spawn_with_config(i, None)
+    }
+
+    /// [`Launch::spawn`], with the zenoh session of [`Launch::args_with_config`]
+    /// when `config` is given.
+    pub fn spawn_with_config(&self, i: usize, config: Option<&Path>) -> anyhow::Result<PeerProc> {
         let name = PEERS[i];
+        let args = match config {
+            Some(c) => self.args_with_config(i, c),
+            None => self.args(i),
+        };
         if name == "sim" {
             if let Some((program, pre)) = &self.sim_program {
                 return PeerProc::spawn_program(
                     program,
                     pre,
                     name,
-                    &self.args(i),
+                    &args,
                     &self.log_dir.join("sim.log"),
                 );
             }
@@ -188,7 +213,7 @@ impl Launch {
         PeerProc::spawn(
             &self.exe,
             name,
-            &self.args(i),
+            &args,
             &self.log_dir.join(format!("{name}.log")),
         )
     }

@@ -6,7 +6,9 @@
 //!   process group, stopped by closing its standard input;
 //! - [`observe`]: `dtp up`'s own session records the traffic, shows
 //!   progress, and reports a peer that exits early or a run that stalls;
-//! - [`report`]: the trace rebuilt from the recording, the summary, the files.
+//! - [`report`]: the trace rebuilt from the recording, the summary, the files;
+//! - [`secure`]: `--secure`, credentials and access control for every
+//!   session (and the configs of `deploy/zenoh/secure/`).
 //!
 //! By default it runs in simulated-time lockstep, so the outcome is the
 //! in-process `dtp scenario` outcome bit for bit; `--realtime` runs on the
@@ -15,6 +17,7 @@
 pub mod launch;
 pub mod observe;
 pub mod report;
+pub mod secure;
 
 use std::path::PathBuf;
 
@@ -72,6 +75,16 @@ pub struct Args {
     /// Do not write PNG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Authenticate every session (zenoh usrpwd; fresh random passwords in
+    /// OUT/secure/, mode 0600) and let each key be put only by its owner
+    /// (zenoh access control). See deploy/README.md, "Secure deployment".
+    #[arg(long)]
+    pub secure: bool,
+    /// With --secure: the passwords to use instead of fresh ones, a file of
+    /// `user:password` lines for planner, selector, controller, sim,
+    /// observer and operator (mode 0600).
+    #[arg(long, value_name = "FILE", requires = "secure")]
+    pub credentials: Option<PathBuf>,
 }
 
 /// The Python simulator program: `--python` or `./.venv/bin/python`.
@@ -122,6 +135,9 @@ fn up(a: &Args) -> anyhow::Result<()> {
         .validate()
         .map_err(|e| bad(format!("scenario parameters: {e}")))?;
     Keys::new(&a.prefix, &a.robot).map_err(|e| bad(e.to_string()))?;
+    if let Some(c) = &a.credentials {
+        secure::Credentials::load(c).map_err(|e| bad(format!("{e:#}")))?;
+    }
     let sim_program = if a.sim == "python" {
         Some(python_sim(a).map_err(|e| bad(e.to_string()))?)
     } else {
@@ -129,9 +145,10 @@ fn up(a: &Args) -> anyhow::Result<()> {
     };
     if !a.quiet {
         eprintln!(
-            "dtp up: scenario {} ({:?} scheme), 4 peers on tcp/127.0.0.1, {} s {}",
+            "dtp up: scenario {} ({:?} scheme), 4 peers on tcp/127.0.0.1{}, {} s {}",
             sc.name,
             sc.scheme,
+            if a.secure { " (secure)" } else { "" },
             sc.run_time,
             if a.realtime {
                 "on the wall clock"
@@ -150,6 +167,7 @@ fn up(a: &Args) -> anyhow::Result<()> {
         robot: a.robot.clone(),
         stall_timeout: a.stall_timeout,
         progress: !a.quiet,
+        secure: a.secure.then(|| a.credentials.clone()),
     };
     let outcome = run_peers(&params, &opts)?;
     let rec = &outcome.recording;

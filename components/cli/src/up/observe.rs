@@ -12,6 +12,7 @@ use dtp_peer::session::ZenohArgs;
 use dtp_scenario::{Params, Recording};
 
 use super::launch::{free_ports, Launch, PeerProc, PEERS};
+use super::secure::SecureRun;
 
 /// How [`run_peers`] runs.
 #[derive(Debug, Clone)]
@@ -31,6 +32,10 @@ pub struct RunOptions {
     pub progress: bool,
     /// See [`Launch::sim_program`].
     pub sim_program: Option<(PathBuf, Vec<String>)>,
+    /// `--secure`: authenticated sessions and access control (see
+    /// [`super::secure`]); `Some(None)` generates the credentials,
+    /// `Some(Some(file))` reads them.
+    pub secure: Option<Option<PathBuf>>,
 }
 
 /// Outcome of [`run_peers`].
@@ -95,19 +100,51 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         log_dir: out.to_path_buf(),
         sim_program: o.sim_program.clone(),
     };
+    // Secure: every session's config (credentials, access control) in
+    // OUT/secure/; our session is the observer user and listens on nothing.
+    let secure = match &o.secure {
+        Some(given) => {
+            let port_of = |name: &str| {
+                let i = PEERS.iter().position(|p| *p == name);
+                i.map_or(0, |i| launch.port_of(i))
+            };
+            Some(SecureRun::prepare(out, &keys, port_of, given.as_deref())?)
+        }
+        None => None,
+    };
     // Our own session: an observer connected to every listening peer.
-    let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
-    let session = ZenohArgs::loopback(Some(ports[3]), &others).open()?;
+    let session = match &secure {
+        Some(s) => ZenohArgs {
+            config: Some(s.observer.clone()),
+            ..Default::default()
+        }
+        .open()?,
+        None => {
+            let others: Vec<u16> = ports.iter().copied().filter(|p| *p != ports[3]).collect();
+            ZenohArgs::loopback(Some(ports[3]), &others).open()?
+        }
+    };
     let observer = Observer::new(&session, &keys)?;
     if o.progress {
         eprintln!(
             "  endpoints: planner tcp/127.0.0.1:{}, selector :{}, controller :{}, sim :{}, dtp up :{}",
-            ports[0], ports[1], ports[2], ports[4], ports[3]
+            ports[0],
+            ports[1],
+            ports[2],
+            ports[4],
+            if secure.is_some() { "none (dials)".to_string() } else { ports[3].to_string() }
         );
+        if let Some(s) = &secure {
+            eprintln!(
+                "  secure: usrpwd + access control; credentials and configs (mode 0600) in {}",
+                s.dir.display()
+            );
+        }
     }
     let mut procs = Vec::new();
-    for i in 0..PEERS.len() {
-        procs.push(launch.spawn(i)?);
+    for (i, name) in PEERS.iter().enumerate() {
+        let config = secure.as_ref().and_then(|s| s.peers.get(name));
+        procs.push(launch.spawn_with_config(i, config.map(PathBuf::as_path))?);
     }
     // The sim starts once our token is up: declare it when every peer is
     // up and linked to us, so the observation starts at step 0.
