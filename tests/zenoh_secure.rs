@@ -512,16 +512,32 @@ fn wall_clock_attackers_change_nothing() {
     assert_eq!(a["reached"], Value::Bool(true));
     assert_eq!(b["reached"], Value::Bool(true));
     let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-    // Plain wall-clock runs alone complete at 17.2–19.5 s here (three or
-    // four locked MPC runs, depending on where the hold falls); the peak
-    // force varies by a few tenths of a newton.
-    let dt = (f(a, "completion_time_s") - f(b, "completion_time_s")).abs();
-    assert!(dt < 3.0, "completion times differ by {dt} s");
+    // The attackers' 100 N push (from t = 0, never ending) would lock the
+    // run for good and load the holder: their puts arrived nowhere.
     let (fa, fb) = (
         f(a, "max_interaction_force_n"),
         f(b, "max_interaction_force_n"),
     );
-    assert!((fa - fb).abs() < 0.1 * fa, "peak forces {fa} N and {fb} N");
+    assert!(fb < 1.1 * fa + 1.0, "peak forces {fa} N and {fb} N");
+    // Their hostile copies would have been dropped as malformed or refused.
+    for (peer, h) in b["faults"].as_object().into_iter().flatten() {
+        for why in ["malformed", "refused"] {
+            assert_eq!(h["dropped"][why], 0, "the {peer} dropped {why} messages");
+        }
+    }
+    // Plain wall-clock runs alone complete at 17.2–19.5 s here (three or
+    // four locked MPC runs, depending on where the hold falls). The three
+    // attacking threads load this host too; when that costs the sim
+    // protective stops (reported in the summary), each stop holds the arm
+    // and the motion completes later, as it should.
+    let stops = |v: &Value| v["faults"]["sim"]["faults"].as_u64().unwrap_or(0);
+    let dt = f(b, "completion_time_s") - f(a, "completion_time_s");
+    let extra_stops = stops(b).saturating_sub(stops(a));
+    eprintln!("completion {dt:+.2} s, {extra_stops} more protective stops under attack");
+    assert!(
+        dt.abs() < 3.0 || (extra_stops > 0 && dt > 0.0 && dt < 3.0 + 3.0 * extra_stops as f64),
+        "completion times differ by {dt} s with {extra_stops} more protective stops"
+    );
 }
 
 #[test]

@@ -142,10 +142,13 @@ def test_recording_channels_counts_schemas_and_times(recording):
         topics = {ch.topic for ch in summary.channels.values()}
         keys = ["joint_state", "clock", "ee_state", "torque", "reference", "lock",
                 "horizon", "planner_status", "goal/active"]
+        peers = ["planner", "selector", "controller", "sim"]
+        keys += [f"health/{p}" for p in peers]
         assert topics == {f"dtp/arm6/{k}" for k in keys} | {"/dtp/arm6/tf", "/dtp/arm6/scene"}
         names = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
         assert names["dtp/arm6/joint_state"] == "JointState"
         assert names["/dtp/arm6/tf"] == "foxglove.FrameTransforms"
+        assert all(names[f"dtp/arm6/health/{p}"] == "Health" for p in peers)
         assert names["/dtp/arm6/scene"] == "foxglove.SceneUpdate"
         vals = validators(summary)
         counts, distinct = check_messages(r.iter_messages(log_time_order=False), vals)
@@ -162,6 +165,10 @@ def test_recording_channels_counts_schemas_and_times(recording):
         assert distinct["dtp/arm6/lock"] == ticks
         assert distinct["dtp/arm6/planner_status"] == int(UNTIL * 5) + 1
         assert counts["dtp/arm6/goal/active"] == 1
+        # Every peer's health: a heartbeat on the wall clock (every 0.5 s,
+        # and at once on a change), in lockstep too, so its count follows
+        # how long the run took on this host, not the simulated time.
+        assert all(counts[f"dtp/arm6/health/{p}"] >= 1 for p in peers), dict(counts)
         assert 0 < distinct["dtp/arm6/horizon"] <= int(UNTIL * 5) + 1
         assert counts["/dtp/arm6/tf"] == counts["/dtp/arm6/scene"] == int(UNTIL * 50) + 1
         # Resends come in whole steps: a clock with every joint state, a
