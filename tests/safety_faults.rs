@@ -37,10 +37,12 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 
 /// A wall-clock free motion (10 s) with `peer` killed at t = 4 s and
 /// restarted `down` later, run until it completes; returns the traffic and
-/// when the peer was killed and restarted (wall instants).
+/// when the peer was killed and restarted (wall instants). `during` runs
+/// in the outage (which lasts at least `down`).
 fn kill_and_restart(
     peer: &str,
     down: Duration,
+    during: impl FnOnce(&Run),
 ) -> (Vec<(Instant, Msg)>, Instant, Instant, Scenario) {
     let dir = harness::scratch(&format!("fault-{peer}"));
     let mut sc = Scenario::builtin("free").unwrap();
@@ -63,8 +65,9 @@ fn kill_and_restart(
     stream.wait_joint_t(4.0, T);
     run.kill(peer);
     let killed = Instant::now();
+    during(&run);
     // The outage itself (fault injection, not a wait for a message).
-    std::thread::sleep(down);
+    std::thread::sleep(down.saturating_sub(killed.elapsed()));
     run.start(peer);
     let restarted = Instant::now();
     // Until the motion completes (a loaded machine makes it later).
@@ -125,7 +128,8 @@ fn max_reference_step(msgs: &[(Instant, Msg)], since: Instant) -> f64 {
 #[test]
 fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins_gently() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let (msgs, killed, restarted, sc) = kill_and_restart("controller", Duration::from_secs(1));
+    let (msgs, killed, restarted, sc) =
+        kill_and_restart("controller", Duration::from_secs(1), |_| ());
     // The controller's last EE state (and so the last torque the sim had).
     let ee = ee_states(&msgs);
     let (_, last) = *ee.iter().rev().find(|(at, _)| *at < killed).unwrap();
@@ -205,7 +209,7 @@ fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins
 fn a_killed_selector_or_planner_is_picked_up_again_and_the_motion_completes() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     for peer in ["selector", "planner"] {
-        let (msgs, killed, _, sc) = kill_and_restart(peer, Duration::from_secs(1));
+        let (msgs, killed, _, sc) = kill_and_restart(peer, Duration::from_secs(1), |_| ());
         let step = max_reference_step(&msgs, killed);
         let peak = ee_states(&msgs)
             .iter()
@@ -232,7 +236,44 @@ fn a_killed_selector_or_planner_is_picked_up_again_and_the_motion_completes() {
 #[test]
 fn while_the_sim_is_gone_the_others_hold_and_the_motion_completes_once_it_is_back() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let (msgs, killed, restarted, sc) = kill_and_restart("sim", Duration::from_secs(1));
+    // `dtp status` during the outage, as a user would ask a running system.
+    let mut status = serde_json::Value::Null;
+    let (msgs, killed, restarted, sc) = kill_and_restart("sim", Duration::from_secs(1), |run| {
+        // Past the 50 ms timeouts, then one health period and a half.
+        std::thread::sleep(Duration::from_millis(100));
+        let out = std::process::Command::new(harness::dtp_exe())
+            .args([
+                "status",
+                "--json",
+                "--wait",
+                "0.75",
+                "--no-multicast-scouting",
+            ])
+            .args([
+                "--connect",
+                &format!("tcp/127.0.0.1:{}", run.launch.port_of(0)),
+            ])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "dtp status: {out:?}");
+        status = serde_json::from_slice(&out.stdout).unwrap();
+    });
+    eprintln!("dtp status while the sim is gone: {status}");
+    let alive: Vec<&str> = status["alive"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    // (`up`: the test's observer, as `dtp up`'s own session.)
+    assert_eq!(
+        alive,
+        ["controller", "planner", "selector", "up"],
+        "{status}"
+    );
+    for peer in ["controller", "selector"] {
+        assert_eq!(status["health"][peer]["state"], "holding", "{status}");
+    }
     let during = |peer: &str, kind: FaultKind| {
         healths(&msgs, peer).into_iter().any(|(at, h)| {
             at >= killed

@@ -3,7 +3,11 @@
 //! on this machine, each arm under its own `--robot`, until deadlines are
 //! missed. Every run either completes or stops safely, and none pushes the
 //! holder with more than 60 N or moves the tip faster than 0.25 m/s.
-//! `DTP_OVERLOAD_RUNS` sets how many (default 4: two arms per core).
+//! `DTP_OVERLOAD_RUNS` sets how many (default 4: two arms per core). The
+//! runs start 3 s apart, so the first arm is moving when the load rises
+//! under it: a run that never starts (the sim starts stopped until an
+//! on-time stream of commands) would prove nothing, and the first one must
+//! have moved.
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
@@ -24,6 +28,9 @@ fn arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
     let dir = harness::scratch("overload");
     let children: Vec<_> = (0..n)
         .map(|k| {
+            if k > 0 {
+                std::thread::sleep(std::time::Duration::from_secs(3));
+            }
             Command::new(harness::dtp_exe())
                 .args([
                     "up",
@@ -76,6 +83,12 @@ fn arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
             "arm{k}: tip at {} m/s",
             s.max_tip_speed_mps
         );
+        if k == 0 {
+            assert!(
+                s.max_tip_speed_mps > 0.01,
+                "the first arm never moved, so the overload was never tried on a moving arm"
+            );
+        }
         assert!(
             s.reached || stopped,
             "arm{k} neither completed nor stopped safely: {s:?}"

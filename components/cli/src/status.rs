@@ -12,15 +12,16 @@ use dtp_peer::session::ZenohArgs;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// How long to listen for health reports, s (they come at 2 Hz).
-    #[arg(long, default_value_t = 1.5)]
-    pub listen: f64,
+    #[arg(long, default_value_t = 1.5, value_name = "S")]
+    pub wait: f64,
     /// First chunk(s) of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
     pub prefix: String,
     /// Robot name, second chunk of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
     pub robot: String,
-    /// Print the reports as JSON (one object: peer -> Health).
+    /// Print JSON: `{"alive": [peers with a liveliness token], "health": {peer: Health}}`
+    /// (the newest report of each peer heard, alive or not).
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
@@ -112,8 +113,8 @@ pub fn run(a: Args) -> i32 {
             return 2;
         }
     };
-    if !(a.listen.is_finite() && a.listen > 0.0) {
-        eprintln!("dtp status: --listen: must be a finite number > 0");
+    if !(a.wait.is_finite() && a.wait > 0.0) {
+        eprintln!("dtp status: --wait: must be a finite number > 0");
         return 2;
     }
     let session = match a.zenoh.open() {
@@ -135,17 +136,17 @@ pub fn run(a: Args) -> i32 {
         return 1;
     }
     let start = Instant::now();
-    let listen = Duration::from_secs_f64(a.listen);
-    let alive = peers_alive(&session, &keys, Duration::from_millis(500));
-    while start.elapsed() < listen {
+    let wait = Duration::from_secs_f64(a.wait);
+    while start.elapsed() < wait {
         std::thread::sleep(Duration::from_millis(20));
     }
+    // Asked at the end: by then the session has met the peers its
+    // endpoints lead to.
+    let alive = peers_alive(&session, &keys, Duration::from_millis(500));
     let health = seen.lock().map(|s| s.clone()).unwrap_or_default();
     if a.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&health).unwrap_or_default()
-        );
+        let out = serde_json::json!({ "alive": alive, "health": health });
+        println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
     } else {
         print!("{}", table(&health, &alive));
     }
