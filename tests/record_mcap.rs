@@ -392,6 +392,56 @@ fn a_recording_killed_with_sigkill_reads_up_to_its_last_chunk() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("cut short"));
 }
 
+/// Ctrl-C on `dtp up --record` (SIGINT; the peers run in process groups
+/// of their own, so a terminal's Ctrl-C reaches `dtp up` alone, as here):
+/// it stops the peers, closes the recording (statistics and all) and says so.
+#[test]
+fn an_interrupted_up_record_closes_its_file() {
+    let dir = harness::scratch("record-sigint-up");
+    let mut up = Command::new(harness::dtp_exe())
+        .args(["up", "--record", "--realtime", "--until", "60", "--quiet"])
+        .args(["--no-plots", "--out", "up"])
+        .current_dir(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let file = dir.join("up/run.mcap");
+    let t0 = Instant::now();
+    // Until the recording has begun, then a few seconds of the run.
+    while !file.exists() {
+        assert!(t0.elapsed() < T, "no recording");
+        assert!(up.try_wait().unwrap().is_none(), "dtp up ended early");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(4));
+    sigint(&up);
+    let status = wait_exit(&mut up, Duration::from_secs(30));
+    let mut err = String::new();
+    std::io::Read::read_to_string(up.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(!status.success(), "an interrupted run is not a success");
+    assert!(err.contains("interrupted at t ="), "{err}");
+    let loaded = dtp_record::read(&file).unwrap();
+    assert!(loaded.truncated.is_none(), "{:?}", loaded.truncated);
+    let stats = loaded.stats.expect("dtp.recording statistics");
+    assert_eq!(stats["dropped"], "0");
+    let joints = loaded.recording.joints.len();
+    assert!(joints > 1000, "only {joints} joint states recorded");
+    // `dtp report` makes the report of what ran.
+    dtp(
+        &[
+            "report",
+            "up/run.mcap",
+            "--out",
+            "rep",
+            "--no-plots",
+            "--quiet",
+        ],
+        &dir,
+    );
+    assert!(dir.join("rep/summary.json").exists());
+}
+
 /// A subscriber on `expr` listening on a free port; collects (key,
 /// arrival, payload).
 type Seen = Arc<Mutex<Vec<(String, Instant, Vec<u8>)>>>;

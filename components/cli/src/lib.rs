@@ -87,6 +87,20 @@ pub fn dispatch(cli: Cli) -> i32 {
     }
 }
 
+/// A flag set by the first SIGINT or SIGTERM, for a command that stops
+/// cleanly (closes its files) when asked; a second signal exits at once.
+pub fn stop_on_signals() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    use anyhow::Context;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registered first: exits if the flag is already set.
+        signal_hook::flag::register_conditional_shutdown(sig, 1, stop.clone())
+            .context("installing the signal handler")?;
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+    Ok(stop)
+}
+
 /// A bad flag, file or parameter (exit code 2); the text names it.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]

@@ -4,8 +4,7 @@
 //! otherwise). Prints the recording's statistics (JSON) on stdout.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -130,14 +129,7 @@ fn record(a: &Args) -> anyhow::Result<()> {
         None,
         "dtp record",
     )?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        // The first signal stops cleanly; a second one (the flag already
-        // set) exits at once.
-        signal_hook::flag::register_conditional_shutdown(sig, 1, stop.clone())
-            .context("installing the signal handler")?;
-        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
-    }
+    let stop = crate::stop_on_signals()?;
     let session = a.zenoh.open().map_err(|e| bad(e.to_string()))?;
     let opts = WriteOptions {
         chunk_bytes: a.chunk_kib.max(1) * 1024,

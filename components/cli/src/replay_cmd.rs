@@ -5,11 +5,8 @@
 //! peers, unless `--allow-actuation`: a replay never moves an arm by accident.
 
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::Context;
 use dtp_interfaces::Keys;
 
 #[derive(Debug, clap::Args)]
@@ -67,14 +64,7 @@ fn replay(a: &Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| loaded.robot().to_string());
     let target = Keys::new(&a.prefix, &robot).map_err(|e| bad(e.to_string()))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        // The first signal stops cleanly; a second one (the flag already
-        // set) exits at once.
-        signal_hook::flag::register_conditional_shutdown(sig, 1, stop.clone())
-            .context("installing the signal handler")?;
-        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
-    }
+    let stop = crate::stop_on_signals()?;
     let session = a.zenoh.open().map_err(|e| bad(e.to_string()))?;
     std::thread::sleep(Duration::from_secs_f64(a.delay));
     let guard = !a.allow_actuation && dtp_record::replay::must_guard(&session, &loaded, &target);

@@ -6,10 +6,7 @@
 
 use std::io::Write;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 
-use anyhow::Context;
 use dtp_interfaces::Keys;
 use dtp_scenario::Params;
 
@@ -68,14 +65,7 @@ fn view(a: &Args) -> anyhow::Result<()> {
         base: params.robot.base.clone(),
         tip: params.robot.tip.clone(),
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        // The first signal stops cleanly; a second one (the flag already
-        // set) exits at once.
-        signal_hook::flag::register_conditional_shutdown(sig, 1, stop.clone())
-            .context("installing the signal handler")?;
-        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
-    }
+    let stop = crate::stop_on_signals()?;
     let session = a.zenoh.open().map_err(|e| bad(e.to_string()))?;
     let st = dtp_record::live::serve(&session, &keys, &opts, &stop, |port| {
         println!("ws://{}:{port}", a.host);

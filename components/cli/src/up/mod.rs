@@ -12,7 +12,8 @@
 //!
 //! By default it runs in simulated-time lockstep, so the outcome is the
 //! in-process `dtp scenario` outcome bit for bit; `--realtime` runs on the
-//! wall clock.
+//! wall clock. Ctrl-C (or SIGTERM) stops the peers, closes the recording
+//! and exits 1; a second one exits at once.
 
 pub mod launch;
 pub mod observe;
@@ -190,6 +191,7 @@ fn up(a: &Args) -> anyhow::Result<()> {
             scenario: sc.clone(),
         }),
         secure: a.secure.then(|| a.credentials.clone()),
+        interrupt: Some(crate::stop_on_signals()?),
     };
     let outcome = run_peers(&params, &opts)?;
     let rec = &outcome.recording;

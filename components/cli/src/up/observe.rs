@@ -38,6 +38,8 @@ pub struct RunOptions {
     /// [`super::secure`]); `Some(None)` generates the credentials,
     /// `Some(Some(file))` reads them.
     pub secure: Option<Option<PathBuf>>,
+    /// Set by Ctrl-C / SIGTERM: stop the peers, close the recording.
+    pub interrupt: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// `dtp up --record`: where, and the scenario to store with the traffic.
@@ -211,6 +213,22 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
     let mut line_at = Instant::now();
     let result = loop {
         std::thread::sleep(Duration::from_millis(50));
+        // Ctrl-C / SIGTERM: stop the peers (in process groups of their own,
+        // they did not get it) and close the recording, below.
+        if o.interrupt
+            .as_ref()
+            .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
+        {
+            break Err(anyhow::anyhow!(
+                "interrupted at t = {:.3} s{}",
+                observer.last_t(),
+                if o.record.is_some() {
+                    " (the recording is closed: `dtp report` makes the report of what ran)"
+                } else {
+                    ""
+                }
+            ));
+        }
         if let Some(e) = exited(&mut procs) {
             break Err(anyhow::anyhow!(e));
         }
