@@ -1,6 +1,6 @@
 //! The traffic can be watched with zenoh-cli (`.venv/bin/zenoh`, installed
 //! by tests/run_all.sh): subscribed to `dtp/**` during a short run it prints
-//! a JSON payload, schema 1, for every main key.
+//! a JSON payload, schema 2, for every main key.
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
