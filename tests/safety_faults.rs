@@ -35,6 +35,13 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
+/// Which simulator plays the arm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Sim {
+    Rust,
+    Python,
+}
+
 /// A wall-clock free motion (10 s) with `peer` killed at t = 4 s and
 /// restarted `down` later, run until it completes; returns the traffic and
 /// when the peer was killed and restarted (wall instants). `during` runs
@@ -42,12 +49,26 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 fn kill_and_restart(
     peer: &str,
     down: Duration,
+    sim: Sim,
     during: impl FnOnce(&Run),
 ) -> (Vec<(Instant, Msg)>, Instant, Instant, Scenario) {
-    let dir = harness::scratch(&format!("fault-{peer}"));
+    let dir = harness::scratch(&format!("fault-{peer}-{sim:?}"));
     let mut sc = Scenario::builtin("free").unwrap();
     sc.run_time = 60.0;
-    let mut run = Run::new_wall(&sc, sc.params(), &dir);
+    let mut params = sc.params();
+    if sim == Sim::Python {
+        // The Python runtime's own jitter (the GIL, 1 kHz paced by sleep)
+        // makes late commands common on a loaded host: loosen the deadline
+        // monitor, not the torque timeout under test.
+        params.safety.sim.command_deadline = 0.01;
+        params.safety.sim.max_late = 30;
+    }
+    let mut run = Run::new_wall(&sc, params, &dir);
+    if sim == Sim::Python {
+        let py = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+        assert!(py.exists(), "{}: tests/run_all.sh makes it", py.display());
+        run.launch.sim_program = Some((py, vec!["-m".into(), "dtp_pysim".into()]));
+    }
     let stream = Stream::new(
         &run.session,
         &[
@@ -127,9 +148,19 @@ fn max_reference_step(msgs: &[(Instant, Msg)], since: Instant) -> f64 {
 
 #[test]
 fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins_gently() {
+    controller_outage(Sim::Rust);
+}
+
+/// The same with the Python simulator, which has the same watchdogs.
+#[test]
+fn the_python_sim_brakes_the_arm_as_well_when_the_controller_dies() {
+    controller_outage(Sim::Python);
+}
+
+fn controller_outage(plant: Sim) {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (msgs, killed, restarted, sc) =
-        kill_and_restart("controller", Duration::from_secs(1), |_| ());
+        kill_and_restart("controller", Duration::from_secs(1), plant, |_| ());
     // The controller's last EE state (and so the last torque the sim had).
     let ee = ee_states(&msgs);
     let (_, last) = *ee.iter().rev().find(|(at, _)| *at < killed).unwrap();
@@ -183,7 +214,7 @@ fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins
         .flat_map(|j| j.q.iter().zip(&q_dead).map(|(a, b)| (a - b).abs()))
         .fold(0.0, f64::max);
     eprintln!(
-        "controller killed: stop {:.1} ms, at rest {:.1} ms after its last command, drift {:.4} rad",
+        "{plant:?} sim, controller killed: stop {:.1} ms, at rest {:.1} ms after its last command, drift {:.4} rad",
         (fault.t - t_dead) * 1e3,
         rest_after * 1e3,
         drift
@@ -200,7 +231,7 @@ fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins
         .filter(|(at, _)| *at >= restarted)
         .map(|(_, e)| norm(e.velocity))
         .fold(0.0, f64::max);
-    eprintln!("controller restarted: peak tip speed {peak:.3} m/s");
+    eprintln!("{plant:?} sim, controller restarted: peak tip speed {peak:.3} m/s");
     assert!(peak <= 0.25, "peak tip speed {peak} m/s after the restart");
     assert_completes(&msgs, &sc);
 }
@@ -209,7 +240,8 @@ fn a_killed_controller_leaves_the_arm_braked_at_rest_and_a_restarted_one_rejoins
 fn a_killed_selector_or_planner_is_picked_up_again_and_the_motion_completes() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     for peer in ["selector", "planner"] {
-        let (msgs, killed, _, sc) = kill_and_restart(peer, Duration::from_secs(1), |_| ());
+        let (msgs, killed, _, sc) =
+            kill_and_restart(peer, Duration::from_secs(1), Sim::Rust, |_| ());
         let step = max_reference_step(&msgs, killed);
         let peak = ee_states(&msgs)
             .iter()
@@ -238,26 +270,27 @@ fn while_the_sim_is_gone_the_others_hold_and_the_motion_completes_once_it_is_bac
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // `dtp status` during the outage, as a user would ask a running system.
     let mut status = serde_json::Value::Null;
-    let (msgs, killed, restarted, sc) = kill_and_restart("sim", Duration::from_secs(1), |run| {
-        // Past the 50 ms timeouts, then one health period and a half.
-        std::thread::sleep(Duration::from_millis(100));
-        let out = std::process::Command::new(harness::dtp_exe())
-            .args([
-                "status",
-                "--json",
-                "--wait",
-                "0.75",
-                "--no-multicast-scouting",
-            ])
-            .args([
-                "--connect",
-                &format!("tcp/127.0.0.1:{}", run.launch.port_of(0)),
-            ])
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "dtp status: {out:?}");
-        status = serde_json::from_slice(&out.stdout).unwrap();
-    });
+    let (msgs, killed, restarted, sc) =
+        kill_and_restart("sim", Duration::from_secs(1), Sim::Rust, |run| {
+            // Past the 50 ms timeouts, then one health period and a half.
+            std::thread::sleep(Duration::from_millis(100));
+            let out = std::process::Command::new(harness::dtp_exe())
+                .args([
+                    "status",
+                    "--json",
+                    "--wait",
+                    "0.75",
+                    "--no-multicast-scouting",
+                ])
+                .args([
+                    "--connect",
+                    &format!("tcp/127.0.0.1:{}", run.launch.port_of(0)),
+                ])
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "dtp status: {out:?}");
+            status = serde_json::from_slice(&out.stdout).unwrap();
+        });
     eprintln!("dtp status while the sim is gone: {status}");
     let alive: Vec<&str> = status["alive"]
         .as_array()

@@ -266,9 +266,11 @@ def test_malformed_torque_is_dropped_in_lockstep(tmp_path):
         s.torque(0, [0.0] * 6)
         js1 = s.next_state(pred=lambda m: m["seq"] >= 1)
         assert js1["seq"] == 1 and js1["t"] == 0.001
-        # An answer to an older step is ignored; the current one steps.
+        # An answer to an older step is ignored, so is one for this step
+        # stamped with another time; the current one steps.
         s.torque(0, [0.0] * 6)
-        s.torque(1, [0.0] * 6)
+        s.torque(1, [0.0] * 6, t=0.5)
+        s.torque(1, [0.0] * 6, t=0.001)
         assert s.next_state(pred=lambda m: m["seq"] >= 2)["seq"] == 2
     finally:
         assert s.close() == 0
@@ -422,6 +424,12 @@ def test_swap_in_runs_in_real_time(tmp_path):
     hold_at = 3.0
     params = harness.interrupted_params()
     params["disturbances"][0]["t_start"] = hold_at
+    # The Python runtime's own jitter (the GIL, 1 kHz paced by sleep) makes
+    # late commands common on a loaded host, and the sim's deadline monitor
+    # would stop the arm (tests/python/test_pysim_safety.py and
+    # tests/safety_faults.rs test that): loosened here, this test is about
+    # the clocks and the loop.
+    params.setdefault("safety", {}).setdefault("sim", {}).update(command_deadline=0.01, max_late=30)
     run = harness.up("python", tmp_path / "up", realtime=True, until=5.0, params=params, timeout=180.0)
     rows, summary = run.rows, run.summary
     assert len(rows) > 500, len(rows)  # 320 Hz for ~5 s

@@ -28,7 +28,7 @@ fn docs_write_the_current_schema_version() {
     ];
     let mut found = 0;
     for doc in docs {
-        let text = std::fs::read_to_string(root.join(doc)).unwrap();
+        let text = std::fs::read_to_string(root.join(doc)).expect(doc);
         for (i, _) in text.match_indices("\"schema\": ") {
             let n: String = text[i + 10..]
                 .chars()

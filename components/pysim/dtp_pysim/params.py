@@ -4,10 +4,10 @@ Same file as the Rust peers read (``components/scenario/src/params.rs``):
 TOML when the name ends in ``.toml``, JSON5 otherwise; sections ``timing``,
 ``planner``, ``selector``, ``controller``, ``sim``, ``robot``, ``goals``,
 ``disturbances``, ``safety``, every field with a default. This simulator checks the
-sections it uses (``timing``, ``sim``, ``robot``, ``disturbances``) as the
-Rust code does and refuses unknown top-level sections; ``planner``,
-``selector``, ``controller``, ``goals`` and ``safety`` belong to the other
-peers (and the Rust sim), which check them.
+sections it uses (``timing``, ``sim``, ``robot``, ``disturbances``, and
+``safety.sim``: its watchdogs, see :mod:`dtp_pysim.safety`) as the Rust code
+does and refuses unknown top-level sections; ``planner``, ``selector``,
+``controller``, ``goals`` and the other peers' ``safety`` belong to them.
 
 The ``sim`` section carries the plant mismatch too (``payload``,
 ``link_mass_scale``, ``link_inertia_scale``, ``coulomb_friction``,
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import codec
+from .safety import SafetyError, SimSafety
 from .sim import ARM6_BASE, ARM6_TIP, ARM6_URDF, Disturbance, SimConfig, SimError
 
 SECTIONS = ("timing", "planner", "selector", "controller", "sim", "robot", "goals", "disturbances", "safety")
@@ -40,6 +41,7 @@ class Params:
     base: str = ARM6_BASE
     tip: str = ARM6_TIP
     disturbances: list = field(default_factory=list)
+    safety: SimSafety = field(default_factory=SimSafety)
 
     @classmethod
     def from_dict(cls, d: dict) -> "Params":
@@ -62,6 +64,10 @@ class Params:
             p.sim = SimConfig.from_dict(d.get("sim", {}))
         except SimError as e:
             raise ParamsError(f"sim: {e}") from None
+        try:
+            p.safety = SimSafety.from_params(d.get("safety"))
+        except SafetyError as e:
+            raise ParamsError(str(e)) from None
         r = d.get("robot", {})
         if not isinstance(r, dict):
             raise ParamsError("robot: must be a table/object")

@@ -6,15 +6,23 @@ JSON codec (both from ``components/interfaces/protocol.json``), same clocks:
 * Lockstep (``--time sim``): waits until the peers named by ``--wait-for``
   have declared their liveliness tokens, publishes joint state 0 and the
   clock, then steps each time the torque answering the current ``seq``
-  arrives (in the torque callback). Without an answer for ``--resend-ms``
-  the current joint state is published again.
-* Real time (``--time wall``): steps every ``dt`` of wall clock with the
-  newest torque (zero before the first), absolute deadlines; a tick more
-  than one period late is skipped. Joint states are stamped with the active
-  wall time ``unix_time - epoch`` (the disturbance times too).
+  arrives (in the torque callback); a torque for any other step is dropped
+  and counted. Without an answer for ``--resend-ms`` the current joint
+  state is published again.
+* Real time (``--time wall``): steps every ``dt`` of wall clock, absolute
+  deadlines; a tick more than one period late is skipped. Joint states are
+  stamped with the active wall time ``unix_time - epoch`` (the disturbance
+  times too). The watchdogs and the protective stop of the Rust sim
+  (:mod:`dtp_pysim.safety`, parameters ``safety.sim``): only a command
+  answering a joint state published at most ``command_deadline`` ago is
+  used; no valid command for ``torque_timeout``, or too many late steps,
+  brakes the arm to rest and holds it until an on-time stream is back. It
+  starts in that stop.
+* Health (``…/health/sim``, both clocks): ok / stopped, the last fault,
+  drops by reason, late commands; every ``health_period`` and on a change.
 
 A malformed torque or disturbance (bad JSON, wrong schema version, wrong
-size, NaN, ...) is logged and dropped; the simulator keeps running. Exit
+size, NaN, ...) is logged, dropped and counted; the simulator keeps running. Exit
 code 2 on bad flags or parameters (one line naming the field), 1 on a
 runtime failure, 0 when stopped (stdin closed with
 ``--exit-on-stdin-close``, or SIGINT/SIGTERM).
@@ -32,6 +40,7 @@ import time
 
 from . import codec, params as params_mod
 from .keys import DEFAULT_PREFIX, DEFAULT_ROBOT, KeyError_, Keys
+from .safety import Health, SimSafety, Watchdog
 from .sim import ARM6_HOME_Q, Disturbance, RobotError, RobotModel, Sim, SimError, find_urdf
 
 NAME = "sim"
@@ -162,14 +171,17 @@ class Out:
             log.warning("put on %s failed: %s", self.key, e)
 
 
-def subscribe(session, key, name, f):
-    """Subscriber calling ``f`` with every well-formed message; the rest is logged and dropped."""
+def subscribe(session, key, name, f, on_malformed=None):
+    """Subscriber calling ``f`` with every well-formed message; the rest is logged,
+    dropped and counted (``on_malformed``)."""
 
     def cb(sample):
         try:
             m = codec.decode(name, sample.payload.to_bytes())
         except codec.CodecError as e:
             log.warning("dropped a malformed %s on %s: %s", name, sample.key_expr, e)
+            if on_malformed is not None:
+                on_malformed()
             return
         try:
             f(m)
@@ -194,8 +206,17 @@ def peers_alive(session, keys: Keys, timeout: float) -> set:
 class State:
     """The peer's state, shared by the callbacks and the main loop (under ``lock``)."""
 
-    def __init__(self, core: Sim, until: float, lockstep: bool, js_out: Out, clock_out: Out, disturbances):
+    def __init__(
+        self, core: Sim, until: float, lockstep: bool, js_out: Out, clock_out: Out, disturbances, safety=None,
+        health_out=None, epoch=0.0,
+    ):
         self.lock = threading.Lock()
+        safety = safety or SimSafety()
+        self.health = Health(NAME, safety.health_period)
+        self.health_out = health_out
+        self.epoch = epoch
+        # Wall clock: the driver's watchdogs and protective stop.
+        self.watchdog = None if lockstep else Watchdog(safety, core.model.dof, core.dt, self.health)
         self.core = core
         self.current = core.state
         self.last_progress = time.monotonic()
@@ -212,6 +233,22 @@ class State:
         if self.lockstep:
             self.clock_out.put({"t": self.current.t})
         self.js_out.put(self.current.to_msg())
+        if not self.lockstep:
+            # When it left (encoding in Python is not the controller's delay).
+            self.watchdog.published_state(self.current.seq, wall_now(self.epoch))
+
+    def report_health(self, now):
+        """Logs what the watchdogs said and publishes the health report when due."""
+        for level, text in self.health.log:
+            getattr(log, level)(text)
+        self.health.log.clear()
+        h = self.health.due(now, self.current.t)
+        if h is not None and self.health_out is not None:
+            self.health_out.put(h)
+
+    def malformed(self):
+        with self.lock:
+            self.health.drop("malformed")
 
     def step(self, tau) -> bool:
         if self.current.t >= self.until - 1e-12:
@@ -230,24 +267,33 @@ class State:
         return True
 
     def on_torque(self, cmd: dict):
+        arrived = wall_now(self.epoch)  # before waiting for a step in progress
         with self.lock:
             if not self.lockstep:
-                # Checked before adopting it: a wrong-size command would make
-                # every later step fail until a good one arrives.
-                if len(cmd["tau"]) != self.core.model.dof:
-                    self.refused += 1
-                    log.warning(
-                        "sim step refused the torque: tau_cmd: got %d values, expected %d",
-                        len(cmd["tau"]),
-                        self.core.model.dof,
-                    )
-                    return
-                self.latest_tau = cmd["tau"]
+                # Only a command answering a recent joint state of ours, on time.
+                self.watchdog.on_torque(arrived, cmd, self.offset)
                 return
-            if cmd["seq"] != self.current.seq:
-                return  # an answer to an older step (duplicate)
+            if cmd["seq"] != self.current.seq or abs(cmd["t"] - self.current.t) > 1e-9:
+                # An answer to another step: a duplicate, or not for us.
+                self.health.drop("out_of_order" if cmd["seq"] < self.current.seq else "out_of_step")
+                return
             if self.step(cmd["tau"]):
                 self.publish()
+
+    def wall_tick(self):
+        """One wall-clock step: the watchdogs, then the commands' torque or the stop's."""
+        now = wall_now(self.epoch)
+        at_until = self.current.t >= self.until - 1e-12
+        if not at_until:
+            self.watchdog.watch(self.current.t, self.core.state)
+        try:
+            tau = self.watchdog.torque(self.core)
+        except Exception as e:  # the stop's computed torque failed
+            log.warning("protective stop: %s", e)
+            tau = None
+        if tau is not None and self.step(list(tau)):
+            self.publish()
+        self.report_health(now)
 
     def on_disturbance(self, m: dict):
         with self.lock:
@@ -259,6 +305,7 @@ class State:
                 log.info("disturbance added: %s", d)
             except SimError as e:
                 self.disturbances.pop()
+                self.health.drop("refused")
                 log.warning("disturbance refused: %s", e)
 
 
@@ -375,10 +422,13 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
         Out(session, keys.joint_state(), "JointState"),
         Out(session, keys.clock(), "Clock"),
         prm.disturbances,
+        prm.safety,
+        Out(session, keys.health(NAME), "Health"),
+        a.epoch,
     )
     subs = [
-        subscribe(session, keys.torque(), "TorqueCommand", state.on_torque),
-        subscribe(session, keys.disturbance(), "Disturbance", state.on_disturbance),
+        subscribe(session, keys.torque(), "TorqueCommand", state.on_torque, state.malformed),
+        subscribe(session, keys.disturbance(), "Disturbance", state.on_disturbance, state.malformed),
     ]
     token = session.liveliness().declare_token(keys.ready(NAME))
     # Start order does not matter: wait for the peers we need.
@@ -407,8 +457,9 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
             state.last_progress = time.monotonic()
             state.publish()
         resend = max(a.resend_ms, 1) / 1000.0
-        while not stop.wait(resend / 4):
+        while not stop.wait(min(resend / 4, prm.safety.health_period)):
             with state.lock:
+                state.report_health(wall_now(a.epoch))
                 if a.exit_at_until and state.current.t >= state.until - 1e-12:
                     sys.stdout.write(json.dumps(state.current.to_msg(), separators=(",", ":")) + "\n")
                     sys.stdout.flush()
@@ -429,11 +480,12 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
             except SimError as e:
                 log.warning("disturbances: %s", e)
             state.disturbances = shifted
+            # Braked and holding until the controller's stream begins.
+            state.watchdog.start(wall_now(a.epoch), state.core.state)
 
         def tick():
             with state.lock:
-                if state.step(list(state.latest_tau)):
-                    state.publish()
+                state.wall_tick()
 
         pace(prm.timing["dt"], stop, tick, stats)
     wall = time.monotonic() - t_start

@@ -544,6 +544,10 @@ class RobotModel:
         """q'' = M^-1 (tau - h(q, q')) by the articulated-body algorithm."""
         return pin.aba(self.model, self.data, self.q_pin(q), qd, tau)
 
+    def inverse_dynamics(self, q, qd, qdd):
+        """tau = M(q) q'' + h(q, q') by the recursive Newton-Euler algorithm."""
+        return pin.rnea(self.model, self.data, self.q_pin(q), np.asarray(qd, float), np.asarray(qdd, float))
+
     def mass_matrix(self, q):
         mm = pin.crba(self.model, self.data, self.q_pin(q))
         return np.triu(mm) + np.triu(mm, 1).T
@@ -689,6 +693,14 @@ class Sim:
     def tip_position(self):
         """Tip position of the current state, base frame, m."""
         return self.tip.copy()
+
+    def inverse_dynamics(self, qdd):
+        """The joint torque that gives ``qdd`` at the current state on the plant's model
+        with its joint friction (no disturbance), as the Rust ``Sim::inverse_dynamics``."""
+        tau = np.asarray(self.model.inverse_dynamics(self._q, self._qd, qdd), float) + self.friction * self._qd
+        if self.coulomb_on:
+            tau = tau + self.coulomb * np.tanh(self._qd * self.inv_vs)
+        return tau
 
     def hold_anchor(self, index: int):
         """Anchor of scripted disturbance ``index`` if it is a hold that has started."""

@@ -905,8 +905,10 @@ impl Sim {
     }
 
     /// Inverse dynamics of the driver's model at the current state:
-    /// `τ = M(q) q̈ + h(q, q̇)` for the joint accelerations `qdd`, into `out`
-    /// (the protective stop's computed torque).
+    /// `τ = M(q) q̈ + h(q, q̇) + B q̇ + τ_c tanh(q̇ / v_s)` for the joint
+    /// accelerations `qdd`, into `out` (the protective stop's computed
+    /// torque; the driver knows its joints' friction, and without it a light
+    /// wrist overshoots its braking profile by ~15 mrad).
     pub fn inverse_dynamics(&mut self, qdd: &[f64], out: &mut [f64]) -> Result<(), SimError> {
         let n = self.model.dof();
         if out.len() != n {
@@ -920,6 +922,13 @@ impl Sim {
             .model
             .rnea(&mut self.data, &self.state.q, &self.state.qd, qdd)?;
         out.copy_from_slice(tau.as_slice());
+        for (i, o) in out.iter_mut().enumerate() {
+            let qd = self.state.qd[i];
+            *o += self.friction[i] * qd;
+            if self.coulomb_on {
+                *o += self.coulomb[i] * (qd * self.inv_vs).tanh();
+            }
+        }
         Ok(())
     }
 

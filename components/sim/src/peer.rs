@@ -12,10 +12,12 @@
 //!   with the active time; scripted disturbance times are on the active
 //!   clock too. A torque command is used only if it answers a joint state
 //!   published at most `command_deadline` ago (so a stranger's or a stale
-//!   command is refused). **Protective stop** ([`crate::stop`]): with no
-//!   valid command for `torque_timeout`, or when more than `max_late` of the
-//!   last `deadline_window` steps had no on-time command (the deadline
-//!   monitor: an overloaded host), the arm brakes to rest with a bounded
+//!   command is refused). **Protective stop** ([`crate::stop`]): when the
+//!   arm ran `torque_timeout` (in steps) past the newest joint state
+//!   answered on time, or when `max_late` of the last `deadline_window`
+//!   joint states are known to have had no on-time answer (the deadline
+//!   monitor: an overloaded host; counted by joint state, so answers that
+//!   arrive bunched are no miss), the arm brakes to rest with a bounded
 //!   deceleration and holds its joints; it resumes only once the stream is
 //!   on time again (at most `resume_max_late` of the last `resume_after`
 //!   steps without an on-time command), blending from
@@ -144,6 +146,14 @@ impl Default for SimPeerConfig {
 /// Publication times of recent joint states, by seq (ring buffer).
 const RECENT: usize = 256;
 
+/// What became of a published joint state (wall clock).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Answer {
+    Pending,
+    OnTime,
+    Missed,
+}
+
 /// The sim peer machine.
 pub struct SimMachine {
     core: Sim,
@@ -160,21 +170,17 @@ pub struct SimMachine {
     // Wall clock: watchdogs.
     stop: ProtectiveStop,
     stop_tau: Vec<f64>,
-    /// (seq, shell time) of recent publications.
-    published: [(u64, f64); RECENT],
-    /// When the last on-time command arrived (shell clock), and at which
-    /// wall-clock step.
-    last_command: Option<f64>,
-    last_command_step: Option<u64>,
-    /// An on-time command arrived since the last step.
-    fresh: bool,
-    /// Wall-clock steps so far.
-    steps: u64,
-    /// Deadline monitor: the steps, within the window, known to have had no
-    /// on-time command (a late command arrived, or a gap before the next
-    /// on-time one). Complete silence is the torque timeout's.
+    /// (seq, shell time, answer) of recent publications.
+    published: [(u64, f64, Answer); RECENT],
+    /// The newest joint state answered on time.
+    last_on_time: Option<u64>,
+    /// Deadline monitor, by joint state (so commands that arrive bunched
+    /// but each on time are no miss): the states, within the window, known
+    /// to have had no on-time answer (a late answer arrived, or a later
+    /// state was answered first). Complete silence is the torque timeout's.
     misses: std::collections::VecDeque<u64>,
-    /// The steps, within the window, that had an on-time command.
+    /// The states, within `resume_after` of the newest answered on time,
+    /// that were answered on time.
     on_time: std::collections::VecDeque<u64>,
     /// Resuming: the simulator time the ramp began.
     ramp_from: Option<f64>,
@@ -198,11 +204,8 @@ impl SimMachine {
             disturbances: disturbances.to_vec(),
             offset: 0.0,
             started: false,
-            published: [(u64::MAX, f64::NEG_INFINITY); RECENT],
-            last_command: None,
-            last_command_step: None,
-            fresh: false,
-            steps: 0,
+            published: [(u64::MAX, f64::NEG_INFINITY, Answer::Pending); RECENT],
+            last_on_time: None,
             misses: std::collections::VecDeque::with_capacity(window + 1),
             on_time: std::collections::VecDeque::with_capacity(window + 1),
             ramp_from: None,
@@ -232,7 +235,7 @@ impl SimMachine {
             out.push(Action::Publish(Msg::Clock(Clock { t: self.current.t })));
         } else {
             let seq = self.current.seq;
-            self.published[seq as usize % RECENT] = (seq, now);
+            self.published[seq as usize % RECENT] = (seq, now, Answer::Pending);
         }
         out.push(Action::Publish(Msg::JointState(self.current.clone())));
     }
@@ -308,28 +311,39 @@ impl SimMachine {
                 )));
                 return;
             }
-            let (seq, at) = self.published[cmd.seq as usize % RECENT];
+            let slot = cmd.seq as usize % RECENT;
+            let (seq, at, answer) = self.published[slot];
             if seq != cmd.seq
                 || (cmd.t - self.offset - cmd.seq as f64 * self.core.dt()).abs() > 1e-5
             {
                 self.health.dropped(DropReason::Refused);
                 return; // answers no joint state of ours
             }
-            if now - at > self.cfg.safety.command_deadline {
-                self.miss(self.steps);
+            if answer != Answer::Pending {
+                // A duplicate, or an answer overtaken by a newer one.
                 self.health.dropped(DropReason::OutOfOrder);
                 return;
             }
-            // The steps since the previous on-time command had none.
-            if let Some(prev) = self.last_command_step {
-                for s in prev + 1..self.steps {
+            if now - at > self.cfg.safety.command_deadline {
+                self.miss(cmd.seq);
+                self.health.dropped(DropReason::OutOfOrder);
+                return;
+            }
+            // The states between the previous on-time answer and this one
+            // got none.
+            let window = u64::from(self.cfg.safety.deadline_window);
+            if let Some(prev) = self.last_on_time.filter(|&p| p < cmd.seq) {
+                for s in (prev + 1).max(cmd.seq.saturating_sub(window))..cmd.seq {
                     self.miss(s);
                 }
             }
+            self.published[slot].2 = Answer::OnTime;
+            let newest = self.last_on_time.map_or(cmd.seq, |p| p.max(cmd.seq));
+            self.last_on_time = Some(newest);
+            let recent = u64::from(self.cfg.safety.resume_after);
+            self.on_time.retain(|&m| m + recent > newest);
+            self.on_time.push_back(cmd.seq);
             self.latest_tau.copy_from_slice(&cmd.tau);
-            self.last_command = Some(now);
-            self.last_command_step = Some(self.steps);
-            self.fresh = true;
             return;
         }
         if cmd.seq != self.current.seq || (cmd.t - self.current.t).abs() > 1e-9 {
@@ -362,47 +376,36 @@ impl SimMachine {
         }
     }
 
-    /// Records that step `s` had no on-time command (once per step).
+    /// Records that joint state `s` had no on-time answer (once per state).
     fn miss(&mut self, s: u64) {
-        if self.misses.back().is_some_and(|&b| b >= s) {
+        let slot = &mut self.published[s as usize % RECENT];
+        if slot.0 != s || slot.2 != Answer::Pending {
             return;
         }
+        slot.2 = Answer::Missed;
         self.health.deadline_missed();
-        self.misses.push_back(s);
         let window = u64::from(self.cfg.safety.deadline_window);
-        while self.misses.len() as u64 > window {
-            self.misses.pop_front();
-        }
+        self.misses.retain(|&m| m + window > s);
+        self.misses.push_back(s);
     }
 
     /// Deadline monitor and watchdog, once per wall-clock step: whether the
     /// arm must be (or stay) stopped.
-    fn watch(&mut self, now: f64, out: &mut Vec<Action>) {
+    fn watch(&mut self, out: &mut Vec<Action>) {
         let s = self.cfg.safety;
-        self.steps += 1;
         let window = u64::from(s.deadline_window);
-        while self
-            .misses
-            .front()
-            .is_some_and(|&m| m + window <= self.steps)
-        {
-            self.misses.pop_front();
-        }
+        let newest = self.current.seq;
+        self.misses.retain(|&m| m + window > newest);
         let late_count = self.misses.len() as u32;
-        if self.fresh {
-            self.on_time.push_back(self.steps);
-        }
-        self.fresh = false;
         let recent = u64::from(s.resume_after);
-        while self
-            .on_time
-            .front()
-            .is_some_and(|&m| m + recent <= self.steps)
-        {
-            self.on_time.pop_front();
-        }
         let stream_ok = self.on_time.len() as u64 + u64::from(s.resume_max_late) >= recent;
-        let silent = self.last_command.is_none_or(|t| now - t > s.torque_timeout);
+        // Silence is counted in steps the arm ran: a stall of the sim's own
+        // loop (it did not step, so nothing could answer) is not the
+        // controller's.
+        let dt = self.core.dt();
+        let silent = self
+            .last_on_time
+            .is_none_or(|on| newest.saturating_sub(on) as f64 * dt > s.torque_timeout + 1e-9);
         let fault = if silent {
             Some(FaultKind::TorqueTimeout)
         } else if late_count >= s.max_late {
@@ -448,7 +451,7 @@ impl SimMachine {
         }
         if !self.lockstep() {
             if !self.at_until() {
-                self.watch(now, out);
+                self.watch(out);
             }
             let stepped = if self.stop.engaged() {
                 let mut tau = std::mem::take(&mut self.stop_tau);

@@ -313,6 +313,55 @@ fn late_commands_are_refused_and_stop_the_arm_after_the_deadline_window() {
     assert_eq!(r.m.state(), PeerState::Ok, "an on-time stream resumes it");
 }
 
+/// Commands that each arrive on time but bunched — two in one step, none
+/// in the next (a busy receiver, a Python runtime) — are no deadline miss:
+/// the monitor counts by joint state, not by the step they arrive in.
+#[test]
+fn on_time_commands_arriving_bunched_are_no_miss() {
+    let mut r = Rig::new(&[]);
+    r.run_answered(150, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok);
+    let before = r.m.health.report(r.now).deadlines_missed;
+    for _ in 0..300 {
+        r.tick();
+        let first = r.js.clone();
+        r.tick();
+        // Both answered now: the first 1 ms after it was published (< 3 ms).
+        for js in [first, r.js.clone()] {
+            let tau = r.command(0.0);
+            let cmd = TorqueCommand {
+                t: js.t,
+                seq: js.seq,
+                tau,
+            };
+            handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
+        }
+    }
+    let h = r.m.health.report(r.now);
+    assert_eq!(r.m.state(), PeerState::Ok, "{h:?}");
+    assert_eq!(h.deadlines_missed, before, "{h:?}");
+    // A state overtaken by the next one's answer is missed once, and its
+    // own late answer is dropped.
+    r.tick();
+    let skipped = r.js.clone();
+    r.tick();
+    let tau = r.command(0.0);
+    r.answer(tau.clone());
+    let cmd = TorqueCommand {
+        t: skipped.t,
+        seq: skipped.seq,
+        tau,
+    };
+    handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
+    let h2 = r.m.health.report(r.now);
+    assert_eq!(h2.deadlines_missed, before + 1, "{h2:?}");
+    assert_eq!(
+        h2.dropped.out_of_order,
+        h.dropped.out_of_order + 1,
+        "{h2:?}"
+    );
+}
+
 /// A command that answers no joint state of ours (a stranger's, or one with
 /// the wrong time) is refused: the arm is as without it.
 #[test]

@@ -1,0 +1,324 @@
+"""The simulator's watchdogs, protective stop and health, as the Rust sim peer
+(``components/sim/src/peer.rs``, ``components/sim/src/stop.rs``,
+``components/interfaces/src/health.rs``): same parameters (``safety.sim`` of
+the parameter file), same defaults, same rules.
+
+On the wall clock a torque command is used only if it answers a joint state
+published at most ``command_deadline`` ago. When the arm ran
+``torque_timeout`` (in steps) past the newest joint state answered on time,
+or when ``max_late`` of the last ``deadline_window`` joint states are known
+to have had no on-time answer (counted by joint state, so answers arriving
+bunched are no miss), the arm brakes to rest with
+a bounded deceleration (``a_i = min(max_deceleration, |q'_i| / brake_time)``)
+and is held there by computed torque on the plant model; it resumes once the
+stream is on time again (at most ``resume_max_late`` of the last
+``resume_after`` steps without an on-time command), blending from the brake's
+torque to the commands' over ``resume_ramp``. It starts in that stop, until
+the controller's stream begins.
+
+No clock reads and no I/O here: times come in as arguments.
+"""
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+HEALTH_PERIOD = 0.5
+RECENT = 256
+
+
+class SafetyError(ValueError):
+    """A bad ``safety.sim`` section; the message names the field."""
+
+
+@dataclass
+class StopConfig:
+    brake_time: float = 0.04
+    max_deceleration: float = 50.0
+    hold_stiffness: float = 900.0
+    hold_damping: float = 60.0
+
+
+@dataclass
+class SimSafety:
+    torque_timeout: float = 0.02
+    command_deadline: float = 0.003
+    deadline_window: int = 100
+    max_late: int = 10
+    resume_after: int = 100
+    resume_max_late: int = 2
+    resume_ramp: float = 0.5
+    stop: StopConfig = field(default_factory=StopConfig)
+    health_period: float = HEALTH_PERIOD
+
+    @classmethod
+    def from_params(cls, d) -> "SimSafety":
+        """From the parameter file's ``safety`` section (only ``sim`` is ours;
+        the other peers check theirs)."""
+        s = cls()
+        if d is None:
+            return s
+        if not isinstance(d, dict):
+            raise SafetyError("safety: must be a table/object")
+        sim = d.get("sim", {})
+        if not isinstance(sim, dict):
+            raise SafetyError("safety.sim: must be a table/object")
+        names = {f.name for f in fields(cls)}
+        for k, v in sim.items():
+            if k not in names:
+                raise SafetyError(f"safety.sim.{k}: unknown field, expected one of {', '.join(sorted(names))}")
+            if k == "stop":
+                s.stop = _stop_config(v)
+            elif k in ("deadline_window", "max_late", "resume_after", "resume_max_late"):
+                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                    raise SafetyError(f"safety.sim.{k}: must be an integer >= 0")
+                setattr(s, k, v)
+            else:
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise SafetyError(f"safety.sim.{k}: must be a number")
+                setattr(s, k, float(v))
+        s.validate()
+        return s
+
+    def validate(self) -> None:
+        for f in ("torque_timeout", "command_deadline", "resume_ramp", "health_period"):
+            v = getattr(self, f)
+            if not (math.isfinite(v) and v > 0.0):
+                raise SafetyError(f"safety.sim.{f}: must be finite and > 0")
+        if self.deadline_window == 0 or self.max_late == 0 or self.max_late > self.deadline_window:
+            raise SafetyError("safety.sim.max_late: needs 0 < max_late <= deadline_window")
+        if self.resume_after == 0 or self.resume_after > self.deadline_window:
+            raise SafetyError("safety.sim.resume_after: needs 0 < resume_after <= deadline_window")
+        if self.resume_max_late >= self.max_late:
+            raise SafetyError("safety.sim.resume_max_late: must be < max_late")
+        for f in fields(StopConfig):
+            v = getattr(self.stop, f.name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise SafetyError(f"safety.sim.stop.{f.name}: must be finite and > 0 (got {v})")
+
+
+def _stop_config(d) -> StopConfig:
+    if not isinstance(d, dict):
+        raise SafetyError("safety.sim.stop: must be a table/object")
+    c = StopConfig()
+    names = {f.name for f in fields(StopConfig)}
+    for k, v in d.items():
+        if k not in names:
+            raise SafetyError(f"safety.sim.stop.{k}: unknown field, expected one of {', '.join(sorted(names))}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise SafetyError(f"safety.sim.stop.{k}: must be a number")
+        setattr(c, k, float(v))
+    return c
+
+
+class ProtectiveStop:
+    """Brake every joint to rest along a constant-deceleration profile, then hold."""
+
+    def __init__(self, cfg: StopConfig, dof: int):
+        self.cfg = cfg
+        self.engaged_at = None
+        self.q0 = np.zeros(dof)
+        self.v0 = np.zeros(dof)
+        self.a = np.zeros(dof)
+
+    @property
+    def engaged(self) -> bool:
+        return self.engaged_at is not None
+
+    def engage(self, t, q, qd):
+        self.engaged_at = float(t)
+        self.q0 = np.array(q, float)
+        self.v0 = np.array(qd, float)
+        mag = np.minimum(np.abs(self.v0) / self.cfg.brake_time, self.cfg.max_deceleration)
+        self.a = -np.sign(self.v0) * mag
+
+    def release(self):
+        self.engaged_at = None
+
+    def profile(self, t):
+        """Position, velocity and acceleration of every joint's braking profile at ``t``."""
+        s = max(t - (self.engaged_at if self.engaged_at is not None else t), 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stop = np.where(self.a == 0.0, 0.0, -self.v0 / self.a)
+        moving = s < stop
+        q = np.where(moving, self.q0 + self.v0 * s + 0.5 * self.a * s * s, self.q0 + 0.5 * self.v0 * stop)
+        v = np.where(moving, self.v0 + self.a * s, 0.0)
+        a = np.where(moving, self.a, 0.0)
+        return q, v, a
+
+    def torque(self, core) -> np.ndarray:
+        """Computed torque tracking the profile on the simulator's (plant) model."""
+        st = core.state
+        qr, vr, ar = self.profile(st.t)
+        q, qd = np.array(st.q), np.array(st.qd)
+        qdd = ar + self.cfg.hold_damping * (vr - qd) + self.cfg.hold_stiffness * (qr - q)
+        return core.inverse_dynamics(qdd)
+
+
+class Health:
+    """The health report of one peer: state, last fault, drops, deadlines missed."""
+
+    def __init__(self, peer: str, period: float):
+        self.peer = peer
+        self.period = period
+        self.state = "ok"
+        self.active = None
+        self.faults = 0
+        self.last_fault = None
+        self.dropped = {"malformed": 0, "out_of_step": 0, "out_of_order": 0, "refused": 0}
+        self.deadlines_missed = 0
+        self.changed = True
+        self.last_sent = None
+        self.log = []  # (level, text) for the shell to log
+
+    def drop(self, why: str):
+        self.dropped[why] += 1
+
+    def begin(self, state, kind, t, detail):
+        """A safe initial state (not counted as a fault)."""
+        self.state, self.active = state, kind
+        self.last_fault = {"kind": kind, "t": t, "detail": detail}
+        self.changed = True
+
+    def enter(self, state, kind, t, detail):
+        if self.state == state and self.active == kind:
+            return
+        self.log.append(("warning", f"{state}: {kind} at t = {t:.3f}: {detail}"))
+        self.state, self.active = state, kind
+        self.faults += 1
+        self.last_fault = {"kind": kind, "t": t, "detail": detail}
+        self.changed = True
+
+    def ok(self, t):
+        if self.state != "ok" or self.active is not None:
+            if self.state != "ok":
+                self.log.append(("info", f"ok again at t = {t:.3f}"))
+            self.state, self.active = "ok", None
+            self.changed = True
+
+    def report(self, t) -> dict:
+        return {
+            "t": t,
+            "peer": self.peer,
+            "state": self.state,
+            "last_fault": dict(self.last_fault) if self.last_fault else None,
+            "faults": self.faults,
+            "dropped": dict(self.dropped),
+            "deadlines_missed": self.deadlines_missed,
+        }
+
+    def due(self, now, t):
+        """The report if one is due (``period`` after the last, or at once after a change)."""
+        if self.changed or self.last_sent is None or now - self.last_sent >= self.period:
+            self.last_sent = now
+            self.changed = False
+            return self.report(t)
+        return None
+
+
+class Watchdog:
+    """The wall-clock command checks, deadline monitor and protective stop of the sim."""
+
+    def __init__(self, cfg: SimSafety, dof: int, dt: float, health: Health):
+        self.cfg = cfg
+        self.dt = dt
+        self.health = health
+        self.stop = ProtectiveStop(cfg.stop, dof)
+        # (seq, when it left, answer: "pending" / "on_time" / "missed")
+        self.published = [(-1, -math.inf, "pending")] * RECENT
+        self.latest_tau = np.zeros(dof)
+        self.last_on_time = None
+        # By joint state, as the Rust sim: states within the window known to
+        # have had no on-time answer; states answered on time.
+        self.misses = deque()
+        self.on_time = deque()
+        self.ramp_from = None
+
+    def start(self, now, state):
+        """Braked and holding until the controller's stream begins."""
+        self.stop.engage(state.t, state.q, state.qd)
+        self.health.begin("stopped", "torque_timeout", now, "holding until the first torque command")
+
+    def published_state(self, seq, now):
+        self.published[seq % RECENT] = (seq, now, "pending")
+
+    def on_torque(self, now, cmd, offset):
+        """Takes a command if it answers a recent joint state of ours, on time."""
+        tau = cmd["tau"]
+        if len(tau) != len(self.latest_tau) or not all(math.isfinite(v) for v in tau):
+            self.health.drop("refused")
+            self.health.log.append(
+                ("warning", f"torque refused: {len(tau)} values (expected {len(self.latest_tau)}) or a non-finite one")
+            )
+            return
+        seq = cmd["seq"]
+        pseq, at, answer = self.published[seq % RECENT]
+        if pseq != seq or abs(cmd["t"] - offset - seq * self.dt) > 1e-5:
+            self.health.drop("refused")  # answers no joint state of ours
+            return
+        if answer != "pending":
+            self.health.drop("out_of_order")  # a duplicate, or overtaken by a newer answer
+            return
+        if now - at > self.cfg.command_deadline:
+            self._miss(seq)
+            self.health.drop("out_of_order")
+            return
+        # The states between the previous on-time answer and this one got none.
+        prev = self.last_on_time
+        if prev is not None and prev < seq:
+            for s in range(max(prev + 1, seq - self.cfg.deadline_window), seq):
+                self._miss(s)
+        self.published[seq % RECENT] = (seq, at, "on_time")
+        newest = seq if prev is None else max(prev, seq)
+        self.last_on_time = newest
+        self.on_time = deque(m for m in self.on_time if m + self.cfg.resume_after > newest)
+        self.on_time.append(seq)
+        self.latest_tau = np.array(tau, float)
+
+    def _miss(self, s):
+        pseq, at, answer = self.published[s % RECENT]
+        if pseq != s or answer != "pending":
+            return
+        self.published[s % RECENT] = (s, at, "missed")
+        self.health.deadlines_missed += 1
+        self.misses = deque(m for m in self.misses if m + self.cfg.deadline_window > s)
+        self.misses.append(s)
+
+    def watch(self, t, core_state):
+        """Once per wall-clock step: whether the arm must be (or stay) stopped."""
+        s = self.cfg
+        newest = core_state.seq
+        self.misses = deque(m for m in self.misses if m + s.deadline_window > newest)
+        late = len(self.misses)
+        stream_ok = len(self.on_time) + s.resume_max_late >= s.resume_after
+        # Silence in steps the arm ran (a stall of the sim's own loop is not the controller's).
+        silent = self.last_on_time is None or (newest - self.last_on_time) * self.dt > s.torque_timeout + 1e-9
+        fault = "torque_timeout" if silent else ("deadline_missed" if late >= s.max_late else None)
+        braking = self.stop.engaged and self.ramp_from is None
+        if not braking and fault is not None:
+            self.ramp_from = None
+            self.stop.engage(core_state.t, core_state.q, core_state.qd)
+            if fault == "torque_timeout":
+                detail = f"no valid torque command for {s.torque_timeout * 1e3:g} ms: protective stop"
+            else:
+                detail = f"{late} of the last {s.deadline_window} steps without an on-time command: protective stop"
+            self.health.enter("stopped", fault, t, detail)
+        elif braking and fault is None and stream_ok:
+            self.ramp_from = core_state.t
+            self.misses.clear()
+            self.health.ok(t)
+
+    def torque(self, core) -> np.ndarray:
+        """The torque to apply this step: the commands', or the stop's (blended while resuming)."""
+        if not self.stop.engaged:
+            return self.latest_tau
+        tau = self.stop.torque(core)
+        if self.ramp_from is not None:
+            k = min((core.state.t - self.ramp_from) / self.cfg.resume_ramp, 1.0)
+            tau = tau + k * (self.latest_tau - tau)
+            if k >= 1.0:
+                self.ramp_from = None
+                self.stop.release()
+        return tau
