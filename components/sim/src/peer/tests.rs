@@ -155,9 +155,15 @@ impl Rig {
 
     /// Answers the newest joint state (on time) with `tau`.
     fn answer(&mut self, tau: Vec<f64>) -> Vec<Action> {
+        let js = self.js.clone();
+        self.answer_state(&js, tau)
+    }
+
+    /// Answers joint state `js` now with `tau`.
+    fn answer_state(&mut self, js: &JointState, tau: Vec<f64>) -> Vec<Action> {
         let cmd = TorqueCommand {
-            t: self.js.t,
-            seq: self.js.seq,
+            t: js.t,
+            seq: js.seq,
             tau,
         };
         handle(&mut self.m, self.now, Event::Message(Msg::Torque(cmd)))
@@ -329,12 +335,7 @@ fn on_time_commands_arriving_bunched_are_no_miss() {
         // Both answered now: the first 1 ms after it was published (< 3 ms).
         for js in [first, r.js.clone()] {
             let tau = r.command(0.0);
-            let cmd = TorqueCommand {
-                t: js.t,
-                seq: js.seq,
-                tau,
-            };
-            handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
+            r.answer_state(&js, tau);
         }
     }
     let h = r.m.health.report(r.now);
@@ -347,12 +348,7 @@ fn on_time_commands_arriving_bunched_are_no_miss() {
     r.tick();
     let tau = r.command(0.0);
     r.answer(tau.clone());
-    let cmd = TorqueCommand {
-        t: skipped.t,
-        seq: skipped.seq,
-        tau,
-    };
-    handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
+    r.answer_state(&skipped, tau);
     let h2 = r.m.health.report(r.now);
     assert_eq!(h2.deadlines_missed, before + 1, "{h2:?}");
     assert_eq!(
