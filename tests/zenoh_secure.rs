@@ -624,12 +624,23 @@ fn operator_may_send_goals_and_disturbances() {
 /// selector is not, in lockstep: see deploy/README.md, "Secure deployment".)
 #[test]
 fn restarted_planner_is_picked_up_under_access_control() {
+    restart_under_access_control("planner");
+}
+
+#[test]
+fn restarted_selector_is_picked_up_under_access_control() {
+    restart_under_access_control("selector");
+}
+
+/// Lockstep under `--secure`: `peer` killed at t = 3 s and restarted; the
+/// run completes without a reference jump.
+fn restart_under_access_control(peer: &str) {
     let _turn = one_at_a_time();
     use dtp::up::secure::SecureRun;
     use dtp::up::{free_ports, Launch, PEERS};
     use dtp_peer::observe::{wait_then_announce, Observer};
 
-    let dir = harness::scratch("secure-restart");
+    let dir = harness::scratch(&format!("secure-restart-{peer}"));
     let mut sc = dtp_scenario::Scenario::builtin("free").unwrap();
     sc.run_time = 13.0;
     let params = sc.params();
@@ -688,10 +699,10 @@ fn restarted_planner_is_picked_up_under_access_control() {
         )
     };
     until(3.0, &mut procs);
-    let mut p = procs.remove("planner").unwrap();
+    let mut p = procs.remove(peer).unwrap();
     let _ = p.child.kill();
     let _ = p.child.wait();
-    procs.insert("planner".into(), spawn("planner"));
+    procs.insert(peer.into(), spawn(peer));
     until(sc.run_time, &mut procs);
     let sched = dtp_interfaces::Schedule::new(&params.timing);
     wait_for("the last messages", Duration::from_secs(10), || {

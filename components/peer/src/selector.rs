@@ -5,7 +5,8 @@
 //! publishes the lock state and the reference at every selector tick;
 //! answers queries for its newest lock state and the active goal (a
 //! restarted planner asks them). On start it asks the planner for its newest
-//! horizon, so a selector that starts late or restarts picks it up at once.
+//! horizon (waiting up to 3 s for the planner to be there), so a selector
+//! that starts late or restarts picks it up at once.
 
 use crate::shell::{self, Options, Stop};
 use crate::{exit, PeerArgs, PeerError};
@@ -27,6 +28,7 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
     let stop = Stop::new(a.peer.exit_on_stdin_close);
     let opts = Options {
         ask_timeout: Some(std::time::Duration::from_secs(1)),
+        ask_owner: Some(("planner", std::time::Duration::from_secs(3))),
         ..Options::default()
     };
     shell::run(machine, &session, &keys, a.peer.clock(), &stop, &opts)

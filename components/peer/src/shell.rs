@@ -90,6 +90,11 @@ pub struct Options {
     pub wait_for: Vec<String>,
     /// How long `Ask`s wait for answers.
     pub ask_timeout: Option<Duration>,
+    /// Before its `Ask`s, wait up to this long for this peer's liveliness
+    /// token (the one that answers them): a restarted selector under
+    /// `--secure` is dialled by the planner, which takes a moment to find
+    /// it back, and a query before that finds no one.
+    pub ask_owner: Option<(&'static str, Duration)>,
 }
 
 /// What the callbacks and the timer share.
@@ -321,6 +326,17 @@ pub fn run<M: Machine + 'static>(
         asks
     };
     let timeout = opts.ask_timeout.unwrap_or(Duration::from_millis(500));
+    if let (Some((owner, wait)), false) = (opts.ask_owner, asks.is_empty()) {
+        let since = Instant::now();
+        while since.elapsed() < wait
+            && !stop.is_set()
+            && !peers_alive(session, keys, Duration::from_millis(200))
+                .iter()
+                .any(|p| p == owner)
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
     for a in asks {
         if let Action::Ask(s) = a {
             for reply in ask(session, keys, s, timeout) {
