@@ -30,12 +30,8 @@ pub struct Args {
     /// How long to wait for the planner's answer, s.
     #[arg(long, default_value_t = 5.0)]
     pub timeout: f64,
-    /// First chunk(s) of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Robot name, second chunk of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
-    pub robot: String,
+    #[command(flatten)]
+    pub names: dtp_peer::KeyArgs,
     /// Print the reply as JSON.
     #[arg(long)]
     pub json: bool,
@@ -63,7 +59,7 @@ pub fn run(a: Args) -> i32 {
         eprintln!("dtp goal: {m}");
         2
     };
-    let keys = match Keys::new(&a.prefix, &a.robot) {
+    let keys = match a.names.keys() {
         Ok(k) => k,
         Err(e) => return bad(e.to_string()),
     };

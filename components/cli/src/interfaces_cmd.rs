@@ -1,23 +1,17 @@
 //! `dtp interfaces`: the wire protocol, machine-readable (`--json`) or as a
 //! table for people.
 
-use dtp_interfaces::Keys;
-
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Print the JSON description (schema version, keys, a JSON Schema per message).
     #[arg(long)]
     pub json: bool,
-    /// First chunk(s) of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Robot name, second chunk of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
-    pub robot: String,
+    #[command(flatten)]
+    pub names: dtp_peer::KeyArgs,
 }
 
 pub fn run(a: Args) -> i32 {
-    let keys = match Keys::new(&a.prefix, &a.robot) {
+    let keys = match a.names.keys() {
         Ok(k) => k,
         Err(e) => {
             eprintln!("dtp interfaces: {e}");

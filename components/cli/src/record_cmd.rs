@@ -8,7 +8,6 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use dtp_interfaces::Keys;
 use dtp_record::{Recorder, RunInfo, WriteOptions};
 use dtp_scenario::{Params, Scenario};
 
@@ -16,12 +15,8 @@ use dtp_scenario::{Params, Scenario};
 pub struct Args {
     #[command(flatten)]
     pub zenoh: dtp_peer::session::ZenohArgs,
-    /// First chunk(s) of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Robot name, second chunk of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
-    pub robot: String,
+    #[command(flatten)]
+    pub names: dtp_peer::KeyArgs,
     /// Key expression to record (default `<prefix>/<robot>/**`).
     #[arg(long)]
     pub keys: Option<String>,
@@ -104,7 +99,7 @@ pub fn run_info(
 
 fn record(a: &Args) -> anyhow::Result<()> {
     let bad = |e: String| anyhow::Error::new(crate::BadInput(e));
-    let keys = Keys::new(&a.prefix, &a.robot).map_err(|e| bad(e.to_string()))?;
+    let keys = a.names.keys().map_err(|e| bad(e.to_string()))?;
     if a.until.is_some_and(|u| !u.is_finite()) {
         return Err(bad("--until: must be finite".into()));
     }
@@ -121,8 +116,8 @@ fn record(a: &Args) -> anyhow::Result<()> {
     };
     let key_expr = a.keys.clone().unwrap_or_else(|| keys.all());
     let info = run_info(
-        &a.prefix,
-        &a.robot,
+        &a.names.prefix,
+        &a.names.robot,
         key_expr,
         scenario,
         params,

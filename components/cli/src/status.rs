@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use dtp_interfaces::{Health, Keys, Msg, PeerState, Topic};
+use dtp_interfaces::{Health, Msg, PeerState, Topic};
 use dtp_peer::link::{peers_alive, subscribe};
 use dtp_peer::session::ZenohArgs;
 
@@ -14,12 +14,8 @@ pub struct Args {
     /// How long to listen for health reports, s (they come at 2 Hz).
     #[arg(long, default_value_t = 1.5, value_name = "S")]
     pub wait: f64,
-    /// First chunk(s) of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Robot name, second chunk of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
-    pub robot: String,
+    #[command(flatten)]
+    pub names: dtp_peer::KeyArgs,
     /// Print JSON: `{"alive": [peers with a liveliness token], "health": {peer: Health}}`
     /// (the newest report of each peer heard, alive or not).
     #[arg(long)]
@@ -106,7 +102,7 @@ pub fn table(health: &BTreeMap<String, Health>, alive: &[String]) -> String {
 
 pub fn run(a: Args) -> i32 {
     dtp_peer::init_log();
-    let keys = match Keys::new(&a.prefix, &a.robot) {
+    let keys = match a.names.keys() {
         Ok(k) => k,
         Err(e) => {
             eprintln!("dtp status: {e}");

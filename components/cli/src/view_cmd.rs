@@ -7,19 +7,14 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use dtp_interfaces::Keys;
 use dtp_scenario::Params;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub zenoh: dtp_peer::session::ZenohArgs,
-    /// First chunk(s) of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Robot name, second chunk of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
-    pub robot: String,
+    #[command(flatten)]
+    pub names: dtp_peer::KeyArgs,
     /// The peers' parameter file (its robot section names the URDF; default
     /// the shipped arm).
     #[arg(long, value_name = "FILE")]
@@ -52,7 +47,7 @@ pub fn run(a: Args) -> i32 {
 
 fn view(a: &Args) -> anyhow::Result<()> {
     let bad = |e: String| anyhow::Error::new(crate::BadInput(e));
-    let keys = Keys::new(&a.prefix, &a.robot).map_err(|e| bad(e.to_string()))?;
+    let keys = a.names.keys().map_err(|e| bad(e.to_string()))?;
     if !(a.scene_hz.is_finite() && a.scene_hz >= 0.0) {
         return Err(bad("--scene-hz: must be >= 0".into()));
     }

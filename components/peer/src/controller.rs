@@ -5,7 +5,7 @@
 //! publishes the torque answering its `seq`, then the measured EE state. The
 //! work is done in the subscriber callbacks (the fastest path through zenoh).
 
-use crate::shell::{self, Options, Stop};
+use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
 
 #[derive(Debug, clap::Args)]
@@ -21,14 +21,5 @@ pub fn run(a: Args) -> i32 {
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
     let machine = dtp_scenario::machines::controller(&params, a.peer.time)?;
-    let session = a.peer.zenoh.open()?;
-    let stop = Stop::new(a.peer.exit_on_stdin_close);
-    shell::run(
-        machine,
-        &session,
-        &keys,
-        a.peer.clock(),
-        &stop,
-        &Options::default(),
-    )
+    a.peer.serve(&keys, machine, &Options::default())
 }

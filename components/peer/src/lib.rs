@@ -82,17 +82,30 @@ impl PeerError {
     }
 }
 
-/// Flags shared by the four peers.
+/// The names every key is built from: `<prefix>/<robot>/…`.
 #[derive(Debug, Clone, clap::Args)]
-pub struct PeerArgs {
-    #[command(flatten)]
-    pub zenoh: session::ZenohArgs,
+pub struct KeyArgs {
     /// First chunk(s) of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
     pub prefix: String,
     /// Robot name, second chunk of every key.
     #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
     pub robot: String,
+}
+
+impl KeyArgs {
+    pub fn keys(&self) -> Result<Keys, dtp_interfaces::keys::KeyError> {
+        Keys::new(&self.prefix, &self.robot)
+    }
+}
+
+/// Flags shared by the four peers.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PeerArgs {
+    #[command(flatten)]
+    pub zenoh: session::ZenohArgs,
+    #[command(flatten)]
+    pub names: KeyArgs,
     /// Component parameters (toml or json5, by extension): sections
     /// `timing`, `planner`, `selector`, `controller`, `sim`, `robot`, `goals`,
     /// `disturbances`; every field has a default.
@@ -121,7 +134,7 @@ impl PeerArgs {
         if !self.epoch.is_finite() {
             return Err(PeerError::flag("--epoch", "must be finite"));
         }
-        let keys = Keys::new(&self.prefix, &self.robot)?;
+        let keys = self.names.keys()?;
         let params = Params::load_or_default(self.params.as_deref())?;
         Ok((keys, params))
     }
@@ -129,6 +142,19 @@ impl PeerArgs {
     /// The shell's clock for these flags.
     pub fn clock(&self) -> shell::Clock {
         shell::Clock::new(self.time, self.epoch)
+    }
+
+    /// Opens the session and runs `machine` in the shell loop until stopped
+    /// (stdin closed with `--exit-on-stdin-close`, or the machine exits).
+    pub fn serve<M: dtp_interfaces::Machine + 'static>(
+        &self,
+        keys: &Keys,
+        machine: M,
+        opts: &shell::Options,
+    ) -> Result<i32, PeerError> {
+        let session = self.zenoh.open()?;
+        let stop = shell::Stop::new(self.exit_on_stdin_close);
+        shell::run(machine, &session, keys, self.clock(), &stop, opts)
     }
 }
 

@@ -7,7 +7,7 @@
 //! `timing.planner_hz` in this process's timer thread, so a slow solve never
 //! stalls the selector or the controller (other processes).
 
-use crate::shell::{self, Options, Stop};
+use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
 
 #[derive(Debug, clap::Args)]
@@ -23,14 +23,5 @@ pub fn run(a: Args) -> i32 {
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
     let machine = dtp_scenario::machines::planner(&params, a.peer.time)?;
-    let session = a.peer.zenoh.open()?;
-    let stop = Stop::new(a.peer.exit_on_stdin_close);
-    shell::run(
-        machine,
-        &session,
-        &keys,
-        a.peer.clock(),
-        &stop,
-        &Options::default(),
-    )
+    a.peer.serve(&keys, machine, &Options::default())
 }

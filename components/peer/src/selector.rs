@@ -8,7 +8,7 @@
 //! horizon (waiting up to 3 s for the planner to be there), so a selector
 //! that starts late or restarts picks it up at once.
 
-use crate::shell::{self, Options, Stop};
+use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
 
 #[derive(Debug, clap::Args)]
@@ -24,12 +24,10 @@ pub fn run(a: Args) -> i32 {
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
     let machine = dtp_scenario::machines::selector(&params, a.peer.time)?;
-    let session = a.peer.zenoh.open()?;
-    let stop = Stop::new(a.peer.exit_on_stdin_close);
     let opts = Options {
         ask_timeout: Some(std::time::Duration::from_secs(1)),
         ask_owner: Some(("planner", std::time::Duration::from_secs(3))),
         ..Options::default()
     };
-    shell::run(machine, &session, &keys, a.peer.clock(), &stop, &opts)
+    a.peer.serve(&keys, machine, &opts)
 }

@@ -7,7 +7,7 @@
 //! (re-publishing the state after `--resend-ms` without an answer); on the
 //! wall clock it steps every `dt` with the newest torque.
 
-use crate::shell::{self, Options, Stop};
+use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
 use dtp_sim::peer::SimPeerConfig;
 
@@ -57,11 +57,9 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
         None if lockstep => vec!["controller".into(), "selector".into(), "planner".into()],
         None => vec!["controller".into()],
     };
-    let session = a.peer.zenoh.open()?;
-    let stop = Stop::new(a.peer.exit_on_stdin_close);
     let opts = Options {
         wait_for,
         ..Options::default()
     };
-    shell::run(machine, &session, &keys, a.peer.clock(), &stop, &opts)
+    a.peer.serve(&keys, machine, &opts)
 }

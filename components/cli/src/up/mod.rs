@@ -23,7 +23,6 @@ pub mod secure;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use dtp_interfaces::Keys;
 use dtp_scenario::{Params, Scenario};
 
 pub use launch::{free_ports, Launch, PeerProc, PEERS};
@@ -58,12 +57,8 @@ pub struct Args {
     /// observer, sim (0 = pick free ports).
     #[arg(long, default_value_t = 0)]
     pub base_port: u16,
-    /// First chunk(s) of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Robot name, second chunk of every key.
-    #[arg(long, default_value = dtp_interfaces::keys::DEFAULT_ROBOT)]
-    pub robot: String,
+    #[command(flatten)]
+    pub names: dtp_peer::KeyArgs,
     /// Give up when simulated time stops advancing for this long, s.
     #[arg(long, default_value_t = 30.0)]
     pub stall_timeout: f64,
@@ -153,7 +148,7 @@ fn up(a: &Args) -> anyhow::Result<()> {
     params
         .validate()
         .map_err(|e| bad(format!("scenario parameters: {e}")))?;
-    Keys::new(&a.prefix, &a.robot).map_err(|e| bad(e.to_string()))?;
+    a.names.keys().map_err(|e| bad(e.to_string()))?;
     if let Some(c) = &a.credentials {
         secure::Credentials::load(c).map_err(|e| bad(format!("{e:#}")))?;
     }
@@ -182,8 +177,8 @@ fn up(a: &Args) -> anyhow::Result<()> {
         out: a.out.clone(),
         lockstep: !a.realtime,
         base_port: a.base_port,
-        prefix: a.prefix.clone(),
-        robot: a.robot.clone(),
+        prefix: a.names.prefix.clone(),
+        robot: a.names.robot.clone(),
         stall_timeout: a.stall_timeout,
         progress: !a.quiet,
         record: a.record.then(|| observe::RunRecord {
