@@ -147,7 +147,7 @@ fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let model = params.robot.load()?;
     let dof = model.dof();
     let mut sim = Sim::new(&params.sim_config(dof), model)?;
-    let js_out = publisher(&session, &keys, Topic::JointState, "sim")?;
+    let js_out = publisher(&session, &keys, Topic::JointState, "sim", false)?;
     let (tx, rx) = mpsc::channel::<(TorqueCommand, Instant)>();
     let _sub = subscribe(&session, &keys, Topic::Torque, move |m| {
         if let Some(Msg::Torque(m)) = m {

@@ -473,6 +473,10 @@ impl Machine for ControllerMachine {
         &[Topic::Torque, Topic::EeState, Topic::Health]
     }
 
+    fn drop_when_congested(&self) -> bool {
+        !self.lockstep()
+    }
+
     fn tick_period(&self) -> Option<f64> {
         Some(if self.lockstep() {
             self.safety.health_period

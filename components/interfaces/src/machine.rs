@@ -322,6 +322,15 @@ pub trait Machine: Send {
     }
     /// Period of [`Event::Tick`], s; `None` for no timer.
     fn tick_period(&self) -> Option<f64>;
+    /// Whether the shell may drop a publication when a link is congested
+    /// (its queue full: the link is cut or too slow) instead of blocking
+    /// until it drains. Lockstep must not lose a step, so blocking is the
+    /// default; on the wall clock a late message is worthless and a blocked
+    /// peer would stop its own clock and watchdogs (the sim's protective
+    /// stop) for as long as a cut link lasts.
+    fn drop_when_congested(&self) -> bool {
+        false
+    }
     /// Handles one event; appends the actions to perform to `out`.
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>);
     /// Called right after the actions of a `Tick` were performed, with the

@@ -12,18 +12,24 @@ use crate::PeerError;
 
 /// Declares the publisher of `topic`: JSON encoding, express (no batching:
 /// this is a control loop), blocking on congestion so lockstep never loses a
-/// step.
+/// step, or dropping (`droppable`: the wall clock, see
+/// `Machine::drop_when_congested`).
 pub fn publisher(
     session: &zenoh::Session,
     keys: &Keys,
     topic: Topic,
     peer: &str,
+    droppable: bool,
 ) -> Result<zenoh::pubsub::Publisher<'static>, PeerError> {
     let key = topic.key_of(keys, peer);
     session
         .declare_publisher(key.clone())
         .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
+        .congestion_control(if droppable {
+            CongestionControl::Drop
+        } else {
+            CongestionControl::Block
+        })
         .express(true)
         .wait()
         .map_err(|source| PeerError::Declare {

@@ -255,7 +255,8 @@ pub fn run<M: Machine + 'static>(
     let name = machine.name();
     let mut publishers = HashMap::new();
     for &t in machine.publications() {
-        publishers.insert(t, publisher(session, keys, t, name)?);
+        let droppable = machine.drop_when_congested();
+        publishers.insert(t, publisher(session, keys, t, name, droppable)?);
     }
     let subscriptions = machine.subscriptions();
     let services = machine.services();

@@ -729,6 +729,10 @@ impl Machine for PlannerMachine {
         &[Service::Goal, Service::NewestHorizon]
     }
 
+    fn drop_when_congested(&self) -> bool {
+        !self.lockstep()
+    }
+
     fn tick_period(&self) -> Option<f64> {
         Some(if self.lockstep() {
             self.safety.health_period

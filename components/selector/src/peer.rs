@@ -431,6 +431,10 @@ impl Machine for SelectorMachine {
         &[Service::NewestLock, Service::ActiveGoal]
     }
 
+    fn drop_when_congested(&self) -> bool {
+        !self.lockstep()
+    }
+
     fn tick_period(&self) -> Option<f64> {
         Some(if self.lockstep() {
             self.safety.health_period

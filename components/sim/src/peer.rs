@@ -518,6 +518,10 @@ impl Machine for SimMachine {
         &[Topic::JointState, Topic::Clock, Topic::Health]
     }
 
+    fn drop_when_congested(&self) -> bool {
+        !self.lockstep()
+    }
+
     fn tick_period(&self) -> Option<f64> {
         Some(if self.lockstep() {
             (self.cfg.resend.max(1e-3) / 4.0).min(self.cfg.safety.health_period)

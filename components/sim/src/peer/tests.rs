@@ -394,3 +394,12 @@ fn a_bad_disturbance_is_refused_and_a_good_one_added_on_the_active_clock() {
     let js = joints(&handle(&mut m, 0.0, Event::Message(torque(0, 0.0))));
     assert_eq!(js[0].interaction_force, [1.0; 3]);
 }
+
+#[test]
+fn on_the_wall_clock_a_congested_link_drops_publications_instead_of_stalling_the_arm() {
+    // A cut link fills zenoh's queue: blocking there would freeze the sim's
+    // steps, clock and protective stop until the link heals
+    // (tests/net_faults.rs measured 0.5 s); lockstep must never lose a step.
+    assert!(machine(TimeMode::Wall, f64::INFINITY, &[]).drop_when_congested());
+    assert!(!machine(TimeMode::Sim, f64::INFINITY, &[]).drop_when_congested());
+}
