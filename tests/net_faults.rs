@@ -203,9 +203,9 @@ fn launch(tag: &str, label: &str, layout: &Layout, sc: &Scenario) -> System {
     };
     let exe = harness::dtp_exe();
     let mut peers = Procs(Vec::new());
-    for p in 0..4 {
+    for (p, &role) in PEERS.iter().enumerate() {
         let mut args: Vec<String> = vec![
-            PEERS[p].into(),
+            role.into(),
             "--mode".into(),
             "peer".into(),
             "--listen".into(),
@@ -246,7 +246,7 @@ fn launch(tag: &str, label: &str, layout: &Layout, sc: &Scenario) -> System {
                 .map(String::from),
             );
         }
-        let log = std::fs::File::create(dir.join(format!("{}.log", PEERS[p]))).unwrap();
+        let log = std::fs::File::create(dir.join(format!("{role}.log"))).unwrap();
         let child = hosts
             .exec(layout.host[p], &exe)
             .args(&args)
@@ -255,7 +255,7 @@ fn launch(tag: &str, label: &str, layout: &Layout, sc: &Scenario) -> System {
             .stderr(Stdio::from(log))
             .spawn()
             .expect("spawn a peer in its namespace");
-        peers.0.push((PEERS[p].to_string(), child));
+        peers.0.push((role.to_string(), child));
     }
 
     // The observer: through the relays (a peer not listening yet closes the
@@ -648,7 +648,7 @@ fn a_partitioned_planner_host_leaves_the_motion_going_and_the_planner_is_followe
         .iter()
         .filter(|(at, m)| *at < w.cut.0 && matches!(m, Msg::PlannerStatus(_)))
         .map(|(at, _)| *at)
-        .last()
+        .next_back()
         .expect("planner statuses before the cut");
     let gap = (w.heal.0 - last_status).as_secs_f64();
     let said_silent = healths(&msgs, "selector").iter().any(|(at, h)| {
