@@ -28,8 +28,8 @@ pub mod strategy;
 pub mod tmin;
 
 pub use qp::{
-    HorizonProblem, HorizonSolver, Limits, Methods, QpError, SolveMethod, SolveReport, SolveStatus,
-    Weights,
+    ExportedQp, HorizonProblem, HorizonSolver, Limits, Methods, QpError, SolveMethod, SolveReport,
+    SolveStatus, Weights,
 };
 pub use strategy::{
     AcceptedGoal, AngularLimits, ComputationTimeEstimator, GoalRejection, PlanStatus, PlanStep,

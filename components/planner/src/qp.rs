@@ -222,6 +222,47 @@ impl Methods {
     }
 }
 
+/// One axis' QP as Clarabel receives it: minimise ½xᵀPx + qᵀx subject to
+/// Ax + s = b, s in (zero cone of `n_zero` rows) × (nonnegative cone of
+/// `n_nonneg` rows). P is upper triangular (here diagonal). See
+/// [`HorizonSolver::export_qps`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExportedQp {
+    pub n_vars: usize,
+    pub n_zero: usize,
+    pub n_nonneg: usize,
+    pub p: Csc,
+    pub q: Vec<f64>,
+    pub a: Csc,
+    pub b: Vec<f64>,
+    /// The first `n_jerks` variables are the scaled jerks ũ_0 … ũ_N.
+    pub n_jerks: usize,
+    /// u = ũ · `u_scale` (m/s³).
+    pub u_scale: f64,
+}
+
+/// A compressed-sparse-column matrix (as Clarabel's and SciPy's).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Csc {
+    pub m: usize,
+    pub n: usize,
+    pub colptr: Vec<usize>,
+    pub rowval: Vec<usize>,
+    pub nzval: Vec<f64>,
+}
+
+impl Csc {
+    fn of(c: &CscMatrix<f64>, values: Option<&[f64]>) -> Self {
+        Csc {
+            m: c.m,
+            n: c.n,
+            colptr: c.colptr.clone(),
+            rowval: c.rowval.clone(),
+            nzval: values.map_or_else(|| c.nzval.clone(), <[f64]>::to_vec),
+        }
+    }
+}
+
 /// Components of a per-axis state a constraint or cost row refers to.
 const POS: usize = 0;
 const VEL: usize = 1;
@@ -831,9 +872,9 @@ impl HorizonSolver {
         (true, steps)
     }
 
-    /// Clarabel on axis `ax`: fills P, q, b, solves, copies the jerks into
-    /// `scaled_u` and records the active rows as the next warm start.
-    fn clarabel(&mut self, ax: usize, d: &AxisData) -> Result<(SolverStatus, u32), QpError> {
+    /// Clarabel's data of one axis in scaled units: P's diagonal, q and b
+    /// (the structure is [`clarabel_structure`]'s).
+    fn fill_clarabel_data(&mut self, d: &AxisData) {
         let n = self.n;
         let nu = self.nu;
         let lay = self.layout;
@@ -896,7 +937,15 @@ impl HorizonSolver {
             self.b[row + 1] = d.jb;
             row += 2;
         }
+    }
 
+    /// Clarabel on axis `ax`: fills P, q, b, solves, copies the jerks into
+    /// `scaled_u` and records the active rows as the next warm start.
+    fn clarabel(&mut self, ax: usize, d: &AxisData) -> Result<(SolverStatus, u32), QpError> {
+        let n = self.n;
+        let nu = self.nu;
+        let lay = self.layout;
+        self.fill_clarabel_data(d);
         let cl = &mut self.clarabel;
         let solver = match &mut cl.solver {
             Some(s) => s,
@@ -1035,6 +1084,35 @@ impl HorizonSolver {
         self.report
     }
 
+    /// The QPs Clarabel solves for `pb`, one per axis, exactly as this solver
+    /// builds them (scaled units, see the module docs), for solving the same
+    /// problems elsewhere (`dtp bench` feeds them to Clarabel's and cvxpy's
+    /// Python APIs). The solution's first N+1 entries times
+    /// [`ExportedQp::u_scale`] are the axis' jerks in physical units.
+    pub fn export_qps(&mut self, pb: &HorizonProblem) -> Result<[ExportedQp; 3], QpError> {
+        pb.validate()?;
+        let (p, a, _) = clarabel_structure(self.n, &self.layout, &self.foh, &self.limits);
+        let mut out = Vec::with_capacity(3);
+        for ax in 0..3 {
+            let d = self.axis_data(pb, ax);
+            self.fill_clarabel_data(&d);
+            let big_t = pb.t_n - pb.t0;
+            out.push(ExportedQp {
+                n_vars: p.n,
+                n_zero: self.layout.n_eq_axis,
+                n_nonneg: self.layout.n_ineq_axis,
+                p: Csc::of(&p, Some(&self.p_vals)),
+                q: self.q.clone(),
+                a: Csc::of(&a, None),
+                b: self.b.clone(),
+                n_jerks: self.nu,
+                u_scale: d.l / (big_t * big_t * big_t),
+            });
+        }
+        out.try_into()
+            .map_err(|_| QpError::Setup("three axes expected".into()))
+    }
+
     /// Sample times `t_0 … t_N` of the last solve.
     pub fn times(&self) -> &[f64] {
         &self.t
@@ -1059,6 +1137,58 @@ impl HorizonSolver {
 #[allow(clippy::unwrap_used)] // tests: a panic is the failure report
 mod tests {
     use super::*;
+
+    /// The exported QPs, solved on their own by Clarabel, give the jerks the
+    /// solver answers (free and bound-active horizons, with and without
+    /// position rows).
+    #[test]
+    fn exported_qps_solved_alone_give_the_solvers_jerks() {
+        for set in ["free", "velocity_limited", "position_limited"] {
+            let set = crate::cases::case_set(set).unwrap();
+            let mut s = HorizonSolver::new(11, Weights::default(), set.limits).unwrap();
+            for pb in set.problems.iter().step_by(7) {
+                let r = s.solve(pb).unwrap();
+                assert_eq!(r.status, SolveStatus::Solved);
+                let want = s.inputs().to_vec();
+                let scale = want.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (ax, e) in s.export_qps(pb).unwrap().iter().enumerate() {
+                    let csc = |c: &Csc| {
+                        CscMatrix::new(
+                            c.m,
+                            c.n,
+                            c.colptr.clone(),
+                            c.rowval.clone(),
+                            c.nzval.clone(),
+                        )
+                    };
+                    let cones = [
+                        SupportedConeT::ZeroConeT(e.n_zero),
+                        SupportedConeT::NonnegativeConeT(e.n_nonneg),
+                    ];
+                    let mut c = DefaultSolver::new(
+                        &csc(&e.p),
+                        &e.q,
+                        &csc(&e.a),
+                        &e.b,
+                        &cones,
+                        settings(true),
+                    )
+                    .unwrap();
+                    c.solve();
+                    assert_eq!(c.solution.status, SolverStatus::Solved);
+                    for j in 0..e.n_jerks {
+                        let u = c.solution.x[j] * e.u_scale;
+                        assert!(
+                            (u - want[j][ax]).abs() <= 1e-5 * scale,
+                            "{} axis {ax} u_{j}: {u} vs {}",
+                            set.name,
+                            want[j][ax]
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn an_active_set_stopped_by_its_step_cap_falls_back_to_clarabel() {
