@@ -46,6 +46,11 @@ pub struct LoopStats {
     pub missed: usize,
     pub missed_share: f64,
     pub peers: Vec<String>,
+    /// Every round trip measured, µs (for `dtp bench`).
+    #[serde(skip)]
+    pub rtts_us: Vec<f64>,
+    /// Sizes of the joint state and torque payloads, bytes.
+    pub payload_bytes: [usize; 2],
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -87,7 +92,8 @@ pub fn run(a: Args) -> i32 {
     }
 }
 
-fn bench(a: &Args) -> anyhow::Result<LoopStats> {
+/// Runs the loop (see the module docs); the peers are stopped before it returns.
+pub fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let keys = Keys::default();
     std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
     let mut params = Params::default();
@@ -161,6 +167,7 @@ fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let mut rtts = Vec::with_capacity(total as usize);
     let mut missed = 0usize;
     let mut tau = vec![0.0; dof];
+    let mut payload_bytes = [0, 0];
     let offset = dtp_peer::wall_now(epoch) - sim.state().t;
     let start = Instant::now();
     for k in 0..total {
@@ -173,7 +180,11 @@ fn bench(a: &Args) -> anyhow::Result<LoopStats> {
         js.t += offset;
         let sent = Instant::now();
         let seq = js.seq;
-        put(&js_out, &Msg::JointState(js));
+        let js = Msg::JointState(js);
+        if k == warmup {
+            payload_bytes[0] = js.encode().map_or(0, |b| b.len());
+        }
+        put(&js_out, &js);
         let next_due = due + dt;
         let mut answered = false;
         loop {
@@ -186,6 +197,9 @@ fn bench(a: &Args) -> anyhow::Result<LoopStats> {
             }
             match rx.recv_timeout(limit - now) {
                 Ok((cmd, at)) if cmd.seq == seq => {
+                    if k == warmup {
+                        payload_bytes[1] = Msg::Torque(cmd.clone()).encode().map_or(0, |b| b.len());
+                    }
                     if k >= warmup {
                         rtts.push((at - sent).as_secs_f64() * 1e6);
                         if at > next_due {
@@ -225,5 +239,7 @@ fn bench(a: &Args) -> anyhow::Result<LoopStats> {
         missed,
         missed_share: missed as f64 / steps.max(1) as f64,
         peers: peers.iter().map(|s| s.to_string()).collect(),
+        rtts_us: rtts,
+        payload_bytes,
     })
 }

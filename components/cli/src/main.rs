@@ -4,6 +4,11 @@
 
 use clap::Parser;
 
+/// Counts allocations while `dtp bench` asks (its codec rows); otherwise
+/// the system allocator behind one relaxed atomic load.
+#[global_allocator]
+static ALLOC: dtp::bench::alloc::Counting = dtp::bench::alloc::Counting;
+
 fn main() {
     std::process::exit(dtp::dispatch(dtp::Cli::parse()));
 }

@@ -1,0 +1,265 @@
+//! CPU rows: `dtp up --realtime` for a few seconds, each of its children's
+//! and its own user + system time read from `/proc/<pid>/stat` every 250 ms
+//! (on the wall clock one simulated second is one second, so CPU seconds per
+//! simulated second is the share of one core). The figures are over sliding
+//! 1 s windows after a 1 s warm-up; `dtp up` itself is the observer. And the arms count: N such runs side by side.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use serde_json::json;
+
+use super::stats::{Row, Stats};
+use crate::up::PEERS;
+
+/// USER_HZ; 100 on Linux.
+const TICKS: f64 = 100.0;
+
+/// (parent pid, user + system time in s) of `pid`.
+fn stat(pid: u32) -> Option<(u32, f64)> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let f: Vec<&str> = s.rsplit_once(')')?.1.split_whitespace().collect();
+    let ppid = f.get(1)?.parse().ok()?;
+    let ut: f64 = f.get(11)?.parse().ok()?;
+    let st: f64 = f.get(12)?.parse().ok()?;
+    Some((ppid, (ut + st) / TICKS))
+}
+
+/// The subcommand a `dtp` process runs (`planner`, …) or the program's name.
+fn role(pid: u32) -> Option<String> {
+    let c = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let args: Vec<String> = c
+        .split(|b| *b == 0)
+        .map(|a| String::from_utf8_lossy(a).into_owned())
+        .collect();
+    let sub = args.get(1)?;
+    Some(if PEERS.contains(&sub.as_str()) {
+        sub.clone()
+    } else {
+        args[0].rsplit('/').next().unwrap_or("?").to_string()
+    })
+}
+
+/// Direct children of `parent`.
+fn children(parent: u32) -> Vec<u32> {
+    let Ok(d) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    d.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|p| stat(*p).is_some_and(|(pp, _)| pp == parent))
+        .collect()
+}
+
+/// `dtp up` arguments of one arm on the wall clock.
+fn up_args(robot: &str, out: &Path, seconds: f64) -> Vec<String> {
+    let mut v: Vec<String> = [
+        "up",
+        "--realtime",
+        "--scenario",
+        "interrupted",
+        "--quiet",
+        "--no-plots",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    v.extend([
+        "--until".into(),
+        format!("{seconds}"),
+        "--stall-timeout".into(),
+        "60".into(),
+        "--robot".into(),
+        robot.into(),
+        "--out".into(),
+        out.display().to_string(),
+    ]);
+    v
+}
+
+/// CPU share of one core per peer and for the observer.
+pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
+    match measure(out, seconds) {
+        Ok(r) => r,
+        Err(e) => ["cpu.arm", "cpu.observer"]
+            .iter()
+            .map(|id| Row::new(*id, "cpu", *id).skip(format!("failed: {e:#}")))
+            .collect(),
+    }
+}
+
+fn measure(out: &Path, seconds: f64) -> anyhow::Result<Vec<Row>> {
+    let exe = std::env::current_exe()?;
+    let mut child = Command::new(&exe)
+        .args(up_args("bench", &out.join("cpu"), seconds))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("starting dtp up")?;
+    let up = child.id();
+    // Samples per role: (wall s since start, cpu s).
+    let mut samples: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    let start = Instant::now();
+    let mut first_all: Option<f64> = None;
+    let status = loop {
+        if let Some(s) = child.try_wait()? {
+            break s;
+        }
+        let t = start.elapsed().as_secs_f64();
+        let mut seen = Vec::new();
+        for pid in children(up) {
+            if let (Some(r), Some((_, cpu))) = (role(pid), stat(pid)) {
+                if PEERS.contains(&r.as_str()) {
+                    seen.push(r.clone());
+                    samples.entry(r).or_default().push((t, cpu));
+                }
+            }
+        }
+        if let Some((_, cpu)) = stat(up) {
+            samples.entry("observer".into()).or_default().push((t, cpu));
+        }
+        if first_all.is_none() && seen.len() == PEERS.len() {
+            first_all = Some(t);
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    };
+    if !status.success() {
+        let mut err = String::new();
+        if let Some(mut e) = child.stderr.take() {
+            let _ = std::io::Read::read_to_string(&mut e, &mut err);
+        }
+        anyhow::bail!("dtp up exited with {status}: {}", err.trim());
+    }
+    let from = first_all.context("the four peers were never seen running")? + 1.0;
+    // Per role, the share of each sampling window after the warm-up, and
+    // over the whole steady window.
+    let window = |v: &[(f64, f64)]| -> (Vec<f64>, f64, f64) {
+        let v: Vec<&(f64, f64)> = v.iter().filter(|(t, _)| *t >= from).collect();
+        // Sliding windows of ≥ 1 s (CPU time has 10 ms resolution).
+        let shares = (0..v.len())
+            .filter_map(|i| {
+                let j = (i..v.len()).find(|&j| v[j].0 >= v[i].0 + 1.0)?;
+                Some(100.0 * (v[j].1 - v[i].1) / (v[j].0 - v[i].0))
+            })
+            .collect();
+        match (v.first(), v.last()) {
+            (Some(a), Some(b)) if b.0 > a.0 => {
+                (shares, 100.0 * (b.1 - a.1) / (b.0 - a.0), b.0 - a.0)
+            }
+            _ => (shares, f64::NAN, 0.0),
+        }
+    };
+    let mut rows = Vec::new();
+    let mut total = 0.0;
+    let mut per_peer = serde_json::Map::new();
+    let mut sum_windows: Vec<f64> = Vec::new();
+    for p in PEERS {
+        let (shares, whole, span) = window(samples.get(p).map_or(&[][..], |v| v));
+        total += whole;
+        per_peer.insert(p.to_string(), json!(whole));
+        for (i, s) in shares.iter().enumerate() {
+            if i < sum_windows.len() {
+                sum_windows[i] += s;
+            } else {
+                sum_windows.push(*s);
+            }
+        }
+        rows.push(
+            Row::new(
+                format!("cpu.{p}"),
+                "cpu",
+                format!("CPU, {p} peer (% of one core = CPU ms per simulated s / 10)"),
+            )
+            .unit("%")
+            .samples(shares)
+            .extra(json!({"whole_window_percent": whole, "window_s": span})),
+        );
+    }
+    rows.insert(
+        0,
+        Row::new("cpu.arm", "cpu", "CPU, one arm's four peers together (% of one core)")
+            .unit("%")
+            .samples(sum_windows)
+            .extra(json!({"whole_window_percent": total, "per_peer_percent": per_peer, "seconds": seconds})),
+    );
+    let (shares, whole, span) = window(samples.get("observer").map_or(&[][..], |v| v));
+    rows.push(
+        Row::new(
+            "cpu.observer",
+            "cpu",
+            "CPU, dtp up's observer (% of one core)",
+        )
+        .unit("%")
+        .samples(shares)
+        .extra(json!({"whole_window_percent": whole, "window_s": span})),
+    );
+    Ok(rows)
+}
+
+/// How many arms run side by side with every run reaching its target, < 1 %
+/// deadlines missed and ≤ 60 N on the holder: `counts` in increasing order,
+/// stopping at the first that fails.
+pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64) -> Vec<Row> {
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => return vec![Row::new("arms.carried", "arms", "arms").skip(e.to_string())],
+    };
+    let mut carried = 0;
+    let mut tried = Vec::new();
+    for &n in counts {
+        let children: Vec<_> = (0..n)
+            .map(|k| {
+                Command::new(&exe)
+                    .args(up_args(
+                        &format!("arm{k}"),
+                        &out.join(format!("arms{n}/arm{k}")),
+                        seconds,
+                    ))
+                    .stdout(Stdio::piped())
+                    .stderr(Stdio::null())
+                    .spawn()
+            })
+            .collect();
+        let mut ok = true;
+        let mut runs = Vec::new();
+        for c in children {
+            let run = c
+                .ok()
+                .and_then(|c| c.wait_with_output().ok())
+                .and_then(|o| serde_json::from_slice::<dtp_scenario::Summary>(&o.stdout).ok());
+            match run {
+                Some(s) => {
+                    let missed = s.faults.get("sim").map_or(0, |h| h.deadlines_missed);
+                    let share = missed as f64 / (seconds * 1000.0);
+                    let pass = s.reached && share < 0.01 && s.max_interaction_force_n <= 60.0;
+                    ok &= pass;
+                    runs.push(json!({
+                        "reached": s.reached, "deadlines_missed_share": share,
+                        "max_force_n": s.max_interaction_force_n, "pass": pass,
+                    }));
+                }
+                None => {
+                    ok = false;
+                    runs.push(
+                        json!({"pass": false, "error": "dtp up failed or printed no summary"}),
+                    );
+                }
+            }
+        }
+        tried.push(json!({"arms": n, "pass": ok, "runs": runs}));
+        if !ok {
+            break;
+        }
+        carried = n;
+    }
+    vec![Row::new(
+        "arms.carried",
+        "arms",
+        "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N)",
+    )
+    .unit("arms")
+    .stats(Stats::single(carried as f64), "none tried")
+    .extra(json!({"tried": tried, "seconds": seconds}))]
+}

@@ -1,0 +1,160 @@
+//! `dtp bench --quick` as a user runs it: the JSON it writes has the
+//! documented structure, every row either has numbers or says why not, and
+//! every ratio is finite. No timing is asserted: performance is measured by
+//! the command, not timed by tests.
+#![allow(clippy::unwrap_used)] // tests: a panic is the failure report
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use serde_json::Value;
+
+#[test]
+fn quick_bench_writes_a_complete_table() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let work = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bench-quick");
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).unwrap();
+    let out = work.join("bench.json");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dtp"));
+    cmd.args(["bench", "--quick", "--out"])
+        .arg(&out)
+        .arg("--work")
+        .arg(work.join("work"));
+    // The repository's venv when it exists (tests/run_all.sh makes it);
+    // without it the Python rows must say they were skipped.
+    let venv = root.join(".venv/bin/python");
+    let with_python = venv.exists();
+    if with_python {
+        cmd.arg("--python").arg(&venv);
+    }
+    let o = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "dtp bench failed:\n{stderr}");
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("| row | unit | p50 | p99 | max |"),
+        "{table}"
+    );
+
+    let doc: Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(doc["schema"], 1);
+    assert_eq!(doc["quick"], true);
+    let m = &doc["machine"];
+    assert!(m["nproc"].as_u64().unwrap() >= 1);
+    assert!(m["cpu_model"].is_string());
+    for k in ["load_average_start", "load_average_end"] {
+        assert_eq!(m[k].as_array().unwrap().len(), 3, "{k}");
+    }
+    let rows = doc["rows"].as_array().unwrap();
+    let ids: Vec<&str> = rows.iter().map(|r| r["id"].as_str().unwrap()).collect();
+    for r in rows {
+        let id = r["id"].as_str().unwrap();
+        for k in ["group", "what", "unit"] {
+            assert!(r[k].is_string(), "{id}: {k}");
+        }
+        match (&r["stats"], &r["skipped"]) {
+            (Value::Object(s), Value::Null) => {
+                let f = |k: &str| s[k].as_f64().unwrap();
+                assert!(s["n"].as_u64().unwrap() >= 1, "{id}");
+                for k in ["p50", "p99", "max"] {
+                    assert!(f(k).is_finite() && f(k) >= 0.0, "{id}: {k}");
+                }
+                assert!(f("p50") <= f("p99") && f("p99") <= f("max"), "{id}: {s:?}");
+            }
+            (Value::Null, Value::String(why)) => assert!(!why.is_empty(), "{id}"),
+            (s, w) => panic!("{id}: stats {s} and skipped {w}: exactly one must be set"),
+        }
+        for x in r["ratios"].as_array().unwrap() {
+            let against = x["against"].as_str().unwrap();
+            assert!(
+                ids.contains(&against),
+                "{id}: ratio against unknown row {against}"
+            );
+            for k in ["p50", "p99", "max"] {
+                let v = x[k].as_f64().unwrap();
+                assert!(v.is_finite() && v > 0.0, "{id} vs {against}: {k} = {v}");
+            }
+        }
+    }
+    // Every row the issue asks for is there (with numbers or a reason).
+    let mut want: Vec<String> = Vec::new();
+    for set in dtp_planner::cases::NAMES {
+        for s in [
+            "warm",
+            "cold",
+            "warm.clarabel_rs",
+            "warm.clarabel_py",
+            "cold.clarabel_py",
+            "warm.cvxpy",
+        ] {
+            want.push(format!("horizon.{set}.{s}"));
+        }
+    }
+    for id in [
+        "selector.tick",
+        "controller.step",
+        "sim.step",
+        "robot.aba",
+        "robot.crba",
+        "robot.aba.pinocchio",
+        "robot.crba.pinocchio",
+        "loop.rtt",
+        "loop.pingpong",
+        "cpu.arm",
+        "cpu.planner",
+        "cpu.selector",
+        "cpu.controller",
+        "cpu.sim",
+        "cpu.observer",
+    ] {
+        want.push(id.into());
+    }
+    for t in [
+        "JointState",
+        "TorqueCommand",
+        "EeState",
+        "Reference",
+        "Horizon",
+    ] {
+        for d in ["encode", "decode"] {
+            want.push(format!("codec.{t}.{d}"));
+        }
+    }
+    for w in &want {
+        assert!(ids.contains(&w.as_str()), "row {w} missing from {ids:?}");
+    }
+    let row = |id: &str| rows.iter().find(|r| r["id"] == id).unwrap();
+    // The rows of dtp itself always have numbers; so do the allocation counts.
+    for id in [
+        "horizon.free.warm",
+        "robot.aba",
+        "codec.JointState.decode",
+        "loop.rtt",
+        "cpu.arm",
+    ] {
+        assert!(row(id)["stats"].is_object(), "{id}: {}", row(id)["skipped"]);
+    }
+    assert!(row("codec.JointState.decode")["extra"]["allocations_per_message"].is_number());
+    // A comparison whose both rows have numbers has its ratio.
+    for (id, against) in [
+        ("horizon.free.warm", "horizon.free.warm.clarabel_py"),
+        ("robot.aba", "robot.aba.pinocchio"),
+        ("loop.rtt", "loop.pingpong"),
+    ] {
+        if row(against)["stats"].is_object() {
+            let r = row(id)["ratios"].as_array().unwrap();
+            assert!(
+                r.iter().any(|x| x["against"] == against),
+                "{id}: no ratio vs {against}"
+            );
+        } else {
+            assert!(
+                !with_python || against == "loop.pingpong",
+                "{against} skipped: {}",
+                row(against)["skipped"]
+            );
+        }
+    }
+    assert!(doc["skipped_groups"].is_array());
+}
