@@ -289,7 +289,12 @@ fn ratio(x: f64) -> String {
         format!("{x:.2}")
     } else {
         let digits = (2 - x.log10().floor() as i32).max(0) as usize;
-        format!("{x:.digits$} (1/{:.0})", 1.0 / x)
+        let inv = 1.0 / x;
+        if inv < 10.0 {
+            format!("{x:.digits$} (1/{inv:.1})")
+        } else {
+            format!("{x:.digits$} (1/{inv:.0})")
+        }
     }
 }
 
