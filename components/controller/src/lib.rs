@@ -292,6 +292,7 @@ impl Controller {
             quaternion_xyzw: [q.i, q.j, q.k, q.w],
             angular_velocity: [v[3], v[4], v[5]],
             angular_acceleration: [a[3], a[4], a[5]],
+            estimated_force: None,
         })
     }
 

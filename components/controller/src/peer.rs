@@ -26,6 +26,17 @@
 //!   one alone means holding for that step — so a forged far reference that
 //!   races the real one for the very tick a step is waiting on makes that
 //!   step hold; forgeries are what the ACL of `dtp up --secure` prevents).
+//! - **Contact observer** ([`ControllerMachine::with_observer`]): every
+//!   joint state also advances a [`MomentumObserver`] on the controller's
+//!   model, with the torque this machine commanded for the previous step
+//!   (what the sim applied since) over the time between the two states, and
+//!   the EE state carries its tip-force estimate (`estimated_force`). The
+//!   first joint state, and one more than
+//!   `joint_state_timeout` after the last command (a restarted sim, a cut
+//!   link: the torque applied meanwhile is unknown) restart it from a zero
+//!   estimate. Only what was commanded is known here: a protective stop of
+//!   the sim, or the wall-clock sim applying a stale command, shows up as
+//!   an external force.
 
 use std::collections::BTreeMap;
 
@@ -37,7 +48,7 @@ use dtp_interfaces::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::Controller;
+use crate::{Controller, MomentumObserver};
 
 /// The controller's safe-state rules; documented defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -155,6 +166,9 @@ pub struct ControllerMachine {
     arm_stopped: bool,
     tau: Vec<f64>,
     health: HealthMonitor,
+    /// The contact observer, and the time of the state it last saw.
+    observer: Option<MomentumObserver>,
+    observed_t: Option<f64>,
 }
 
 impl ControllerMachine {
@@ -186,6 +200,56 @@ impl ControllerMachine {
             arm_stopped: false,
             tau: vec![0.0; dof],
             health: HealthMonitor::new("controller", safety.health_period),
+            observer: None,
+            observed_t: None,
+        }
+    }
+
+    /// Runs `observer` (built on the controller's model) on every joint
+    /// state and publishes its tip-force estimate on the EE state.
+    pub fn with_observer(mut self, observer: MomentumObserver) -> Self {
+        self.observer = Some(observer);
+        self
+    }
+
+    /// The contact observer, if one runs.
+    pub fn observer(&self) -> Option<&MomentumObserver> {
+        self.observer.as_ref()
+    }
+
+    /// Advances the observer to `js` (once per state) and returns its
+    /// estimate; `None` without an observer or if the state is refused.
+    fn observe(&mut self, js: &JointState) -> Option<[f64; 3]> {
+        let obs = self.observer.as_mut()?;
+        if self.observed_t == Some(js.t) {
+            return Some(obs.external_force());
+        }
+        // The torque applied since the last state: our last command, if it
+        // answered that state and the gap is a step, not an outage.
+        let applied = self.answered.as_ref().filter(|a| {
+            Some(a.t) == self.observed_t
+                && js.t > a.t
+                && js.t - a.t <= self.safety.joint_state_timeout
+        });
+        let (tau, dt) = match applied {
+            Some(a) => (&a.tau[..], js.t - a.t),
+            None => {
+                obs.reset();
+                // Checked but not used on a (re)start.
+                (&self.tau[..], 1.0)
+            }
+        };
+        match obs.update(js, tau, dt) {
+            Ok(()) => {
+                self.observed_t = Some(js.t);
+                Some(obs.external_force())
+            }
+            Err(_) => {
+                // The step itself refuses the same state and says why.
+                obs.reset();
+                self.observed_t = None;
+                None
+            }
         }
     }
 
@@ -254,7 +318,8 @@ impl ControllerMachine {
         if js.seq == 0 {
             // The selector's and planner's state at t = 0 (window 0).
             match self.core.measure(&js) {
-                Ok(ee) => {
+                Ok(mut ee) => {
+                    ee.estimated_force = self.observe(&js);
                     out.push(Action::Publish(Msg::EeState(ee)));
                     self.last_ee = Some(ee);
                 }
@@ -372,8 +437,10 @@ impl ControllerMachine {
     }
 
     fn compute(&mut self, js: &JointState, r: &Reference, out: &mut Vec<Action>) {
+        let force = self.observe(js);
         match self.core.step(js, r, &mut self.tau) {
-            Ok(ee) => {
+            Ok(mut ee) => {
+                ee.estimated_force = force;
                 let cmd = TorqueCommand {
                     t: js.t,
                     seq: js.seq,

@@ -22,6 +22,7 @@ fn bench(c: &mut Criterion) {
         quaternion_xyzw: [0.6, 0.8, 0.0, 0.0],
         angular_velocity: [0.0; 3],
         angular_acceleration: [0.0; 3],
+        estimated_force: None,
     };
     let tc = TorqueCommand {
         t: 12.345,

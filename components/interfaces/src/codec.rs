@@ -490,6 +490,11 @@ impl Message for EeState {
         f("quaternion_xyzw", QUAT, "tip orientation"),
         f("angular_velocity", V3, "rad/s, base frame"),
         f("angular_acceleration", V3, "rad/s^2 (filtered estimate)"),
+        f(
+            "estimated_force",
+            Ty::Optional(&V3),
+            "external force on the tip estimated by the controller's momentum observer, N, base frame; absent without an observer",
+        ),
     ];
 }
 

@@ -126,6 +126,11 @@ pub struct EeState {
     pub angular_velocity: [f64; 3],
     /// Angular acceleration estimate, base frame, rad/s².
     pub angular_acceleration: [f64; 3],
+    /// External force on the tip estimated by the controller's momentum
+    /// observer from joint torques (not a force sensor), base frame, N;
+    /// absent when no observer runs (the point-mass plant, older peers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimated_force: Option<[f64; 3]>,
 }
 
 impl EeState {

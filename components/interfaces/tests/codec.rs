@@ -164,9 +164,10 @@ proptest! {
     }
 
     #[test]
-    fn ee_roundtrip(t in num(), p in v3(), v in v3(), a in v3(), q in v4(), w in v3(), dw in v3()) {
+    fn ee_roundtrip(t in num(), p in v3(), v in v3(), a in v3(), q in v4(), w in v3(), dw in v3(),
+                    f in proptest::option::of(v3())) {
         roundtrip(&EeState { t, position: p, velocity: v, acceleration: a, quaternion_xyzw: q,
-                             angular_velocity: w, angular_acceleration: dw });
+                             angular_velocity: w, angular_acceleration: dw, estimated_force: f });
     }
 
     #[test]
@@ -234,6 +235,41 @@ fn accepts_hand_written_payload() {
     let e = dec_ee(&ee_json()).unwrap();
     assert_eq!(e.position, [0.1, 0.2, 0.3]);
     assert_eq!(e.quaternion_xyzw[3], 1.0);
+    // An EE state from a peer without an observer has no estimated force.
+    assert_eq!(e.estimated_force, None);
+}
+
+/// The observer's force is optional on the wire (older peers neither send
+/// nor expect it) and checked like every other vector when present.
+#[test]
+fn estimated_force_is_optional_and_checked() {
+    let mut v = ee_json();
+    v["estimated_force"] = json!([1.5, -2.0, 0.25]);
+    assert_eq!(dec_ee(&v).unwrap().estimated_force, Some([1.5, -2.0, 0.25]));
+    v["estimated_force"] = json!(null);
+    assert_eq!(dec_ee(&v).unwrap().estimated_force, None);
+    v["estimated_force"] = json!([1.0, 2.0]);
+    assert_eq!(
+        dec_ee(&v),
+        Err(CodecError::WrongSize {
+            field: "estimated_force".into(),
+            expected: 3,
+            found: 2
+        })
+    );
+    let mut e = dec_ee(&ee_json()).unwrap();
+    let text = String::from_utf8(encode(&e).unwrap()).unwrap();
+    assert!(
+        !text.contains("estimated_force"),
+        "absent when None: {text}"
+    );
+    e.estimated_force = Some([f64::NAN, 0.0, 0.0]);
+    assert_eq!(
+        encode(&e),
+        Err(CodecError::NonFinite {
+            field: "estimated_force[0]".into()
+        })
+    );
 }
 
 #[test]
@@ -488,6 +524,7 @@ fn description_matches_encoding() {
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
         angular_velocity: [0.0; 3],
         angular_acceleration: [0.0; 3],
+        estimated_force: None,
     };
     let v: Value = serde_json::from_slice(&encode(&ee).unwrap()).unwrap();
     let schema = json_schema::<EeState>();

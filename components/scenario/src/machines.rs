@@ -3,7 +3,7 @@
 //! them here, so both run the same machines with the same settings.
 
 use dtp_controller::peer::ControllerMachine;
-use dtp_controller::Controller;
+use dtp_controller::{Controller, MomentumObserver};
 use dtp_interfaces::TimeMode;
 use dtp_planner::peer::PlannerMachine;
 use dtp_planner::Planner;
@@ -55,15 +55,20 @@ pub fn selector(p: &Params, mode: TimeMode) -> Result<SelectorMachine, BuildErro
     ))
 }
 
+/// The controller machine with its contact observer ([`Params::observer`]),
+/// both on the robot's (nominal) model.
 pub fn controller(p: &Params, mode: TimeMode) -> Result<ControllerMachine, BuildError> {
-    let core = Controller::new(&p.controller, p.robot.load()?)?;
+    let model = p.robot.load()?;
+    let observer = MomentumObserver::new(&p.observer_config(model.dof()), model.clone())?;
+    let core = Controller::new(&p.controller, model)?;
     Ok(ControllerMachine::new(
         core,
         &p.timing,
         mode,
         &p.safety.controller,
         p.selector_config()?.d_max,
-    ))
+    )
+    .with_observer(observer))
 }
 
 /// The simulator machine; `peer.mode` is the clock (its `safety` is taken

@@ -110,6 +110,12 @@ pub struct Params {
     /// resolved with `controller.stiffness` when the selector is built.
     pub selector: dtp_selector::SelectorParams,
     pub controller: dtp_controller::ControllerConfig,
+    /// The controller peer's contact observer (generalised momentum, on the
+    /// controller's model), whose tip-force estimate goes out on the EE
+    /// state. `viscous_friction` empty = the simulator's default
+    /// (`dtp_sim::DEFAULT_VISCOUS_FRICTION` on every joint): the friction the
+    /// nominal model has; give zeros for none.
+    pub observer: dtp_controller::ObserverConfig,
     /// Simulator settings; `q0` empty = the arm's home pose.
     pub sim: dtp_sim::SimConfig,
     pub robot: RobotSpec,
@@ -164,6 +170,14 @@ impl Params {
         self.controller
             .validate()
             .map_err(|e| invalid("controller", e))?;
+        // Per-joint values need the robot's joint count.
+        let obs = &self.observer;
+        let dof = if obs.viscous_friction.is_empty() && obs.coulomb_friction.is_empty() {
+            0
+        } else {
+            self.robot.load()?.dof()
+        };
+        obs.validate(dof).map_err(|e| invalid("observer", e))?;
         self.selector_config()?;
         let sf = &self.safety;
         sf.planner
@@ -216,6 +230,16 @@ impl Params {
         self.selector
             .resolve(&self.controller.stiffness)
             .map_err(|e| invalid("selector", e))
+    }
+
+    /// The controller's observer config for a robot with `dof` joints (the
+    /// default viscous friction filled in).
+    pub fn observer_config(&self, dof: usize) -> dtp_controller::ObserverConfig {
+        let mut cfg = self.observer.clone();
+        if cfg.viscous_friction.is_empty() {
+            cfg.viscous_friction = vec![dtp_sim::DEFAULT_VISCOUS_FRICTION; dof];
+        }
+        cfg
     }
 
     /// The simulator config for the robot: `q0` defaults to the shipped

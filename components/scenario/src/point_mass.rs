@@ -134,6 +134,7 @@ impl PointMass {
             quaternion_xyzw: self.q,
             angular_velocity: self.w,
             angular_acceleration: [0.0; 3],
+            estimated_force: None,
         }
     }
 

@@ -36,6 +36,10 @@ pub struct TraceRow {
     pub q: [f64; 4],
     /// Moment between the end-effector and its holder, N·m.
     pub torque: [f64; 3],
+    /// The controller's observer estimate of `force` (on the EE state the
+    /// selector saw), N; `None` without an observer (the point mass).
+    #[serde(default)]
+    pub estimated_force: Option<[f64; 3]>,
 }
 
 impl TraceRow {
@@ -56,6 +60,7 @@ impl TraceRow {
             ref_q: r.quaternion_xyzw,
             q: ee.quaternion_xyzw,
             torque,
+            estimated_force: ee.estimated_force,
         }
     }
 }
@@ -178,6 +183,12 @@ pub struct Summary {
     pub max_tracking_error_m: f64,
     /// Total time the selector spent locked.
     pub locked_time_s: f64,
+    /// First selector tick with the reference locked.
+    #[serde(default)]
+    pub first_locked_s: Option<f64>,
+    /// Largest force the controller's observer estimated (None without one).
+    #[serde(default)]
+    pub max_estimated_force_n: Option<f64>,
     pub mean_measured_ct_s: Option<f64>,
     pub last_estimated_ct_s: Option<f64>,
     pub selector_ticks: usize,
@@ -288,6 +299,12 @@ pub fn summarize(tr: &Trace) -> Summary {
             .map(|r| norm(sub(r.ref_p, r.p)))
             .fold(0.0, f64::max),
         locked_time_s: locked_time,
+        first_locked_s: tr.rows.iter().find(|r| r.locked).map(|r| r.t),
+        max_estimated_force_n: tr
+            .rows
+            .iter()
+            .filter_map(|r| r.estimated_force.map(norm))
+            .reduce(f64::max),
         mean_measured_ct_s: if measured.is_empty() {
             None
         } else {
@@ -314,7 +331,7 @@ pub fn write_files(dir: &Path, tr: &Trace, summary: &Summary) -> std::io::Result
     let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("trace.csv"))?);
     writeln!(
         f,
-        "t,horizon_id,locked,t_cum,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,ref_ax,ref_ay,ref_az,x,y,z,vx,vy,vz,fx,fy,fz,ref_qx,ref_qy,ref_qz,ref_qw,qx,qy,qz,qw,mx,my,mz"
+        "t,horizon_id,locked,t_cum,ref_x,ref_y,ref_z,ref_vx,ref_vy,ref_vz,ref_ax,ref_ay,ref_az,x,y,z,vx,vy,vz,fx,fy,fz,ref_qx,ref_qy,ref_qz,ref_qw,qx,qy,qz,qw,mx,my,mz,est_fx,est_fy,est_fz"
     )?;
     for r in &tr.rows {
         write!(
@@ -338,6 +355,10 @@ pub fn write_files(dir: &Path, tr: &Trace, summary: &Summary) -> std::io::Result
             .chain(&r.torque)
         {
             write!(f, ",{v}")?;
+        }
+        match r.estimated_force {
+            Some(e) => write!(f, ",{},{},{}", e[0], e[1], e[2])?,
+            None => write!(f, ",,,")?,
         }
         writeln!(f)?;
     }

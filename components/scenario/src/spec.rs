@@ -426,6 +426,7 @@ impl Scenario {
             planner: self.effective_planner(),
             selector: self.effective_selector(),
             controller: dtp_controller::ControllerConfig::default(),
+            observer: dtp_controller::ObserverConfig::default(),
             sim: dtp_sim::SimConfig {
                 dt,
                 ..dtp_sim::SimConfig::with_q0(&dtp_robot::arm6::HOME_Q)

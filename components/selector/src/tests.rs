@@ -39,6 +39,7 @@ fn ee_q(t: f64, p: [f64; 3], q: [f64; 4]) -> EeState {
         quaternion_xyzw: q,
         angular_velocity: [0.0; 3],
         angular_acceleration: [0.0; 3],
+        estimated_force: None,
     }
 }
 

@@ -340,3 +340,122 @@ fn lockstep_prefers_a_close_reference_and_drops_steps_out_of_sequence() {
     assert_eq!(torque_of(&out), expected_tau(&[0], 0, &hold));
     assert_eq!(m.state(), PeerState::Holding);
 }
+
+// ------------------------------------------------ the contact observer
+
+fn observed_machine(mode: TimeMode) -> ControllerMachine {
+    let model = arm6::load().expect("arm");
+    let cfg = crate::ObserverConfig {
+        viscous_friction: vec![dtp_sim::DEFAULT_VISCOUS_FRICTION; 6],
+        ..crate::ObserverConfig::default()
+    };
+    let obs = MomentumObserver::new(&cfg, model).expect("observer");
+    machine(mode).with_observer(obs)
+}
+
+fn ee_of(out: &[Action]) -> EeState {
+    published(out)
+        .into_iter()
+        .find_map(|m| match m {
+            Msg::EeState(e) => Some(e),
+            _ => None,
+        })
+        .expect("an EE state")
+}
+
+/// Lockstep against the simulator: the machine's EE states carry the
+/// estimate of an observer fed, for state k, the torque the machine
+/// commanded for k − 1 (bit for bit), and that estimate follows the sim's
+/// true push through the observer's lag.
+#[test]
+fn the_ee_state_carries_the_observer_estimate_of_the_sims_true_force() {
+    let model = arm6::load().expect("arm");
+    let mut sim =
+        dtp_sim::Sim::new(&dtp_sim::SimConfig::with_q0(&arm6::HOME_Q), model.clone()).expect("sim");
+    let push = [8.0, -6.0, 4.0];
+    sim.set_disturbances(&[dtp_interfaces::Disturbance {
+        t_start: 0.05,
+        t_end: 1.0,
+        kind: dtp_interfaces::DisturbanceKind::Push {
+            force: push,
+            ramp: 0.0,
+        },
+    }])
+    .expect("push");
+    let cfg = crate::ObserverConfig {
+        viscous_friction: vec![dtp_sim::DEFAULT_VISCOUS_FRICTION; 6],
+        ..crate::ObserverConfig::default()
+    };
+    let mut own = MomentumObserver::new(&cfg, model).expect("observer");
+    let mut m = observed_machine(TimeMode::Sim);
+    let hold = Reference::holding(&truth().measure(sim.state()).expect("measure"));
+    let first = feed(&mut m, Msg::JointState(sim.state().clone()));
+    assert_eq!(ee_of(&first).estimated_force, Some([0.0; 3]));
+    // Every selector tick's reference up front (the arm is held in place).
+    for tick in 0..=96u64 {
+        let mut r = hold;
+        r.t = tick as f64 * 3125e-6;
+        feed(&mut m, Msg::Reference(r));
+    }
+    // Step 0 was released by the reference of tick 0.
+    let mut tau = m.answered.as_ref().expect("torque 0").tau.clone();
+    own.update(sim.state(), &tau, 1e-3).expect("init");
+    let mut worst_settled: f64 = 0.0;
+    let mut t_prev = 0.0;
+    for k in 1..=300u64 {
+        let js = sim.step(&tau).expect("sim").clone();
+        assert_eq!(js.seq, k);
+        let out = feed(&mut m, Msg::JointState(js.clone()));
+        let ee = ee_of(&out);
+        // Over the time between the two states, as stamped.
+        own.update(&js, &tau, js.t - t_prev).expect("observer");
+        t_prev = js.t;
+        assert_eq!(ee.estimated_force, Some(own.external_force()), "step {k}");
+        let f = ee.estimated_force.expect("estimate");
+        let t_push = js.t - 0.05;
+        if t_push > 0.2 {
+            // Ten time constants after the step: settled on the true force.
+            let e = (0..3)
+                .map(|i| (f[i] - js.interaction_force[i]).powi(2))
+                .sum::<f64>();
+            worst_settled = worst_settled.max(e.sqrt());
+        } else if t_push < -1e-9 {
+            assert!(f.iter().all(|x| x.abs() < 1e-3), "before the push: {f:?}");
+        }
+        tau = torque_of(&out);
+    }
+    assert_eq!(sim.state().interaction_force, push);
+    assert!(worst_settled < 0.05, "settled error {worst_settled} N");
+}
+
+/// A joint state after an outage restarts the observer from zero instead
+/// of integrating the unknown torque of the gap; no observer, no field.
+#[test]
+fn an_outage_restarts_the_observer_and_without_one_there_is_no_estimate() {
+    let mut m = observed_machine(TimeMode::Wall);
+    let r = reference(0, 0.0);
+    feed_at(&mut m, 0.0, Msg::JointState(js(0)));
+    feed_at(&mut m, 0.0, Msg::Reference(r));
+    let mut last = [0.0; 3];
+    for k in 1..20 {
+        let now = k as f64 * 1e-3;
+        let mut r = r;
+        r.t = now;
+        feed_at(&mut m, now, Msg::Reference(r));
+        last = ee_of(&feed_at(&mut m, now, Msg::JointState(js(k))))
+            .estimated_force
+            .expect("estimate");
+    }
+    // js(k) moves q without the velocity to match: a large false force.
+    assert!(last.iter().any(|x| x.abs() > 1.0), "{last:?}");
+    let mut late = js(200);
+    late.t = 0.2;
+    let mut r = r;
+    r.t = 0.2;
+    feed_at(&mut m, 0.2, Msg::Reference(r));
+    let out = feed_at(&mut m, 0.2, Msg::JointState(late));
+    assert_eq!(ee_of(&out).estimated_force, Some([0.0; 3]));
+    let mut bare = machine(TimeMode::Sim);
+    let out = feed(&mut bare, Msg::JointState(js(0)));
+    assert_eq!(ee_of(&out).estimated_force, None);
+}

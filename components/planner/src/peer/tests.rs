@@ -35,6 +35,7 @@ fn ee(k: u64) -> EeState {
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
         angular_velocity: [0.0; 3],
         angular_acceleration: [0.0; 3],
+        estimated_force: None,
     }
 }
 

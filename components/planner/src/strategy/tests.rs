@@ -13,6 +13,7 @@ fn ee_at(t: f64, p: [f64; 3], v: [f64; 3], a: [f64; 3]) -> EeState {
         quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
         angular_velocity: [0.0; 3],
         angular_acceleration: [0.0; 3],
+        estimated_force: None,
     }
 }
 
