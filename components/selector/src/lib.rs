@@ -24,6 +24,18 @@
 //! horizon without one keeps the orientation the reference had (the first
 //! measured orientation before any rotation plan).
 //!
+//! **Contact as the trigger** ([`Trigger`], the paper's Sec. I names
+//! collision detection as another way to lock). The EE state may carry the
+//! external tip force the controller's momentum observer estimates from
+//! joint torques (`estimated_force`). With `trigger = contact` the selector
+//! locks while that force is in *contact*: contact begins when `‖F̂‖ ≥
+//! f_contact` and ends when `‖F̂‖ < f_release` (hysteresis, default
+//! [`DEFAULT_RELEASE_FRACTION`] × `f_contact`), so a force hovering at the
+//! threshold does not make the reference stutter; the distance and
+//! orientation rules are off. `either` locks on either rule. `distance`
+//! (the default) is eq. 13 and ignores the estimate. An EE state without an
+//! estimate is no contact.
+//!
 //! **Thresholds from forces** ([`SelectorParams`], eqs. 21–22): `d_max` may be
 //! given as the largest admissible force `f_max` instead, `d_max =
 //! √3 F_max / √(K_X² + K_Y² + K_Z²)` with the controller's translational
@@ -34,6 +46,30 @@ pub mod rotation;
 
 use dtp_interfaces::{CartState, EeState, Horizon, LockState, Reference, RotationPlan, STATE_DIM};
 use serde::{Deserialize, Serialize};
+
+/// What makes the selector lock (see the crate docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Trigger {
+    /// Eq. (13): the end-effector `d_max` (or `theta_max`) from the
+    /// reference. Default.
+    #[default]
+    Distance,
+    /// The estimated external force in contact (`f_contact` / `f_release`).
+    Contact,
+    /// Either of the two.
+    Either,
+}
+
+impl Trigger {
+    fn distance(self) -> bool {
+        matches!(self, Trigger::Distance | Trigger::Either)
+    }
+
+    fn contact(self) -> bool {
+        matches!(self, Trigger::Contact | Trigger::Either)
+    }
+}
 
 /// Selector parameters (resolved thresholds; see [`SelectorParams`] for the
 /// file form).
@@ -46,12 +82,25 @@ pub struct SelectorConfig {
     pub theta_max: f64,
     /// `false` disables locking (the baseline scheme of Sec. V-A).
     pub locking: bool,
+    /// What locks: [`Trigger::Distance`] (default), `Contact` or `Either`.
+    pub trigger: Trigger,
+    /// Contact begins at this estimated force, N. Default
+    /// [`DEFAULT_F_CONTACT`].
+    pub f_contact: f64,
+    /// Contact ends below this estimated force, N; in (0, f_contact].
+    pub f_release: f64,
 }
 
 /// Default `d_max`, m (the paper's).
 pub const DEFAULT_D_MAX: f64 = 0.05;
 /// Default `theta_max`, rad (≈ 5.7°; 15 N·m with Table I's 150 N·m/rad).
 pub const DEFAULT_THETA_MAX: f64 = 0.1;
+/// Default `f_contact`, N: above the observer's false force on the
+/// `free-mismatch` plant (0.5 kg payload and unmodelled friction, peak
+/// 8.6 N), below the 45 N that d_max stands for.
+pub const DEFAULT_F_CONTACT: f64 = 15.0;
+/// Default `f_release` as a fraction of `f_contact`.
+pub const DEFAULT_RELEASE_FRACTION: f64 = 0.6;
 
 impl Default for SelectorConfig {
     fn default() -> Self {
@@ -59,6 +108,9 @@ impl Default for SelectorConfig {
             d_max: DEFAULT_D_MAX,
             theta_max: DEFAULT_THETA_MAX,
             locking: true,
+            trigger: Trigger::Distance,
+            f_contact: DEFAULT_F_CONTACT,
+            f_release: DEFAULT_RELEASE_FRACTION * DEFAULT_F_CONTACT,
         }
     }
 }
@@ -83,6 +135,15 @@ pub struct SelectorParams {
     pub tau_max: Option<f64>,
     /// `false` disables locking (the baseline scheme of Sec. V-A). Default true.
     pub locking: bool,
+    /// What locks: `distance` (default, eq. 13), `contact` (the observer's
+    /// force estimate) or `either`.
+    pub trigger: Trigger,
+    /// Contact begins when the estimated external force reaches this, N.
+    /// Default [`DEFAULT_F_CONTACT`] = 15.
+    pub f_contact: f64,
+    /// Contact ends when the estimate falls below this, N; null (default):
+    /// [`DEFAULT_RELEASE_FRACTION`] × `f_contact` (0.6 × 15 = 9 N).
+    pub f_release: Option<f64>,
 }
 
 impl Default for SelectorParams {
@@ -93,6 +154,9 @@ impl Default for SelectorParams {
             theta_max: None,
             tau_max: None,
             locking: true,
+            trigger: Trigger::Distance,
+            f_contact: DEFAULT_F_CONTACT,
+            f_release: None,
         }
     }
 }
@@ -104,6 +168,9 @@ impl SelectorParams {
             d_max: Some(c.d_max),
             theta_max: Some(c.theta_max),
             locking: c.locking,
+            trigger: c.trigger,
+            f_contact: c.f_contact,
+            f_release: Some(c.f_release),
             ..SelectorParams::default()
         }
     }
@@ -154,6 +221,11 @@ impl SelectorParams {
                 DEFAULT_THETA_MAX,
             )?,
             locking: self.locking,
+            trigger: self.trigger,
+            f_contact: self.f_contact,
+            f_release: self
+                .f_release
+                .unwrap_or(DEFAULT_RELEASE_FRACTION * self.f_contact),
         };
         cfg.validate()?;
         Ok(cfg)
@@ -172,6 +244,8 @@ pub enum SelectorError {
         field: &'static str,
         alternative: &'static str,
     },
+    #[error("f_release must be in (0, f_contact = {f_contact}] (got {f_release})")]
+    Release { f_contact: f64, f_release: f64 },
     #[error("horizon {id}: {reason}")]
     BadHorizon { id: u64, reason: String },
     #[error("horizon has {got} points, the selector was built for at most {max}")]
@@ -189,6 +263,19 @@ impl SelectorConfig {
             return Err(SelectorError::NotPositive {
                 field: "theta_max",
                 value: self.theta_max,
+            });
+        }
+        if !(self.f_contact.is_finite() && self.f_contact > 0.0) {
+            return Err(SelectorError::NotPositive {
+                field: "f_contact",
+                value: self.f_contact,
+            });
+        }
+        if !(self.f_release.is_finite() && self.f_release > 0.0 && self.f_release <= self.f_contact)
+        {
+            return Err(SelectorError::Release {
+                f_contact: self.f_contact,
+                f_release: self.f_release,
             });
         }
         Ok(())
@@ -274,6 +361,8 @@ pub struct Selector {
     /// first tick on the current horizon.
     t_m: Option<f64>,
     locked: bool,
+    /// The contact state of the force trigger (with hysteresis).
+    contact: bool,
     last_tick: Option<f64>,
     /// Position held before the first horizon (the first measured position).
     hold: Option<[f64; 3]>,
@@ -298,6 +387,7 @@ impl Selector {
             t_cum: 0.0,
             t_m: None,
             locked: false,
+            contact: false,
             last_tick: None,
             hold: None,
             quaternion: None,
@@ -369,6 +459,7 @@ impl Selector {
         // Time never runs backwards for the selector.
         let t = self.last_tick.map_or(t, |t_prev| t.max(t_prev));
         self.last_tick = Some(t);
+        self.update_contact(ee);
         let q = *self.quaternion.get_or_insert(ee.quaternion_xyzw);
         let hold = *self.hold.get_or_insert(ee.position);
 
@@ -396,8 +487,10 @@ impl Selector {
         let q_candidate = self.orientation_at(candidate_tm).unwrap_or(q);
         let angle =
             rotation::angle_between(&q_candidate, &rotation::normalize(&ee.quaternion_xyzw));
+        let far = dist >= self.cfg.d_max || angle >= self.cfg.theta_max;
+        let trig = self.cfg.trigger;
         let lock = force_lock
-            || (self.cfg.locking && (dist >= self.cfg.d_max || angle >= self.cfg.theta_max));
+            || (self.cfg.locking && ((trig.distance() && far) || (trig.contact() && self.contact)));
         let (t_m, state, moving) = match (lock, self.t_m) {
             (true, Some(t_m)) => {
                 // Eq. (14): the reference waits at the t_m of the previous
@@ -454,6 +547,24 @@ impl Selector {
         }
         self.last_ref = Some(r);
         r
+    }
+
+    /// The force trigger's contact state from the EE state's estimate:
+    /// begins at `f_contact`, ends below `f_release`; no estimate, no contact.
+    fn update_contact(&mut self, ee: &EeState) {
+        let f = ee
+            .estimated_force
+            .map_or(0.0, |f| (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt());
+        self.contact = if self.contact {
+            f >= self.cfg.f_release
+        } else {
+            f >= self.cfg.f_contact
+        };
+    }
+
+    /// Whether the force trigger sees contact (whatever the trigger).
+    pub fn in_contact(&self) -> bool {
+        self.contact
     }
 
     /// The planned orientation at horizon time `t_m`, if the horizon has a

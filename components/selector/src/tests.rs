@@ -324,6 +324,9 @@ fn thresholds_follow_from_forces_by_eq_22() {
         d_max: 0.02,
         theta_max: 0.3,
         locking: false,
+        trigger: Trigger::Either,
+        f_contact: 20.0,
+        f_release: 5.0,
     };
     assert_eq!(SelectorParams::from_config(&c).resolve(&k).unwrap(), c);
     // Both of a pair: a clear error naming both.
@@ -369,6 +372,133 @@ fn thresholds_follow_from_forces_by_eq_22() {
     // Serde: a file may give either.
     let p: SelectorParams = serde_json::from_str(r#"{"f_max": 30}"#).unwrap();
     assert!((p.resolve(&k).unwrap().d_max - 30.0 / 900.0).abs() < 1e-15);
+}
+
+// ------------------------------------------------ the contact trigger
+
+fn ee_f(t: f64, p: [f64; 3], f: Option<[f64; 3]>) -> EeState {
+    EeState {
+        estimated_force: f,
+        ..ee(t, p)
+    }
+}
+
+fn trigger_cfg(trigger: Trigger) -> SelectorConfig {
+    SelectorConfig {
+        trigger,
+        f_contact: 10.0,
+        f_release: 6.0,
+        ..SelectorConfig::default()
+    }
+}
+
+/// Contact locks from the tick the estimate reaches f_contact, stays locked
+/// down to f_release (hysteresis) and unlocks below it; the distance rule
+/// is off, and the reference stands still while locked.
+#[test]
+fn contact_trigger_locks_with_hysteresis_on_the_estimated_force() {
+    let mut s = Selector::new(&trigger_cfg(Trigger::Contact), 12).unwrap();
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    let dt = 1.0 / 320.0;
+    // Force profile (N along -x) and whether the tick must be locked.
+    let profile = [
+        (0.0, false),
+        (9.99, false),
+        (10.0, true), // reaches f_contact
+        (8.0, true),  // between the thresholds: still in contact
+        (6.0, true),  // at f_release: still in contact
+        (5.99, false),
+        (9.0, false), // between the thresholds from below: no contact
+        (12.0, true),
+    ];
+    let mut prev: Option<Reference> = None;
+    for (k, &(f, want)) in profile.iter().enumerate() {
+        let t = k as f64 * dt;
+        // The arm stays on the reference's path: the distance never locks.
+        let p = [0.1 * t, 0.0, 0.0];
+        let r = s.step(t, &ee_f(t, p, Some([-f, 0.0, 0.0])));
+        assert_eq!(r.locked, want, "tick {k}, force {f}");
+        assert_eq!(s.in_contact(), want);
+        if want {
+            let p0 = prev.unwrap().position;
+            assert_eq!(r.position, p0, "locked: the reference stands still");
+            assert_eq!(r.velocity, [0.0; 3]);
+        }
+        prev = Some(r);
+    }
+    // Contact only: 10 cm from the reference with no force is not locked.
+    let t = profile.len() as f64 * dt;
+    let r = s.step(t, &ee_f(t, [-0.1, 0.0, 0.0], Some([0.0; 3])));
+    assert!(!r.locked);
+    // No estimate on the EE state is no contact.
+    let mut s = Selector::new(&trigger_cfg(Trigger::Contact), 12).unwrap();
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    assert!(!s.step(0.0, &ee_f(0.0, [0.0; 3], None)).locked);
+}
+
+/// `distance` ignores the estimate; `either` locks on either rule.
+#[test]
+fn distance_ignores_the_force_and_either_combines_the_rules() {
+    let dt = 1.0 / 320.0;
+    let run = |trigger: Trigger, far: bool, force: f64| {
+        let mut s = Selector::new(&trigger_cfg(trigger), 12).unwrap();
+        s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+        s.step(0.0, &ee_f(0.0, [0.0; 3], Some([0.0; 3])));
+        let x = if far { -0.06 } else { 0.0 };
+        s.step(dt, &ee_f(dt, [x, 0.0, 0.0], Some([0.0, force, 0.0])))
+            .locked
+    };
+    for (trigger, far, force, want) in [
+        (Trigger::Distance, false, 50.0, false),
+        (Trigger::Distance, true, 0.0, true),
+        (Trigger::Contact, true, 0.0, false),
+        (Trigger::Contact, false, 50.0, true),
+        (Trigger::Either, false, 0.0, false),
+        (Trigger::Either, true, 0.0, true),
+        (Trigger::Either, false, 50.0, true),
+    ] {
+        assert_eq!(
+            run(trigger, far, force),
+            want,
+            "{trigger:?} far {far} force {force}"
+        );
+    }
+    // Locking off (the baseline) never locks, whatever the trigger.
+    let mut s = Selector::new(
+        &SelectorConfig {
+            locking: false,
+            ..trigger_cfg(Trigger::Either)
+        },
+        12,
+    )
+    .unwrap();
+    s.set_horizon(&ramp(1, 0.0, 10.0, 0.0, 0.1)).unwrap();
+    assert!(
+        !s.step(0.0, &ee_f(0.0, [-0.2, 0.0, 0.0], Some([99.0; 3])))
+            .locked
+    );
+}
+
+#[test]
+fn contact_thresholds_resolve_and_are_checked() {
+    let k = [900.0, 900.0, 900.0, 150.0, 150.0, 150.0];
+    let p: SelectorParams =
+        serde_json::from_str(r#"{"trigger": "either", "f_contact": 20}"#).unwrap();
+    let c = p.resolve(&k).unwrap();
+    assert_eq!(c.trigger, Trigger::Either);
+    assert_eq!(c.f_contact, 20.0);
+    assert!((c.f_release - DEFAULT_RELEASE_FRACTION * 20.0).abs() < 1e-15);
+    let d = SelectorParams::default().resolve(&k).unwrap();
+    assert_eq!(d.trigger, Trigger::Distance);
+    for (fc, fr) in [(20.0, Some(25.0)), (20.0, Some(0.0)), (-1.0, None)] {
+        let p = SelectorParams {
+            f_contact: fc,
+            f_release: fr,
+            ..SelectorParams::default()
+        };
+        assert!(p.resolve(&k).is_err(), "f_contact {fc}, f_release {fr:?}");
+    }
+    assert!(serde_json::from_str::<SelectorParams>(r#"{"trigger": "force"}"#).is_err());
 }
 
 proptest! {
