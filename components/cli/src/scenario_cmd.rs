@@ -27,6 +27,27 @@ impl From<SchemeArg> for Scheme {
     }
 }
 
+/// What makes the selector lock (`selector.trigger`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TriggerArg {
+    /// Eq. 13: the end-effector d_max from the reference.
+    Distance,
+    /// The controller's estimated external force above f_contact.
+    Contact,
+    /// Either.
+    Either,
+}
+
+impl From<TriggerArg> for dtp_selector::Trigger {
+    fn from(t: TriggerArg) -> Self {
+        match t {
+            TriggerArg::Distance => dtp_selector::Trigger::Distance,
+            TriggerArg::Contact => dtp_selector::Trigger::Contact,
+            TriggerArg::Either => dtp_selector::Trigger::Either,
+        }
+    }
+}
+
 /// The plant of an in-process run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PlantArg {
@@ -47,12 +68,17 @@ impl From<PlantArg> for PlantKind {
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Built-in scenario (free, interrupted, quicker) or a .toml/.json5 file.
+    /// Built-in scenario (free, interrupted, quicker, fastest, reorient,
+    /// free-mismatch, interrupted-mismatch, bump) or a .toml/.json5 file.
     #[arg(default_value = "interrupted")]
     pub scenario: String,
     /// Planning scheme; overrides the scenario's.
     #[arg(long, value_enum)]
     pub scheme: Option<SchemeArg>,
+    /// Locking trigger; overrides the scenario's `selector.trigger`
+    /// (the output folder gets `-contact` / `-either`).
+    #[arg(long, value_enum)]
+    pub trigger: Option<TriggerArg>,
     /// Plant to simulate.
     #[arg(long, value_enum, default_value = "arm")]
     pub plant: PlantArg,
@@ -117,7 +143,12 @@ pub fn default_out(sc: &Scenario, plant: PlantKind) -> PathBuf {
         PlantKind::PointMass => "point-mass",
         PlantKind::Arm => "arm",
     };
-    PathBuf::from("runs").join(format!("{}-{scheme}-{plant}", sc.name))
+    let trigger = match sc.selector.trigger {
+        dtp_selector::Trigger::Distance => "",
+        dtp_selector::Trigger::Contact => "-contact",
+        dtp_selector::Trigger::Either => "-either",
+    };
+    PathBuf::from("runs").join(format!("{}-{scheme}-{plant}{trigger}", sc.name))
 }
 
 pub fn run(a: Args) -> i32 {
@@ -130,6 +161,9 @@ pub fn run(a: Args) -> i32 {
     };
     if let Some(s) = a.scheme {
         sc.scheme = s.into();
+    }
+    if let Some(t) = a.trigger {
+        sc.selector.trigger = t.into();
     }
     if let Some(rt) = a.run_time {
         sc.run_time = rt;

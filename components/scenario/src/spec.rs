@@ -62,6 +62,43 @@ impl Default for PointMassConfig {
     }
 }
 
+/// How the simulated arm differs from the controller's model (issue 12):
+/// mapped onto the simulator's fields of the same names
+/// ([`dtp_sim::SimConfig`]); every default keeps the plant equal to the
+/// model (the paper's scenarios). The point-mass plant ignores it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantMismatch {
+    /// Payload at the tip not in the model (mass kg, `com` m and `inertia`
+    /// kg·m² about it, tip frame). Default none.
+    pub payload: dtp_robot::Inertial,
+    /// Smooth Coulomb friction per joint not in the model, N·m
+    /// (`τ_c tanh(q̇ / 0.05 rad/s)`). Default none.
+    pub coulomb_friction: Vec<f64>,
+    /// Viscous friction per joint, N·m·s/rad; empty = the simulator's
+    /// default 0.05, which the model has.
+    pub viscous_friction: Vec<f64>,
+    /// Plant / model mass and inertia of each moving body; empty = 1 each.
+    pub link_mass_scale: Vec<f64>,
+    pub link_inertia_scale: Vec<f64>,
+}
+
+impl PlantMismatch {
+    /// The payload and friction of the built-in `*-mismatch` scenarios: 0.5 kg
+    /// 5 cm below the flange, and Coulomb friction of 0.5…0.02 N·m.
+    pub fn payload_and_friction() -> Self {
+        PlantMismatch {
+            payload: dtp_robot::Inertial {
+                mass: 0.5,
+                com: [0.0, 0.0, 0.05],
+                inertia: [2e-4, 0.0, 0.0, 2e-4, 0.0, 1e-4],
+            },
+            coulomb_friction: vec![0.5, 0.5, 0.3, 0.05, 0.05, 0.02],
+            ..PlantMismatch::default()
+        }
+    }
+}
+
 /// A scenario: one point-to-point goal, the planning parameters, and the
 /// disturbances applied to the end-effector.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -103,6 +140,10 @@ pub struct Scenario {
     pub point_mass: PointMassConfig,
     #[serde(default)]
     pub disturbances: Vec<Disturbance>,
+    /// How the simulated arm differs from the controller's model; default:
+    /// not at all.
+    #[serde(default)]
+    pub mismatch: PlantMismatch,
 }
 
 fn default_delay() -> f64 {
@@ -113,7 +154,7 @@ fn default_delay() -> f64 {
 #[non_exhaustive]
 pub enum ScenarioError {
     #[error(
-        "unknown scenario `{0}` (built in: free, interrupted, quicker, fastest, reorient; or a .toml/.json5 file)"
+        "unknown scenario `{0}` (built in: free, interrupted, quicker, fastest, reorient, free-mismatch, interrupted-mismatch, bump; or a .toml/.json5 file)"
     )]
     Unknown(String),
     #[error("cannot read {path}: {err}")]
@@ -143,6 +184,9 @@ pub const HOLD_POSE: DisturbanceKind = DisturbanceKind::Hold {
     rot_stiffness: Some(300.0),
     rot_damping: Some(0.3),
 };
+
+/// Peak of the built-in `bump` scenario's push, N.
+pub const BUMP_PUSH: f64 = 20.0;
 
 /// The shipped arm's tool orientation at its home pose (xyzw, base frame).
 pub fn home_orientation() -> [f64; 4] {
@@ -190,6 +234,7 @@ impl Scenario {
             } else {
                 vec![]
             },
+            mismatch: PlantMismatch::default(),
         }
     }
 
@@ -243,12 +288,72 @@ impl Scenario {
                     )
                 })
             }
+            "free-mismatch" => Some(Scenario {
+                mismatch: PlantMismatch::payload_and_friction(),
+                ..Self::paper(
+                    "free-mismatch",
+                    "Free motion on a plant that is not the model: a 0.5 kg payload 5 cm below the flange and joint Coulomb friction (0.5…0.02 N·m), neither in the controller's model.",
+                    10.0,
+                    false,
+                )
+            }),
+            "interrupted-mismatch" => Some(Scenario {
+                mismatch: PlantMismatch::payload_and_friction(),
+                ..Self::paper(
+                    "interrupted-mismatch",
+                    "Interrupted motion (held 2 s to 10.5 s) on the plant of free-mismatch.",
+                    10.0,
+                    true,
+                )
+            }),
+            "bump" => {
+                // Against the motion: minus the unit target offset.
+                let off = [0.2f64, -0.2, 0.05];
+                let n = off.iter().map(|v| v * v).sum::<f64>().sqrt();
+                let push = off.map(|v| -BUMP_PUSH * v / n);
+                Some(Scenario {
+                    run_time: 25.0,
+                    disturbances: vec![
+                        Disturbance {
+                            t_start: 2.0,
+                            t_end: 3.5,
+                            kind: DisturbanceKind::Push {
+                                force: push,
+                                ramp: 1.0,
+                            },
+                        },
+                        // 1.5 s later, when the arm is back to the motion's
+                        // speed under either trigger (a grip closing on a
+                        // faster arm is a spike of the holder's damper, not
+                        // the trigger's doing), a hold.
+                        Disturbance {
+                            t_start: 5.0,
+                            t_end: 9.0,
+                            kind: HOLD,
+                        },
+                    ],
+                    ..Self::paper(
+                        "bump",
+                        "The free motion meets a person: a push against the motion ramping up to 20 N over 1 s from t = 2 s, held to 3.5 s, then a hold from 5 s to 9 s. Compare selector.trigger = distance, contact, either.",
+                        10.0,
+                        false,
+                    )
+                })
+            }
             _ => None,
         }
     }
 
-    pub const BUILTIN: [&'static str; 5] =
-        ["free", "interrupted", "quicker", "fastest", "reorient"];
+    pub const BUILTIN: [&'static str; 8] = [
+        "free",
+        "interrupted",
+        "quicker",
+        "fastest",
+        "reorient",
+        "free-mismatch",
+        "interrupted-mismatch",
+        "bump",
+    ];
 
     /// A built-in name, or a path to a `.toml` / `.json5` / `.json` file.
     pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
@@ -429,6 +534,11 @@ impl Scenario {
             observer: dtp_controller::ObserverConfig::default(),
             sim: dtp_sim::SimConfig {
                 dt,
+                payload: self.mismatch.payload,
+                coulomb_friction: self.mismatch.coulomb_friction.clone(),
+                viscous_friction: self.mismatch.viscous_friction.clone(),
+                link_mass_scale: self.mismatch.link_mass_scale.clone(),
+                link_inertia_scale: self.mismatch.link_inertia_scale.clone(),
                 ..dtp_sim::SimConfig::with_q0(&dtp_robot::arm6::HOME_Q)
             },
             robot: RobotSpec::default(),
