@@ -100,8 +100,120 @@ pub struct Timing {
     /// Lockstep only: simulated computation time of one MPC run, s. The
     /// horizon of a run at `t` reaches the selector at the first selector
     /// tick at or after `t + planner_latency`, and the planner records this
-    /// value as its computation time (eq. 15). Default 0.
+    /// value as its computation time (eq. 15). Default 0. With
+    /// `computation_time = random` it is unused (the bounds are the model's).
     pub planner_latency: f64,
+    /// Lockstep only: how each MPC run's simulated computation time is
+    /// chosen. Default `fixed` (every run `planner_latency`).
+    pub computation_time: ComputationTime,
+    /// Controller rate, Hz: the controller computes a torque at the first
+    /// plant step of each of its periods and the torque is held on the other
+    /// steps ([`Schedule::controller_computes_at`]); it still answers every
+    /// joint state. Default (null): every step (1/dt, 1 kHz).
+    pub controller_hz: Option<f64>,
+}
+
+/// How the lockstep planner's computation time of each run is modelled
+/// (the `t_ct` of eq. 15, measured, and when the selector sees the horizon).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ComputationTime {
+    /// Every run takes `planner_latency` (reproducible bit for bit; the
+    /// moving-average estimate equals the measurement after the first runs).
+    #[default]
+    Fixed,
+    /// A seeded pseudo-random sequence in `[min, max]` s, a pure function of
+    /// the seed and the run's index (same seed, same run, bit for bit): a
+    /// smooth trend — value noise with a knot every `trend_runs` runs,
+    /// smoothstep between knots — making 80 % of the range, plus 20 %
+    /// uniform jitter per run. `trend_runs = 1` is independent uniform
+    /// draws. Every value is rounded to whole microseconds.
+    Random {
+        seed: u64,
+        min: f64,
+        max: f64,
+        #[serde(default = "default_trend_runs")]
+        trend_runs: u32,
+    },
+}
+
+fn default_trend_runs() -> u32 {
+    25
+}
+
+/// SplitMix64 (Steele, Lea & Flood 2014): one 64-bit output per input, a
+/// bijective mix; a pure function, so the sequence needs no state.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A uniform number in `[0, 1)` for `(seed, stream, i)`.
+fn unit(seed: u64, stream: u64, i: u64) -> f64 {
+    let h = splitmix64(splitmix64(seed ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03)) ^ i);
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+impl ComputationTime {
+    /// The computation time of run `j` (the `j`-th MPC instant), s, before
+    /// rounding; `fixed` returns `latency`.
+    pub fn value(&self, latency: f64, j: u64) -> f64 {
+        match *self {
+            ComputationTime::Fixed => latency,
+            ComputationTime::Random {
+                seed,
+                min,
+                max,
+                trend_runs,
+            } => {
+                let m = u64::from(trend_runs.max(1));
+                let (knot, frac) = (j / m, (j % m) as f64 / m as f64);
+                let s = frac * frac * (3.0 - 2.0 * frac);
+                let trend = unit(seed, 1, knot) * (1.0 - s) + unit(seed, 1, knot + 1) * s;
+                let v = if m == 1 {
+                    unit(seed, 2, j)
+                } else {
+                    0.8 * trend + 0.2 * unit(seed, 2, j)
+                };
+                min + (max - min) * v
+            }
+        }
+    }
+
+    /// The longest computation time any run can have, s.
+    pub fn bound(&self, latency: f64) -> f64 {
+        match *self {
+            ComputationTime::Fixed => latency,
+            ComputationTime::Random { max, .. } => max,
+        }
+    }
+
+    fn validate(&self) -> Result<(), TimingError> {
+        if let ComputationTime::Random {
+            min,
+            max,
+            trend_runs,
+            ..
+        } = *self
+        {
+            let field = "timing.computation_time";
+            if !(min.is_finite() && max.is_finite() && min >= 0.0 && max >= min) {
+                return Err(TimingError {
+                    field,
+                    reason: format!("random needs 0 <= min <= max, finite (got {min}, {max})"),
+                });
+            }
+            if trend_runs == 0 {
+                return Err(TimingError {
+                    field,
+                    reason: "random: trend_runs must be >= 1".into(),
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for Timing {
@@ -111,6 +223,8 @@ impl Default for Timing {
             selector_hz: 320.0,
             planner_hz: 5.0,
             planner_latency: 0.0,
+            computation_time: ComputationTime::Fixed,
+            controller_hz: None,
         }
     }
 }
@@ -166,13 +280,39 @@ impl Timing {
                 ),
             );
         }
+        self.computation_time.validate()?;
+        if let Some(hz) = self.controller_hz {
+            if !(hz.is_finite() && hz > 0.0) {
+                return bad(
+                    "timing.controller_hz",
+                    format!("must be a finite number > 0 or null (got {hz})"),
+                );
+            }
+            if hz * self.dt > 1.0 + 1e-9 {
+                return bad(
+                    "timing.controller_hz",
+                    format!("{hz} Hz is faster than the simulator step 1/dt"),
+                );
+            }
+            let period = 1e6 / hz;
+            if (period - period.round()).abs() > 1e-6 {
+                return bad(
+                    "timing.controller_hz",
+                    format!("the period 1/{hz} s must be a whole number of microseconds"),
+                );
+            }
+        }
         if let Err(p_us) = Schedule::new(self).one_run_in_flight() {
+            let (field, what) = match self.computation_time {
+                ComputationTime::Fixed => ("timing.planner_latency", "the latency"),
+                _ => ("timing.computation_time", "max"),
+            };
             return bad(
-                "timing.planner_latency",
+                field,
                 format!(
                     "{} s at {} Hz: the horizon of the run at {} s would reach the selector after \
-                     the next run starts (one run in flight at a time; shorten the latency)",
-                    self.planner_latency,
+                     the next run starts (one run in flight at a time; shorten {what})",
+                    self.computation_time.bound(self.planner_latency),
                     self.planner_hz,
                     secs(p_us)
                 ),
@@ -210,10 +350,14 @@ pub struct Schedule {
     pub sim_us: u64,
     pub sel_us: u64,
     pub mpc_us: u64,
+    /// The fixed latency, or the longest computation time of the model, µs.
     pub delay_us: u64,
     /// The configured latency, s, as given (recorded as the computation
     /// time bit for bit).
     pub latency_s: f64,
+    pub computation_time: ComputationTime,
+    /// Controller period, µs (`sim_us` when it runs every step).
+    pub ctl_us: u64,
 }
 
 /// Calls `f` with every multiple of `period` in `(lo_excl, hi_incl]` (and 0
@@ -235,8 +379,50 @@ impl Schedule {
             sim_us: us(t.dt).max(1),
             sel_us: ((1e6 / t.selector_hz).round() as u64).max(1),
             mpc_us: ((1e6 / t.planner_hz).round() as u64).max(1),
-            delay_us: us(t.planner_latency),
+            delay_us: us(t.computation_time.bound(t.planner_latency)),
             latency_s: t.planner_latency,
+            computation_time: t.computation_time,
+            ctl_us: t
+                .controller_hz
+                .map_or(us(t.dt).max(1), |hz| ((1e6 / hz).round() as u64).max(1)),
+        }
+    }
+
+    /// Whether the controller computes a torque at step `k` (else it holds
+    /// its last one): one of its ticks `j·ctl_us` lies in the step's
+    /// interval `[k·dt, (k+1)·dt)`, so the torque of the tick is computed
+    /// from the latest joint state and applied for that step, then held.
+    /// Every step at the default rate; at 320 Hz on 1 kHz steps 0, 3, 6, 9,
+    /// 12, 15, 18, 21, 25, … (3 or 4 ms apart, 320 per second).
+    pub fn controller_computes_at(&self, k: u64) -> bool {
+        if self.ctl_us == self.sim_us {
+            return true;
+        }
+        let lo = k * self.sim_us;
+        // The first tick at or after lo is before the next step.
+        lo.div_ceil(self.ctl_us) * self.ctl_us < lo + self.sim_us
+    }
+
+    /// The index of the MPC run at `p_us`.
+    fn run_index(&self, p_us: u64) -> u64 {
+        p_us / self.mpc_us
+    }
+
+    /// Simulated computation time of the run at `p_us`, µs.
+    pub fn run_delay_us(&self, p_us: u64) -> u64 {
+        match self.computation_time {
+            ComputationTime::Fixed => self.delay_us,
+            model => us(model.value(self.latency_s, self.run_index(p_us))),
+        }
+    }
+
+    /// Simulated computation time of the run at `p_us`, s: what the planner
+    /// records and reports for it (eq. 15's measurement). `fixed`: the
+    /// configured latency as given.
+    pub fn run_latency(&self, p_us: u64) -> f64 {
+        match self.computation_time {
+            ComputationTime::Fixed => self.latency_s,
+            _ => secs(self.run_delay_us(p_us)),
         }
     }
 
@@ -293,6 +479,17 @@ impl Schedule {
     /// `s_us`: released (`P + delay ≤ s`), and from an earlier instant
     /// (`P < s`) when there is no delay.
     pub fn planner_needed_by(&self, s_us: u64) -> Option<u64> {
+        if self.computation_time != ComputationTime::Fixed {
+            // The newest instant P ≤ s released by s (P < s without delay);
+            // with one run in flight (every delay ≤ the period) the one
+            // before it is released by then.
+            let p = s_us / self.mpc_us * self.mpc_us;
+            let d = self.run_delay_us(p);
+            if p + d <= s_us && (d > 0 || p < s_us) {
+                return Some(p);
+            }
+            return p.checked_sub(self.mpc_us);
+        }
         let last = s_us.checked_sub(self.delay_us)?;
         let last = if self.delay_us == 0 {
             last.checked_sub(1)?
@@ -306,7 +503,7 @@ impl Schedule {
     /// (`p + planner_latency`); the selector adopts it at its first tick from
     /// then on ([`Schedule::planner_needed_by`]).
     pub fn release_us(&self, p_us: u64) -> u64 {
-        p_us + self.delay_us
+        p_us + self.run_delay_us(p_us)
     }
 
     /// Whether every run's horizon is adopted by the selector at or before
@@ -318,8 +515,9 @@ impl Schedule {
         let instants = (self.sel_us / g).min(1_000_000);
         for j in 0..instants {
             let p = j * self.mpc_us;
-            // First tick s with planner_needed_by(s) >= p.
-            let r = self.release_us(p);
+            // First tick s with planner_needed_by(s) >= p, for the
+            // longest computation time the model allows.
+            let r = p + self.delay_us;
             let mut s = r.div_ceil(self.sel_us) * self.sel_us;
             if self.delay_us == 0 && s <= p {
                 s += self.sel_us;
@@ -331,7 +529,8 @@ impl Schedule {
         Ok(())
     }
 
-    /// Simulated computation time of one planner run, s.
+    /// Simulated computation time of one planner run with the `fixed`
+    /// model, s (see [`Schedule::run_latency`] for any model).
     pub fn planner_latency(&self) -> f64 {
         self.latency_s
     }
@@ -458,5 +657,142 @@ mod tests {
             }
         }
         assert!("lockstep".parse::<TimeMode>().is_err());
+    }
+
+    fn random(seed: u64) -> Timing {
+        Timing {
+            planner_latency: 0.015,
+            computation_time: ComputationTime::Random {
+                seed,
+                min: 0.004,
+                max: 0.02,
+                trend_runs: 8,
+            },
+            ..Timing::default()
+        }
+    }
+
+    /// The random model: a pure function of the seed and the run (same seed,
+    /// same values), within its bounds, whole microseconds, not constant;
+    /// the selector's rule agrees with a brute-force search over the runs.
+    #[test]
+    fn random_computation_times_are_seeded_bounded_and_released_in_order() {
+        let t = random(7);
+        t.validate().unwrap();
+        let (a, b, c) = (
+            Schedule::new(&t),
+            Schedule::new(&t),
+            Schedule::new(&random(8)),
+        );
+        let runs: Vec<u64> = (0..200).map(|j| j * a.mpc_us).collect();
+        let va: Vec<u64> = runs.iter().map(|&p| a.run_delay_us(p)).collect();
+        let vb: Vec<u64> = runs.iter().map(|&p| b.run_delay_us(p)).collect();
+        let vc: Vec<u64> = runs.iter().map(|&p| c.run_delay_us(p)).collect();
+        assert_eq!(va, vb);
+        assert_ne!(va, vc);
+        assert!(va.iter().all(|&d| (4_000..=20_000).contains(&d)), "{va:?}");
+        let (lo, hi) = (va.iter().min().unwrap(), va.iter().max().unwrap());
+        assert!(hi - lo > 8_000, "the sequence spans the range: {lo}..{hi}");
+        for &p in &runs {
+            assert_eq!(us(a.run_latency(p)), a.run_delay_us(p));
+            assert_eq!(a.release_us(p), p + a.run_delay_us(p));
+        }
+        // planner_needed_by(s): the newest run released by s.
+        for s_us in (0..40_000_000u64).step_by(a.sel_us as usize) {
+            let want = runs
+                .iter()
+                .copied()
+                .filter(|&p| a.release_us(p) <= s_us && p < s_us)
+                .max();
+            assert_eq!(a.planner_needed_by(s_us), want, "tick {s_us}");
+        }
+        // Neighbouring runs are correlated (a trend), unlike independent draws.
+        let step: f64 = va
+            .windows(2)
+            .map(|w| w[0].abs_diff(w[1]) as f64)
+            .sum::<f64>()
+            / 199.0;
+        let iid = Schedule::new(&Timing {
+            computation_time: ComputationTime::Random {
+                seed: 7,
+                min: 0.004,
+                max: 0.02,
+                trend_runs: 1,
+            },
+            ..t.clone()
+        });
+        let vi: Vec<u64> = runs.iter().map(|&p| iid.run_delay_us(p)).collect();
+        let step_iid: f64 = vi
+            .windows(2)
+            .map(|w| w[0].abs_diff(w[1]) as f64)
+            .sum::<f64>()
+            / 199.0;
+        assert!(step < 0.5 * step_iid, "{step} vs {step_iid}");
+        // Fixed: the configured latency, as before.
+        let f = paper();
+        assert_eq!(f.run_latency(200_000), 0.015);
+        assert_eq!(f.release_us(200_000), 215_000);
+    }
+
+    #[test]
+    fn computation_time_and_controller_rate_are_validated() {
+        let bad = |t: Timing| t.validate().unwrap_err().field;
+        let mut t = random(1);
+        t.computation_time = ComputationTime::Random {
+            seed: 1,
+            min: 0.02,
+            max: 0.01,
+            trend_runs: 8,
+        };
+        assert_eq!(bad(t), "timing.computation_time");
+        // max must let one run be in flight at a time (320 Hz: 3.125 ms).
+        let t = Timing {
+            planner_hz: 320.0,
+            ..random(1)
+        };
+        assert_eq!(bad(t), "timing.computation_time");
+        for hz in [0.0, -1.0, f64::NAN, 2000.0, 300.0] {
+            let t = Timing {
+                controller_hz: Some(hz),
+                ..Timing::default()
+            };
+            assert_eq!(bad(t), "timing.controller_hz", "{hz}");
+        }
+        let t: Timing = serde_json::from_str(
+            r#"{"computation_time": {"kind": "random", "seed": 3, "min": 0.001, "max": 0.02}}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            t.computation_time,
+            ComputationTime::Random {
+                seed: 3,
+                min: 0.001,
+                max: 0.02,
+                trend_runs: 25
+            }
+        );
+        assert!(serde_json::from_str::<Timing>(
+            r#"{"computation_time": {"kind": "random", "seed": 3, "min": 0, "max": 0.02, "mean": 1}}"#
+        )
+        .is_err());
+    }
+
+    /// 320 Hz on the 1 kHz plant: 320 computing steps per second, each the
+    /// step whose interval holds a tick; every step at the default rate.
+    #[test]
+    fn the_controller_computes_once_per_its_period() {
+        let every = Schedule::new(&Timing::default());
+        assert!((0..5000).all(|k| every.controller_computes_at(k)));
+        let s = Schedule::new(&Timing {
+            controller_hz: Some(320.0),
+            ..Timing::default()
+        });
+        let steps: Vec<u64> = (0..1000).filter(|&k| s.controller_computes_at(k)).collect();
+        assert_eq!(steps.len(), 320);
+        assert_eq!(&steps[..9], &[0, 3, 6, 9, 12, 15, 18, 21, 25]);
+        for j in 0..320u64 {
+            let tick = j * 3125;
+            assert_eq!(steps[j as usize], tick / 1000, "tick {tick}");
+        }
     }
 }

@@ -14,7 +14,10 @@
 //!   gets one `planner_status`: `no_goal` before the first goal, and, when
 //!   the machine joins late, `missed` for every instant before it, so the
 //!   selector never waits for an outcome that will not come. The
-//!   computation time of a run is `timing.planner_latency` by definition.
+//!   computation time of a run is the schedule's by definition
+//!   ([`Schedule::run_latency`]: `timing.planner_latency`, or the seeded
+//!   sequence of `timing.computation_time = random`), and the selector
+//!   adopts its horizon from then on.
 //! - **Wall clock**: at each tick (`planner_hz`) one run on the newest EE and
 //!   lock states; its computation time is measured from the tick to the
 //!   moment its horizon is out ([`Machine::after_tick`]).
@@ -582,7 +585,7 @@ impl PlannerMachine {
                     };
                     let (horizon, mut status, solved) = self.run(secs(t_us), &ee, &lock, out);
                     if solved {
-                        let ct = self.sched.planner_latency();
+                        let ct = self.sched.run_latency(t_us);
                         self.core.record_computation_time(ct);
                         status.computation_time = ct;
                     }
