@@ -20,6 +20,15 @@
 //!   since the selector locks at d_max and the planner then re-plans from
 //!   the measured state, a (re)started controller rejoins the motion without
 //!   a jump.
+//! - **Rate** (`timing.controller_hz`, default every step): the machine
+//!   answers every joint state, but computes a torque only at the steps of
+//!   its own ticks ([`Schedule::controller_computes_at`]; on the wall clock,
+//!   the first joint state after each tick) and re-sends the held torque,
+//!   with the state's `seq`, on the others. So the sim still gets one
+//!   command per joint state and its torque and deadline watchdogs see the
+//!   same stream at any controller rate; the EE state (the measurement) and
+//!   the observer still run on every state. In lockstep a held step waits
+//!   for its reference as a computing one does, so the traffic is the same.
 //! - A repeated joint state (the sim did not hear us) is answered again.
 //! - A reference farther than `max_reference_offset` is refused in both
 //!   modes (lockstep: a close one for the same tick takes precedence; a far
@@ -169,6 +178,8 @@ pub struct ControllerMachine {
     /// The contact observer, and the time of the state it last saw.
     observer: Option<MomentumObserver>,
     observed_t: Option<f64>,
+    /// Wall clock: the time of the last computed (not held) torque.
+    computed_t: Option<f64>,
 }
 
 impl ControllerMachine {
@@ -202,6 +213,7 @@ impl ControllerMachine {
             health: HealthMonitor::new("controller", safety.health_period),
             observer: None,
             observed_t: None,
+            computed_t: None,
         }
     }
 
@@ -294,7 +306,12 @@ impl ControllerMachine {
             self.last_joint = Some(now);
             let r = self.wall_reference(now, &js, out);
             if let Some(r) = r {
-                self.compute(&js, &r, out);
+                if self.wall_due(js.t) {
+                    self.computed_t = Some(js.t);
+                    self.compute(&js, &r, out);
+                } else {
+                    self.hold_torque(&js, out);
+                }
             }
             return;
         }
@@ -411,6 +428,10 @@ impl ControllerMachine {
         };
         let need = self.sched.reference_tick_of_step(js.seq);
         match self.refs.get(&need).copied() {
+            Some(_) if self.answered.is_some() && !self.sched.controller_computes_at(js.seq) => {
+                self.hold_torque(&js, out);
+                self.refs = self.refs.split_off(&need);
+            }
             Some((r, close)) => {
                 let r = if close {
                     self.health.ok(js.t, out);
@@ -433,6 +454,46 @@ impl ControllerMachine {
                 self.refs = self.refs.split_off(&need);
             }
             None => self.pending = Some(js),
+        }
+    }
+
+    /// Wall clock: whether a controller tick passed since the last computed
+    /// torque (ticks counted as in lockstep: those before `t + dt`).
+    fn wall_due(&self, t: f64) -> bool {
+        if self.sched.ctl_us == self.sched.sim_us {
+            return true;
+        }
+        let ticks = |t: f64| (us(t) + self.sched.sim_us - 1) / self.sched.ctl_us;
+        match (self.computed_t, &self.answered) {
+            (Some(last), Some(_)) => t < last || ticks(t) > ticks(last),
+            _ => true,
+        }
+    }
+
+    /// Answers `js` with the torque last computed (the controller's rate is
+    /// below the plant's), and publishes the measured EE state.
+    fn hold_torque(&mut self, js: &JointState, out: &mut Vec<Action>) {
+        let force = self.observe(js);
+        match self.core.measure(js) {
+            Ok(mut ee) => {
+                ee.estimated_force = force;
+                let cmd = TorqueCommand {
+                    t: js.t,
+                    seq: js.seq,
+                    tau: self.tau.clone(),
+                };
+                out.push(Action::Publish(Msg::Torque(cmd.clone())));
+                self.answered = Some(cmd);
+                out.push(Action::Publish(Msg::EeState(ee)));
+                self.last_ee = Some(ee);
+            }
+            Err(e) => {
+                self.health.dropped(DropReason::Refused);
+                out.push(Action::warn(format!(
+                    "joint state seq {} refused: {e}",
+                    js.seq
+                )))
+            }
         }
     }
 

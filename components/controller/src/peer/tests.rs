@@ -459,3 +459,67 @@ fn an_outage_restarts_the_observer_and_without_one_there_is_no_estimate() {
     let out = feed(&mut bare, Msg::JointState(js(0)));
     assert_eq!(ee_of(&out).estimated_force, None);
 }
+
+fn machine_at(mode: TimeMode, controller_hz: f64) -> ControllerMachine {
+    let model = arm6::load().expect("arm");
+    let core = Controller::new(&crate::ControllerConfig::default(), model).expect("core");
+    ControllerMachine::new(
+        core,
+        &Timing {
+            controller_hz: Some(controller_hz),
+            ..Timing::default()
+        },
+        mode,
+        &ControllerSafety::default(),
+        0.05,
+    )
+}
+
+/// At 320 Hz every joint state is still answered (one torque per state,
+/// with its seq) and followed by its EE state; the torque is computed at the
+/// steps of the controller's ticks (0, 3, 6, 9, 12, …) with that step's
+/// reference, and held, bit for bit, on the steps between.
+#[test]
+fn at_320_hz_every_joint_state_is_answered_and_the_torque_held_between_ticks() {
+    for mode in [TimeMode::Sim, TimeMode::Wall] {
+        let mut m = machine_at(mode, 320.0);
+        let mut held: Option<Vec<f64>> = None;
+        let mut computed = Vec::new();
+        for k in 0..14u64 {
+            let mut out = Vec::new();
+            // The reference of the tick the step needs (lockstep), the
+            // newest one (wall clock).
+            let tick = k * 1000 / 3125 * 3125;
+            let r = reference(tick, 0.01);
+            m.handle(k as f64 * 1e-3, Event::Message(Msg::Reference(r)), &mut out);
+            m.handle(
+                k as f64 * 1e-3,
+                Event::Message(Msg::JointState(js(k))),
+                &mut out,
+            );
+            let msgs = published(&out);
+            let torques: Vec<&TorqueCommand> = msgs
+                .iter()
+                .filter_map(|m| match m {
+                    Msg::Torque(t) => Some(t),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(torques.len(), 1, "{mode:?} step {k}: {msgs:?}");
+            assert_eq!(torques[0].seq, k);
+            assert!(msgs
+                .iter()
+                .any(|m| matches!(m, Msg::EeState(e) if e.t == js(k).t)));
+            let tau = torques[0].tau.clone();
+            let computes = k == 0 || (k * 1000).div_ceil(3125) * 3125 < (k + 1) * 1000;
+            if computes {
+                assert_ne!(held.as_ref(), Some(&tau), "{mode:?} step {k} computes");
+                computed.push(k);
+            } else {
+                assert_eq!(held.as_ref(), Some(&tau), "{mode:?} step {k} holds");
+            }
+            held = Some(tau);
+        }
+        assert_eq!(computed, vec![0, 3, 6, 9, 12], "{mode:?}");
+    }
+}
