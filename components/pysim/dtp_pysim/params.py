@@ -26,6 +26,9 @@ from .sim import ARM6_BASE, ARM6_TIP, ARM6_URDF, Disturbance, SimConfig, SimErro
 
 SECTIONS = ("timing", "planner", "selector", "controller", "sim", "robot", "goals", "disturbances", "safety")
 TIMING_FIELDS = {"dt": 0.001, "selector_hz": 320.0, "planner_hz": 5.0, "planner_latency": 0.0}
+# Timing fields of the other peers (the planner's computation-time model, the
+# controller's rate): accepted with their Rust shape, not used by the sim.
+OTHER_TIMING_FIELDS = {"computation_time": dict, "controller_hz": (int, float, type(None))}
 ROBOT_FIELDS = ("urdf", "base", "tip")
 
 
@@ -55,6 +58,10 @@ class Params:
         if not isinstance(t, dict):
             raise ParamsError("timing: must be a table/object")
         for k, v in t.items():
+            if k in OTHER_TIMING_FIELDS:
+                if not isinstance(v, OTHER_TIMING_FIELDS[k]) or isinstance(v, bool):
+                    raise ParamsError(f"timing.{k}: wrong type {type(v).__name__}")
+                continue
             if k not in TIMING_FIELDS:
                 raise ParamsError(f"timing.{k}: unknown field, expected one of {', '.join(TIMING_FIELDS)}")
             if not (isinstance(v, (int, float)) and not isinstance(v, bool)):
