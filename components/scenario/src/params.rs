@@ -317,4 +317,24 @@ mod tests {
         let e = p.robot.load().unwrap_err().to_string();
         assert!(e.starts_with("robot.urdf /nonexistent.urdf"), "{e}");
     }
+
+    /// `deploy/params/interrupted.json` (the real-time Python test starts
+    /// from it) is the built-in interrupted scenario's parameters as `dtp up`
+    /// writes them (q0 filled in; the URDF path aside).
+    #[test]
+    fn the_shipped_interrupted_params_file_is_the_builtin_scenarios() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/params/interrupted.json"
+        );
+        let mut file: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let mut p = crate::Scenario::builtin("interrupted").unwrap().params();
+        p.sim = p.sim_config(6);
+        let mut want = serde_json::to_value(&p).unwrap();
+        for v in [&mut file, &mut want] {
+            v["robot"].as_object_mut().unwrap().remove("urdf");
+        }
+        assert_eq!(file, want, "regenerate deploy/params/interrupted.json");
+    }
 }

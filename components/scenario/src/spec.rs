@@ -28,8 +28,12 @@ pub enum PlantKind {
 pub struct Rates {
     pub mpc_hz: f64,
     pub selector_hz: f64,
-    /// Plant integration and controller rate.
+    /// Plant integration rate (and the controller's unless `controller_hz`).
     pub sim_hz: f64,
+    /// Controller rate, Hz (the paper's is 320): it computes a torque once
+    /// per period and the plant holds it between; null (default): every
+    /// plant step. `timing.controller_hz` in the parameter file.
+    pub controller_hz: Option<f64>,
 }
 
 impl Default for Rates {
@@ -38,6 +42,7 @@ impl Default for Rates {
             mpc_hz: 5.0,
             selector_hz: 320.0,
             sim_hz: 1000.0,
+            controller_hz: None,
         }
     }
 }
@@ -136,6 +141,16 @@ pub struct Scenario {
     /// (fixed, so runs are reproducible bit for bit).
     #[serde(default = "default_delay")]
     pub planner_delay: f64,
+    /// How each run's computation time is modelled in simulated time:
+    /// `{kind = "fixed"}` (default: `planner_delay`, bit for bit) or
+    /// `{kind = "random", seed, min, max, trend_runs = 8}` (a seeded
+    /// sequence, reproducible; `timing.computation_time`).
+    #[serde(default)]
+    pub computation_time: dtp_interfaces::schedule::ComputationTime,
+    /// The controller feeds the reference acceleration and the task-space
+    /// Coriolis force forward (`controller.feed_forward`). Default false.
+    #[serde(default)]
+    pub feed_forward: bool,
     #[serde(default)]
     pub point_mass: PointMassConfig,
     #[serde(default)]
@@ -224,6 +239,8 @@ impl Scenario {
             selector: SelectorParams::from_config(&dtp_selector::SelectorConfig::default()),
             rates: Rates::default(),
             planner_delay: default_delay(),
+            computation_time: Default::default(),
+            feed_forward: false,
             point_mass: PointMassConfig::default(),
             disturbances: if hold {
                 vec![Disturbance {
@@ -448,6 +465,8 @@ impl Scenario {
             let field = match e.field {
                 "timing.planner_latency" => "planner_delay",
                 "timing.planner_hz" => "rates.mpc_hz",
+                "timing.controller_hz" => "rates.controller_hz",
+                "timing.computation_time" => "computation_time",
                 "timing.selector_hz" => "rates.selector_hz",
                 other => other,
             };
@@ -527,10 +546,15 @@ impl Scenario {
                 selector_hz: self.rates.selector_hz,
                 planner_hz: self.rates.mpc_hz,
                 planner_latency: self.planner_delay,
+                computation_time: self.computation_time,
+                controller_hz: self.rates.controller_hz,
             },
             planner: self.effective_planner(),
             selector: self.effective_selector(),
-            controller: dtp_controller::ControllerConfig::default(),
+            controller: dtp_controller::ControllerConfig {
+                feed_forward: self.feed_forward,
+                ..dtp_controller::ControllerConfig::default()
+            },
             observer: dtp_controller::ObserverConfig::default(),
             sim: dtp_sim::SimConfig {
                 dt,
