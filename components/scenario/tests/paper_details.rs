@@ -234,3 +234,41 @@ fn go_with(sc: &Scenario, p: &dtp_scenario::Params) -> Summary {
     let tr = dtp_scenario::trace_from_lockstep(sc, PlantKind::Arm, &sched, &bus.recording).unwrap();
     summarize(&tr)
 }
+
+/// The new scenario fields are validated, the error naming the field.
+#[test]
+fn bad_rates_and_computation_times_are_refused_naming_the_field() {
+    let field = |text: &str| match Scenario::parse(text, "json5").unwrap().validate() {
+        Err(dtp_scenario::ScenarioError::Invalid { field, .. }) => field,
+        other => panic!("{other:?}"),
+    };
+    let base = "name: 'x', target_offset: [0.1, 0, 0], run_time: 1";
+    assert_eq!(
+        field(&format!("{{{base}, rates: {{controller_hz: 300}}}}")),
+        "rates.controller_hz"
+    );
+    assert_eq!(
+        field(&format!("{{{base}, rates: {{controller_hz: 2000}}}}")),
+        "rates.controller_hz"
+    );
+    assert_eq!(
+        field(&format!(
+            "{{{base}, computation_time: {{kind: 'random', seed: 1, min: 0.01, max: 0.3}}}}"
+        )),
+        "computation_time"
+    );
+    assert_eq!(
+        field(&format!(
+            "{{{base}, computation_time: {{kind: 'random', seed: 1, min: 0.02, max: 0.01}}}}"
+        )),
+        "computation_time"
+    );
+    let ok = Scenario::parse(
+        &format!("{{{base}, feed_forward: true, rates: {{controller_hz: 320}}, computation_time: {{kind: 'random', seed: 1, min: 0.004, max: 0.02}}}}"),
+        "json5",
+    )
+    .unwrap();
+    ok.validate().unwrap();
+    assert!(ok.params().controller.feed_forward);
+    assert_eq!(ok.params().timing.controller_hz, Some(320.0));
+}
