@@ -3,7 +3,7 @@
 # property, peer-machine, closed-loop and zenoh tests, the installed binary
 # outside the repository) and the Python tests (Pinocchio cross-checks,
 # Python simulator). Installs what it needs: Python packages into ./.venv,
-# the dtp binary into target/dtp-install; nothing global.
+# the dtp binary into target/dtp-install, and nftables (Debian) if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -12,6 +12,12 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+
+# nftables for the network-fault tests (tests/net_faults.rs: loss and
+# partitions between network namespaces), from Debian's packages.
+if ! command -v nft >/dev/null 2>&1; then
+  apt-get install -y -q nftables >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q nftables >/dev/null; }
+fi
 
 cargo fmt --all -- --check
 cargo build --release --workspace --bins

@@ -25,6 +25,7 @@ def test_defaults_are_the_rust_sims_and_bad_values_name_the_field():
     s = SimSafety()
     assert (s.torque_timeout, s.command_deadline, s.deadline_window, s.max_late) == (0.02, 0.003, 100, 10)
     assert (s.resume_after, s.resume_max_late, s.resume_ramp, s.health_period) == (100, 2, 0.5, 0.5)
+    assert s.speed_limit_scale == 1.0
     assert (s.stop.brake_time, s.stop.max_deceleration) == (0.04, 50.0)
     assert (s.stop.hold_stiffness, s.stop.hold_damping) == (900.0, 60.0)
     p = P.Params.from_dict({"safety": {"sim": {"torque_timeout": 0.05, "stop": {"brake_time": 0.1}}}})
@@ -86,10 +87,10 @@ def test_the_stop_brings_the_moving_arm_to_rest_along_its_profile(model):
 class Clock:
     """The watchdog driven step by step as the peer does: publish, command, tick."""
 
-    def __init__(self, model, safety=None):
+    def __init__(self, model, safety=None, velocity_limits=None):
         self.core = S.Sim(S.SimConfig(q0=HOME), model)
         self.health = Health("sim", 0.5)
-        self.wd = Watchdog(safety or SimSafety(), model.dof, DT, self.health)
+        self.wd = Watchdog(safety or SimSafety(), model.dof, DT, self.health, velocity_limits)
         self.now = 100.0
         self.offset = self.now  # active time at the sim's t = 0
         self.wd.start(self.now, self.core.state)
@@ -182,3 +183,45 @@ def test_on_time_commands_arriving_bunched_are_no_miss(model):
     c.command()
     c.command(seq=skipped)
     assert c.health.deadlines_missed == before + 1
+
+
+def test_a_joint_past_its_velocity_limit_stops_the_arm(model):
+    """An unstable loop (on-time commands that spin the wrist up): a protective
+    stop as the wrist passes its URDF limit, then braked to rest."""
+    limits = [j.velocity_limit for j in model.joints]
+    assert limits == pytest.approx([math.pi] * 6, rel=1e-6)  # the URDF's 3.14159265
+    c = Clock(model, velocity_limits=limits)
+    hold = lambda: list(model.inverse_dynamics(np.asarray(c.core.state.q, float), np.zeros(6), np.zeros(6)))  # noqa: E731  gravity only
+    for _ in range(700):  # started, soft start over, holding still
+        c.command(tau=hold())
+        c.tick()
+    assert c.health.state == "ok" and not c.wd.stop.engaged
+    fastest = 0.0
+    for _ in range(500):
+        tau = hold()
+        tau[5] += 0.17  # against its viscous friction: 3.4 rad/s terminal, past the limit
+        c.command(tau=tau)
+        c.tick()
+        fastest = max(fastest, abs(c.core.state.qd[5]))
+        if c.health.state == "stopped":
+            break
+    assert c.health.state == "stopped" and c.health.last_fault["kind"] == "joint_speed"
+    assert c.health.last_fault["detail"] == "joint 5 faster than its limit: protective stop"
+    assert math.pi < fastest < 1.05 * math.pi, fastest  # caught on the step it passed
+    # The brake holds regardless of the commands: from the limit at the
+    # bounded deceleration (50 rad/s², 63 ms), at rest (< 0.05 rad/s) 20 ms
+    # after that, and no resume on the stream from before the stop.
+    for i in range(95):
+        tau = hold()
+        tau[5] += 0.17
+        c.command(tau=tau)
+        c.tick()
+        assert c.health.state == "stopped"
+        if i >= math.pi / 50.0 / DT + 20:
+            assert max(abs(v) for v in c.core.state.qd) < 0.05, (i, c.core.state.qd)
+    for _ in range(10):  # a stream begun after the stop resumes the arm
+        tau = hold()
+        tau[5] += 0.17
+        c.command(tau=tau)
+        c.tick()
+    assert c.health.state == "ok"

@@ -401,10 +401,14 @@ pub enum FaultKind {
     /// Controller, selector: the sim reports a protective stop; they hold
     /// until it is back.
     ArmStopped,
+    /// Sim: a joint moved faster than its URDF velocity limit (times
+    /// `speed_limit_scale`): a loop gone unstable (a link too slow for the
+    /// impedance loop), so a protective stop.
+    JointSpeed,
 }
 
 impl FaultKind {
-    pub const NAMES: [&'static str; 10] = [
+    pub const NAMES: [&'static str; 11] = [
         "torque_timeout",
         "deadline_missed",
         "startup",
@@ -415,6 +419,7 @@ impl FaultKind {
         "lock_stale",
         "planner_silent",
         "arm_stopped",
+        "joint_speed",
     ];
 }
 

@@ -145,17 +145,21 @@ def wall_now(epoch: float) -> float:
 
 
 class Out:
-    """A publisher of one message type: JSON encoding, express, blocking on congestion."""
+    """A publisher of one message type: JSON encoding, express; on congestion it
+    blocks (lockstep must not lose a step) or, ``droppable`` (the wall clock, as
+    the Rust peers), drops: a blocked sim would stop its own clock and watchdogs
+    for as long as a cut link lasts."""
 
-    def __init__(self, session, key, name):
+    def __init__(self, session, key, name, droppable=False):
         import zenoh
 
         self.name = name
         self.key = key
+        cc = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
         self.pub = session.declare_publisher(
             key,
             encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=cc,
             express=True,
         )
 
@@ -216,7 +220,9 @@ class State:
         self.health_out = health_out
         self.epoch = epoch
         # Wall clock: the driver's watchdogs and protective stop.
-        self.watchdog = None if lockstep else Watchdog(safety, core.model.dof, core.dt, self.health)
+        self.watchdog = None if lockstep else Watchdog(
+            safety, core.model.dof, core.dt, self.health, [j.velocity_limit for j in core.model.joints]
+        )
         self.core = core
         self.current = core.state
         self.last_progress = time.monotonic()
@@ -419,11 +425,11 @@ def run(session, keys, prm, core, lockstep, wait_for, a, stop):
         core,
         a.until if a.until is not None else math.inf,
         lockstep,
-        Out(session, keys.joint_state(), "JointState"),
-        Out(session, keys.clock(), "Clock"),
+        Out(session, keys.joint_state(), "JointState", droppable=not lockstep),
+        Out(session, keys.clock(), "Clock", droppable=not lockstep),
         prm.disturbances,
         prm.safety,
-        Out(session, keys.health(NAME), "Health"),
+        Out(session, keys.health(NAME), "Health", droppable=not lockstep),
         a.epoch,
     )
     subs = [

@@ -50,6 +50,9 @@ class SimSafety:
     resume_after: int = 100
     resume_max_late: int = 2
     resume_ramp: float = 0.5
+    #: A joint faster than its URDF velocity limit times this: protective stop
+    #: (fault ``joint_speed``, an unstable loop). As the Rust sim.
+    speed_limit_scale: float = 1.0
     stop: StopConfig = field(default_factory=StopConfig)
     health_period: float = HEALTH_PERIOD
 
@@ -83,7 +86,7 @@ class SimSafety:
         return s
 
     def validate(self) -> None:
-        for f in ("torque_timeout", "command_deadline", "resume_ramp", "health_period"):
+        for f in ("torque_timeout", "command_deadline", "resume_ramp", "speed_limit_scale", "health_period"):
             v = getattr(self, f)
             if not (math.isfinite(v) and v > 0.0):
                 raise SafetyError(f"safety.sim.{f}: must be finite and > 0")
@@ -221,8 +224,11 @@ class Health:
 class Watchdog:
     """The wall-clock command checks, deadline monitor and protective stop of the sim."""
 
-    def __init__(self, cfg: SimSafety, dof: int, dt: float, health: Health):
+    def __init__(self, cfg: SimSafety, dof: int, dt: float, health: Health, velocity_limits=None):
         self.cfg = cfg
+        # Joint speed limits (URDF velocity limit x speed_limit_scale; inf where none).
+        lim = np.full(dof, math.inf) if velocity_limits is None else np.asarray(velocity_limits, float)
+        self.speed_limits = np.where(np.isfinite(lim) & (lim > 0.0), lim * cfg.speed_limit_scale, math.inf)
         self.dt = dt
         self.health = health
         self.stop = ProtectiveStop(cfg.stop, dof)
@@ -295,13 +301,27 @@ class Watchdog:
         stream_ok = len(self.on_time) + s.resume_max_late >= s.resume_after
         # Silence in steps the arm ran (a stall of the sim's own loop is not the controller's).
         silent = self.last_on_time is None or (newest - self.last_on_time) * self.dt > s.torque_timeout + 1e-9
-        fault = "torque_timeout" if silent else ("deadline_missed" if late >= s.max_late else None)
+        over = np.flatnonzero(np.abs(np.asarray(core_state.qd)) > self.speed_limits)
+        if silent:
+            fault = "torque_timeout"
+        elif late >= s.max_late:
+            fault = "deadline_missed"
+        elif over.size:
+            fault = "joint_speed"
+        else:
+            fault = None
         braking = self.stop.engaged and self.ramp_from is None
         if not braking and fault is not None:
             self.ramp_from = None
+            if fault == "joint_speed":
+                # The commands themselves drove the arm too fast: resume only
+                # on a fresh stream begun after the stop.
+                self.on_time.clear()
             self.stop.engage(core_state.t, core_state.q, core_state.qd)
             if fault == "torque_timeout":
                 detail = f"no valid torque command for {s.torque_timeout * 1e3:g} ms: protective stop"
+            elif fault == "joint_speed":
+                detail = f"joint {int(over[0])} faster than its limit: protective stop"
             else:
                 detail = f"{late} of the last {s.deadline_window} steps without an on-time command: protective stop"
             self.health.enter("stopped", fault, t, detail)

@@ -400,6 +400,8 @@ class JointInfo:
     lower: float
     upper: float
     effort_limit: float
+    #: rad/s (m/s); ``inf`` where the URDF gives none (as the Rust model).
+    velocity_limit: float = math.inf
 
 
 class RobotModel:
@@ -472,7 +474,10 @@ class RobotModel:
                 lo, hi = -math.inf, math.inf
             else:
                 lo, hi = float(self.model.lowerPositionLimit[iq]), float(self.model.upperPositionLimit[iq])
-            self.joints.append(JointInfo(self.model.names[i], kind, lo, hi, float(self.model.effortLimit[iv])))
+            vmax = float(self.model.velocityLimit[iv])
+            if not (math.isfinite(vmax) and 0.0 < vmax < 1e10):
+                vmax = math.inf  # no limit in the URDF (Pinocchio gives 0 or the largest double)
+            self.joints.append(JointInfo(self.model.names[i], kind, lo, hi, float(self.model.effortLimit[iv]), vmax))
         self._simple = not self._continuous
         self._qp = pin.neutral(self.model)
 

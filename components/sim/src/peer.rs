@@ -63,6 +63,10 @@ pub struct SimSafety {
     /// away while the selector is locked, until the planner re-plans from the
     /// measured state). Default 0.5.
     pub resume_ramp: f64,
+    /// A joint faster than its URDF velocity limit times this → protective
+    /// stop (fault `joint_speed`): the loop has gone unstable, e.g. on a link
+    /// too slow for the impedance loop. Default 1.0.
+    pub speed_limit_scale: f64,
     /// The brake.
     pub stop: StopConfig,
     /// Period of the health reports, s. Default 0.5.
@@ -79,6 +83,7 @@ impl Default for SimSafety {
             resume_after: 100,
             resume_max_late: 2,
             resume_ramp: 0.5,
+            speed_limit_scale: 1.0,
             stop: StopConfig::default(),
             health_period: HEALTH_PERIOD,
         }
@@ -95,6 +100,7 @@ impl SimSafety {
             ("torque_timeout", self.torque_timeout),
             ("command_deadline", self.command_deadline),
             ("resume_ramp", self.resume_ramp),
+            ("speed_limit_scale", self.speed_limit_scale),
             ("health_period", self.health_period),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -184,6 +190,9 @@ pub struct SimMachine {
     on_time: std::collections::VecDeque<u64>,
     /// Resuming: the simulator time the ramp began.
     ramp_from: Option<f64>,
+    /// Joint speed limits (URDF velocity limit × `speed_limit_scale`; ∞
+    /// where the URDF gives none).
+    speed_limits: Vec<f64>,
 }
 
 impl SimMachine {
@@ -192,6 +201,18 @@ impl SimMachine {
     pub fn new(core: Sim, cfg: SimPeerConfig, disturbances: &[Disturbance]) -> Self {
         let dof = core.model().dof();
         let window = cfg.safety.deadline_window.max(1) as usize;
+        let speed_limits = core
+            .model()
+            .joints()
+            .iter()
+            .map(|j| {
+                if j.velocity_limit.is_finite() && j.velocity_limit > 0.0 {
+                    j.velocity_limit * cfg.safety.speed_limit_scale
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
         SimMachine {
             current: core.state().clone(),
             stop: ProtectiveStop::new(cfg.safety.stop, dof),
@@ -209,6 +230,7 @@ impl SimMachine {
             misses: std::collections::VecDeque::with_capacity(window + 1),
             on_time: std::collections::VecDeque::with_capacity(window + 1),
             ramp_from: None,
+            speed_limits,
         }
     }
 
@@ -406,10 +428,17 @@ impl SimMachine {
         let silent = self
             .last_on_time
             .is_none_or(|on| newest.saturating_sub(on) as f64 * dt > s.torque_timeout + 1e-9);
+        let qd = &self.core.state().qd;
+        let overspeed = qd
+            .iter()
+            .zip(&self.speed_limits)
+            .position(|(v, lim)| v.abs() > *lim);
         let fault = if silent {
             Some(FaultKind::TorqueTimeout)
         } else if late_count >= s.max_late {
             Some(FaultKind::DeadlineMissed)
+        } else if overspeed.is_some() {
+            Some(FaultKind::JointSpeed)
         } else {
             None
         };
@@ -417,6 +446,11 @@ impl SimMachine {
         match (braking, fault) {
             (false, Some(kind)) => {
                 self.ramp_from = None;
+                if kind == FaultKind::JointSpeed {
+                    // The commands themselves drove the arm too fast: resume
+                    // only on a fresh stream begun after the stop.
+                    self.on_time.clear();
+                }
                 let st = self.core.state().clone();
                 self.stop.engage(st.t, &st.q, &st.qd);
                 let (late, window) = (late_count, s.deadline_window);
@@ -428,6 +462,10 @@ impl SimMachine {
                         FaultKind::TorqueTimeout => format!(
                             "no valid torque command for {} ms: protective stop",
                             s.torque_timeout * 1e3
+                        ),
+                        FaultKind::JointSpeed => format!(
+                            "joint {} faster than its limit: protective stop",
+                            overspeed.unwrap_or(0)
                         ),
                         _ => format!(
                             "{late} of the last {window} steps without an on-time command: protective stop"

@@ -272,6 +272,73 @@ fn a_silent_controller_gets_a_protective_stop_at_rest_within_50_ms() {
     }
 }
 
+/// An unstable loop: on-time commands that spin the wrist up. The sim stops
+/// as the wrist passes its URDF velocity limit, brakes to rest within 50 ms
+/// and waits for a stream begun after the stop.
+#[test]
+fn a_joint_past_its_velocity_limit_gets_a_protective_stop() {
+    let mut r = Rig::new(&[]);
+    r.run_answered(700, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok);
+    let limit = r.model.joints()[5].velocity_limit;
+    assert!((limit - std::f64::consts::PI).abs() < 1e-6, "{limit}");
+    let spin = |r: &mut Rig| {
+        let mut tau = r.command(0.0);
+        // Against the wrist's viscous friction (0.05 N·m·s/rad) a terminal
+        // speed of 3.4 rad/s, just past the limit: caught as it crosses.
+        tau[5] += 0.17;
+        r.answer(tau);
+    };
+    let mut fastest = 0.0f64;
+    let mut stopped_at = None;
+    for _ in 0..500 {
+        let out = r.tick();
+        fastest = fastest.max(r.js.qd[5].abs());
+        if r.m.state() == PeerState::Stopped {
+            let h = out.iter().find_map(|a| match a.published() {
+                Some(Msg::Health(h)) => Some(h.clone()),
+                _ => None,
+            });
+            let f = h.and_then(|h| h.last_fault).expect("reported at once");
+            assert_eq!(f.kind, FaultKind::JointSpeed);
+            assert_eq!(f.detail, "joint 5 faster than its limit: protective stop");
+            stopped_at = Some(r.js.t);
+            break;
+        }
+        spin(&mut r);
+    }
+    let stopped_at = stopped_at.expect("protective stop");
+    assert!(
+        fastest > limit && fastest < 1.05 * limit,
+        "caught at {fastest} rad/s"
+    );
+    // The commands go on spinning the wrist; the brake holds regardless:
+    // from the limit at the bounded deceleration (50 rad/s², so 63 ms), at
+    // rest (< 0.05 rad/s: the light wrist lags its profile by a few tens of
+    // mrad/s) 20 ms after that, and no resume on the stream from before.
+    let brake = limit / StopConfig::default().max_deceleration;
+    let mut rest_at = stopped_at;
+    for _ in 0..95 {
+        spin(&mut r);
+        r.tick();
+        assert_eq!(r.m.state(), PeerState::Stopped, "no resume on the old stream");
+        if r.js.qd.iter().any(|v| v.abs() >= 0.05) {
+            rest_at = r.js.t;
+        }
+    }
+    assert!(
+        rest_at - stopped_at <= brake + 0.02,
+        "at rest {} ms after the stop",
+        (rest_at - stopped_at) * 1e3
+    );
+    // A stream begun after the stop (98 of 100 on time) resumes the arm.
+    for _ in 0..10 {
+        spin(&mut r);
+        r.tick();
+    }
+    assert_eq!(r.m.state(), PeerState::Ok);
+}
+
 /// Commands that keep arriving late (an overloaded host) stop the arm too,
 /// and they are not used; an on-time stream resumes it.
 #[test]
