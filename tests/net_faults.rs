@@ -860,6 +860,8 @@ struct Outcome {
     peak: f64,
     finite: bool,
     late: u64,
+    /// The kinds of the sim's faults, in order, once each.
+    kinds: Vec<FaultKind>,
 }
 
 fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
@@ -914,6 +916,14 @@ fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
         peak: peak_tip_speed(kin, &js, first.t),
         finite: torques_finite(&msgs),
         late: sim.last().map_or(0, |(_, h)| h.deadlines_missed),
+        kinds: sim.iter().fold(Vec::new(), |mut v, (_, h)| {
+            if let Some(k) = h.last_fault.as_ref().map(|f| f.kind) {
+                if !v.contains(&k) {
+                    v.push(k);
+                }
+            }
+            v
+        }),
     }
 }
 
@@ -933,14 +943,15 @@ fn loss_and_delay_on_the_controller_sim_path_complete_or_end_safe() {
     ];
     let outcomes: Vec<Outcome> = points.iter().map(|&c| sweep_point(c, &mut kin)).collect();
     let mut table = String::from(
-        "| controller–sim path | completed (s after start) | protective stops | sim at the end | peak tip speed [m/s] | late commands |\n|---|---|---|---|---|---|\n",
+        "| controller–sim path | completed (s after start) | protective stops (kinds) | sim at the end | peak tip speed [m/s] | late commands |\n|---|---|---|---|---|---|\n",
     );
     for o in &outcomes {
         table.push_str(&format!(
-            "| {} | {} | {} | {:?}{} | {:.3} | {} |\n",
+            "| {} | {} | {} {:?} | {:?}{} | {:.3} | {} |\n",
             o.what,
             o.completed.map_or("no".into(), |t| format!("yes ({t:.2})")),
             o.stops,
+            o.kinds,
             o.ends,
             if o.at_rest { ", at rest" } else { "" },
             o.peak,

@@ -321,7 +321,11 @@ fn a_joint_past_its_velocity_limit_gets_a_protective_stop() {
     for _ in 0..95 {
         spin(&mut r);
         r.tick();
-        assert_eq!(r.m.state(), PeerState::Stopped, "no resume on the old stream");
+        assert_eq!(
+            r.m.state(),
+            PeerState::Stopped,
+            "no resume on the old stream"
+        );
         if r.js.qd.iter().any(|v| v.abs() >= 0.05) {
             rest_at = r.js.t;
         }
