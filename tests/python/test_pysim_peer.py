@@ -155,6 +155,17 @@ def test_toml_and_json5_params_are_read(tmp_path):
     assert params.load(j).disturbances[0].force == (1.0, 0.0, 0.0)
 
 
+def test_the_sections_are_the_rust_parameter_files():
+    """The parameter file `dtp scenario --print-params` writes (every section
+    of the Rust `Params`) loads, and the Python sim knows no section it lacks."""
+    from dtp_pysim import params
+
+    out = subprocess.run([str(DTP), "scenario", "interrupted", "--print-params"], capture_output=True, text=True, check=True)
+    rust = json.loads(out.stdout)
+    assert set(rust) == set(params.SECTIONS)
+    assert params.load(ROOT / "deploy" / "params" / "interrupted.json").sim.dt == rust["sim"]["dt"]
+
+
 # ------------------------------------------------------ one sim, test drives
 
 

@@ -24,7 +24,7 @@ from . import codec
 from .safety import SafetyError, SimSafety
 from .sim import ARM6_BASE, ARM6_TIP, ARM6_URDF, Disturbance, SimConfig, SimError
 
-SECTIONS = ("timing", "planner", "selector", "controller", "sim", "robot", "goals", "disturbances", "safety")
+SECTIONS = ("timing", "planner", "selector", "controller", "observer", "sim", "robot", "goals", "disturbances", "safety")
 TIMING_FIELDS = {"dt": 0.001, "selector_hz": 320.0, "planner_hz": 5.0, "planner_latency": 0.0}
 # Timing fields of the other peers (the planner's computation-time model, the
 # controller's rate): accepted with their Rust shape, not used by the sim.
