@@ -375,9 +375,13 @@ fn attacked_run(name: &str, scenario: &str, realtime: bool) -> (Outcome, Seen) {
             .copied()
             .unwrap_or(0)
     };
+    // Started: joint states flow and the planner has announced its goal
+    // (its one goal/active put, which may come after the first joint state).
+    let active_key = Keys::default().goal_active();
     wait_for("the motion to start", Duration::from_secs(60), || {
         up.alive();
-        (joints(&seen) > 0).then_some(())
+        let announced = seen.lock().unwrap().count.contains_key(&active_key);
+        (joints(&seen) > 0 && announced).then_some(())
     });
     let stop = Arc::new(AtomicBool::new(false));
     let period = Duration::from_millis(if realtime { 10 } else { 3 });
