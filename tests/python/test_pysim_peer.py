@@ -441,6 +441,9 @@ def test_swap_in_runs_in_real_time(tmp_path):
     # tests/safety_faults.rs test that): loosened here, this test is about
     # the clocks and the loop.
     params.setdefault("safety", {}).setdefault("sim", {}).update(command_deadline=0.01, max_late=30)
+    # Its loop holds each torque a few ms: a softer wrist than Table I's
+    # 150 N·m/rad, or the tool axis goes unstable (components/pysim/README.md).
+    params["controller"]["stiffness"][3:] = [25.0] * 3
     run = harness.up("python", tmp_path / "up", realtime=True, until=5.0, params=params, timeout=180.0)
     rows, summary = run.rows, run.summary
     assert len(rows) > 500, len(rows)  # 320 Hz for ~5 s
