@@ -473,33 +473,23 @@ impl ControllerMachine {
     /// Answers `js` with the torque last computed (the controller's rate is
     /// below the plant's), and publishes the measured EE state.
     fn hold_torque(&mut self, js: &JointState, out: &mut Vec<Action>) {
-        let force = self.observe(js);
-        match self.core.measure(js) {
-            Ok(mut ee) => {
-                ee.estimated_force = force;
-                let cmd = TorqueCommand {
-                    t: js.t,
-                    seq: js.seq,
-                    tau: self.tau.clone(),
-                };
-                out.push(Action::Publish(Msg::Torque(cmd.clone())));
-                self.answered = Some(cmd);
-                out.push(Action::Publish(Msg::EeState(ee)));
-                self.last_ee = Some(ee);
-            }
-            Err(e) => {
-                self.health.dropped(DropReason::Refused);
-                out.push(Action::warn(format!(
-                    "joint state seq {} refused: {e}",
-                    js.seq
-                )))
-            }
-        }
+        self.answer(js, None, out);
     }
 
     fn compute(&mut self, js: &JointState, r: &Reference, out: &mut Vec<Action>) {
+        self.answer(js, Some(r), out);
+    }
+
+    /// Answers `js`: with a torque computed toward `r`, or with the one last
+    /// computed (`None`); publishes the measured EE state with the
+    /// observer's estimate.
+    fn answer(&mut self, js: &JointState, r: Option<&Reference>, out: &mut Vec<Action>) {
         let force = self.observe(js);
-        match self.core.step(js, r, &mut self.tau) {
+        let ee = match r {
+            Some(r) => self.core.step(js, r, &mut self.tau),
+            None => self.core.measure(js),
+        };
+        match ee {
             Ok(mut ee) => {
                 ee.estimated_force = force;
                 let cmd = TorqueCommand {
@@ -517,10 +507,12 @@ impl ControllerMachine {
             }
             Err(e) => {
                 self.health.dropped(DropReason::Refused);
-                out.push(Action::warn(format!(
-                    "controller step at seq {} failed: {e}",
-                    js.seq
-                )))
+                let seq = js.seq;
+                out.push(Action::warn(if r.is_some() {
+                    format!("controller step at seq {seq} failed: {e}")
+                } else {
+                    format!("joint state seq {seq} refused: {e}")
+                }))
             }
         }
     }
