@@ -135,7 +135,7 @@ pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
     let Value::Object(mut map) = v else {
         return Err(CodecError::NotObject);
     };
-    check_fields("", &map, M::FIELDS)?;
+    check_fields(&Path::Root, &map, M::FIELDS)?;
     msg.check()?;
     map.insert(SCHEMA_FIELD.to_string(), Value::from(SCHEMA_VERSION));
     serde_json::to_vec(&Value::Object(map)).map_err(|e| CodecError::Encode {
@@ -169,41 +169,61 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
             })
         }
     }
-    check_fields("", &map, M::FIELDS)?;
+    check_fields(&Path::Root, &map, M::FIELDS)?;
     let msg: M =
         serde_json::from_value(Value::Object(map)).map_err(|e| CodecError::Json(e.to_string()))?;
     msg.check()?;
     Ok(msg)
 }
 
-fn join(path: &str, name: &str) -> String {
-    if path.is_empty() {
-        name.to_string()
-    } else {
-        format!("{path}.{name}")
+/// Where a value sits in a payload (`a.b[3]`), rendered only for an error:
+/// a payload that checks out costs no string.
+#[derive(Clone, Copy)]
+enum Path<'a> {
+    Root,
+    Field(&'a Path<'a>, &'a str),
+    Index(&'a Path<'a>, usize),
+}
+
+impl std::fmt::Display for Path<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Path::Root => Ok(()),
+            Path::Field(Path::Root, name) => write!(f, "{name}"),
+            Path::Field(p, name) => write!(f, "{p}.{name}"),
+            Path::Index(p, i) => write!(f, "{p}[{i}]"),
+        }
     }
 }
 
-fn check_fields(path: &str, map: &Map<String, Value>, fields: &[Field]) -> Result<(), CodecError> {
+fn check_fields(
+    path: &Path<'_>,
+    map: &Map<String, Value>,
+    fields: &[Field],
+) -> Result<(), CodecError> {
     for k in map.keys() {
         if !fields.iter().any(|f| f.name == k) {
             return Err(CodecError::Unknown {
-                field: join(path, k),
+                field: Path::Field(path, k).to_string(),
             });
         }
     }
     for fd in fields {
-        let p = join(path, fd.name);
+        let p = Path::Field(path, fd.name);
         match map.get(fd.name) {
             None if matches!(fd.ty, Ty::Optional(_)) => {}
-            None => return Err(CodecError::Missing { field: p }),
+            None => {
+                return Err(CodecError::Missing {
+                    field: p.to_string(),
+                })
+            }
             Some(v) => check_value(&p, v, &fd.ty)?,
         }
     }
     Ok(())
 }
 
-fn number(p: &str, v: &Value) -> Result<(), CodecError> {
+fn number(p: &Path<'_>, v: &Value) -> Result<(), CodecError> {
     match v {
         // serde_json numbers are always finite; null is what NaN/∞ become.
         Value::Number(_) => Ok(()),
@@ -217,7 +237,11 @@ fn number(p: &str, v: &Value) -> Result<(), CodecError> {
     }
 }
 
-fn array<'a>(p: &str, v: &'a Value, size: Option<usize>) -> Result<&'a Vec<Value>, CodecError> {
+fn array<'a>(
+    p: &Path<'_>,
+    v: &'a Value,
+    size: Option<usize>,
+) -> Result<&'a Vec<Value>, CodecError> {
     let Value::Array(a) = v else {
         return Err(CodecError::WrongType {
             field: p.to_string(),
@@ -236,14 +260,14 @@ fn array<'a>(p: &str, v: &'a Value, size: Option<usize>) -> Result<&'a Vec<Value
     Ok(a)
 }
 
-fn numbers(p: &str, v: &Value, size: Option<usize>) -> Result<(), CodecError> {
+fn numbers(p: &Path<'_>, v: &Value, size: Option<usize>) -> Result<(), CodecError> {
     for (i, x) in array(p, v, size)?.iter().enumerate() {
-        number(&format!("{p}[{i}]"), x)?;
+        number(&Path::Index(p, i), x)?;
     }
     Ok(())
 }
 
-fn check_value(p: &str, v: &Value, ty: &Ty) -> Result<(), CodecError> {
+fn check_value(p: &Path<'_>, v: &Value, ty: &Ty) -> Result<(), CodecError> {
     let wrong = |expected| CodecError::WrongType {
         field: p.to_string(),
         expected,
@@ -263,14 +287,14 @@ fn check_value(p: &str, v: &Value, ty: &Ty) -> Result<(), CodecError> {
         Ty::F64Vec => numbers(p, v, None),
         Ty::F64ArrayVec(n) => {
             for (i, x) in array(p, v, None)?.iter().enumerate() {
-                numbers(&format!("{p}[{i}]"), x, Some(*n))?;
+                numbers(&Path::Index(p, i), x, Some(*n))?;
             }
             Ok(())
         }
         Ty::Enum(names) => match v.as_str() {
             Some(s) if names.contains(&s) => Ok(()),
             Some(s) => Err(CodecError::invalid(
-                p,
+                p.to_string(),
                 format!("{s:?} is not one of {names:?}"),
             )),
             None => Err(wrong("a string")),
@@ -280,14 +304,14 @@ fn check_value(p: &str, v: &Value, ty: &Ty) -> Result<(), CodecError> {
             _ => Err(wrong("an object")),
         },
         Ty::Tagged(variants) => {
-            let names: Vec<&str> = variants.iter().map(|(n, _)| *n).collect();
+            let names = || variants.iter().map(|(n, _)| *n).collect::<Vec<&str>>();
             let Value::Object(m) = v else {
                 return Err(wrong("an object with one variant key"));
             };
             if m.len() != 1 {
                 return Err(CodecError::invalid(
-                    p,
-                    format!("expected exactly one of {names:?}"),
+                    p.to_string(),
+                    format!("expected exactly one of {:?}", names()),
                 ));
             }
             let (k, inner) = m
@@ -296,14 +320,14 @@ fn check_value(p: &str, v: &Value, ty: &Ty) -> Result<(), CodecError> {
                 .ok_or_else(|| wrong("an object with one variant key"))?;
             let Some((_, fields)) = variants.iter().find(|(n, _)| n == k) else {
                 return Err(CodecError::invalid(
-                    p,
-                    format!("{k:?} is not one of {names:?}"),
+                    p.to_string(),
+                    format!("{k:?} is not one of {:?}", names()),
                 ));
             };
             match inner {
-                Value::Object(im) => check_fields(&join(p, k), im, fields),
+                Value::Object(im) => check_fields(&Path::Field(p, k), im, fields),
                 _ => Err(CodecError::WrongType {
-                    field: join(p, k),
+                    field: Path::Field(p, k).to_string(),
                     expected: "an object",
                 }),
             }
