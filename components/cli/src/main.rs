@@ -10,5 +10,6 @@ use clap::Parser;
 static ALLOC: dtp::bench::alloc::Counting = dtp::bench::alloc::Counting;
 
 fn main() {
+    dtp_peer::session::size_zenoh_runtime();
     std::process::exit(dtp::dispatch(dtp::Cli::parse()));
 }

@@ -131,6 +131,26 @@ impl ZenohArgs {
     }
 }
 
+/// zenoh's tokio runtimes when the user has not sized them: the receiving
+/// (`rx`, two workers by default) and accepting (`acc`) runtimes handed over
+/// to the one `app` worker, as zenoh's own `ZENOH_RUNTIME` example does.
+/// Two rx workers and an acceptor waking each other cost thread switches
+/// per message at 1 kHz; one worker that reads every link cost `dtp up`'s
+/// observer about 40 % less CPU here (README, Performance). `tx` keeps its
+/// own worker: zenoh warns that receiving on it deadlocks, and a blocking
+/// put (lockstep) made from a callback waits for it to drain the queue.
+pub const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (handover: app), acc: (handover: app))";
+
+/// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME_DEFAULT`] unless it is set (the
+/// user's sizing wins). Call it first thing in `main`, before any thread
+/// starts or a session opens: zenoh reads the variable once, and child
+/// processes (`dtp up`'s peers) inherit it.
+pub fn size_zenoh_runtime() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
+    }
+}
+
 /// JSON text of a flag value (a string or a list of strings never fails).
 fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
     serde_json::to_string(v).unwrap_or_default()
