@@ -172,9 +172,11 @@ def test_recording_channels_counts_schemas_and_times(recording):
         assert 0 < distinct["dtp/arm6/horizon"] <= int(UNTIL * 5) + 1
         assert counts["/dtp/arm6/tf"] == counts["/dtp/arm6/scene"] == int(UNTIL * 50) + 1
         # Resends come in whole steps: a clock with every joint state, a
-        # torque with every EE state.
+        # torque (answered again) with an EE state; while it waits for a
+        # reference the controller repeats its last EE state alone (for a
+        # restarted selector), so a slow host can add EE states.
         assert counts["dtp/arm6/clock"] == counts["dtp/arm6/joint_state"] >= steps
-        assert counts["dtp/arm6/torque"] == counts["dtp/arm6/ee_state"] >= steps
+        assert counts["dtp/arm6/ee_state"] >= counts["dtp/arm6/torque"] >= steps
 
         meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
         assert meta["dtp"]["time"] == "sim"
