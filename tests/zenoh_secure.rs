@@ -189,6 +189,8 @@ fn stranger_config(mode: &str, connect: &[&String]) -> zenoh::Config {
 struct Seen {
     count: BTreeMap<String, u64>,
     latest: BTreeMap<String, Value>,
+    /// Every distinct goal/active payload.
+    active: Vec<Value>,
 }
 
 fn watch(session: &zenoh::Session) -> (Arc<Mutex<Seen>>, zenoh::pubsub::Subscriber<()>) {
@@ -202,6 +204,9 @@ fn watch(session: &zenoh::Session) -> (Arc<Mutex<Seen>>, zenoh::pubsub::Subscrib
             let mut s = s.lock().unwrap();
             *s.count.entry(key.clone()).or_default() += 1;
             if let Some(v) = v {
+                if key == Keys::default().goal_active() && !s.active.contains(&v) {
+                    s.active.push(v.clone());
+                }
                 s.latest.insert(key, v);
             }
         })
@@ -375,13 +380,9 @@ fn attacked_run(name: &str, scenario: &str, realtime: bool) -> (Outcome, Seen) {
             .copied()
             .unwrap_or(0)
     };
-    // Started: joint states flow and the planner has announced its goal
-    // (its one goal/active put, which may come after the first joint state).
-    let active_key = Keys::default().goal_active();
     wait_for("the motion to start", Duration::from_secs(60), || {
         up.alive();
-        let announced = seen.lock().unwrap().count.contains_key(&active_key);
-        (joints(&seen) > 0 && announced).then_some(())
+        (joints(&seen) > 0).then_some(())
     });
     let stop = Arc::new(AtomicBool::new(false));
     let period = Duration::from_millis(if realtime { 10 } else { 3 });
@@ -411,18 +412,19 @@ fn attacked_run(name: &str, scenario: &str, realtime: bool) -> (Outcome, Seen) {
     ];
     let joints_at_attack = joints(&seen);
     // Nobody else puts a disturbance, and the planner puts goal/active
-    // only when it accepts a goal (once, at the start): any more of them
-    // that the watcher sees came from an attacker through a peer.
-    let witness = [Keys::default().disturbance(), Keys::default().goal_active()];
-    let counts = |s: &Arc<Mutex<Seen>>| -> Vec<u64> {
+    // only when it accepts its one goal (at the start, perhaps just after
+    // this point): a second, different goal/active (the attackers shift
+    // every number) or any disturbance the watcher sees came from an
+    // attacker through a peer.
+    let witness = (Keys::default().disturbance(), Keys::default().goal_active());
+    let counts = |s: &Arc<Mutex<Seen>>| -> (u64, usize) {
         let s = s.lock().unwrap();
-        witness
-            .iter()
-            .map(|k| s.count.get(k).copied().unwrap_or(0))
-            .collect()
+        (
+            s.count.get(&witness.0).copied().unwrap_or(0),
+            s.active.len(),
+        )
     };
-    let before = counts(&seen);
-    assert_eq!(before[0], 0, "a disturbance before the attack");
+    assert_eq!(counts(&seen).0, 0, "a disturbance before the attack");
     while up.running() {
         assert_eq!(
             stranger.info().peers_zid().wait().count(),
@@ -435,10 +437,10 @@ fn attacked_run(name: &str, scenario: &str, realtime: bool) -> (Outcome, Seen) {
     for t in threads {
         t.join().unwrap();
     }
-    assert_eq!(
-        counts(&seen),
-        before,
-        "the watcher saw attackers' puts ({witness:?})"
+    let (disturbances, actives) = counts(&seen);
+    assert!(
+        disturbances == 0 && actives <= 1,
+        "the watcher saw attackers' puts ({witness:?}): {disturbances} disturbances, {actives} distinct active goals"
     );
     let joints_during = joints(&seen) - joints_at_attack;
     let outcome = up.finish(Duration::from_secs(120));
