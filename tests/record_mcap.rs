@@ -297,7 +297,8 @@ fn dtp_record_keeps_every_message_of_a_lockstep_run() {
         assert_eq!(loaded.stats.as_ref().unwrap()["dropped"], "0");
         assert_eq!(counts(&loaded.recording), want, "{name}");
         // The recorder kept exactly what the observer received, resends
-        // included: one clock per joint state, one torque per EE state.
+        // included: one clock per joint state; an EE state with every
+        // torque, and alone while the controller waits for a reference.
         assert_eq!(
             raw_counts(&loaded.recording),
             raw_counts(&observed),
@@ -306,7 +307,10 @@ fn dtp_record_keeps_every_message_of_a_lockstep_run() {
         let n = |k: &str| loaded.counts[&format!("dtp/arm6/{k}")];
         assert!(n("joint_state") >= steps, "{name}");
         assert_eq!(n("clock"), n("joint_state"), "{name}");
-        assert_eq!(n("torque"), n("ee_state"), "{name}");
+        assert!(
+            n("ee_state") >= n("torque") && n("torque") >= steps,
+            "{name}"
+        );
         assert_eq!(n("ee_state") as usize, loaded.recording.ee.len());
         // Scene: one frame per 20 ms of simulated time.
         assert_eq!(loaded.counts["/dtp/arm6/tf"], 151, "{name}");
