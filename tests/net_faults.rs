@@ -862,6 +862,8 @@ struct Outcome {
     late: u64,
     /// The kinds of the sim's faults, in order, once each.
     kinds: Vec<FaultKind>,
+    /// The kind of the sim's last fault.
+    last_kind: Option<FaultKind>,
 }
 
 fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
@@ -916,6 +918,9 @@ fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
         peak: peak_tip_speed(kin, &js, first.t),
         finite: torques_finite(&msgs),
         late: sim.last().map_or(0, |(_, h)| h.deadlines_missed),
+        last_kind: sim
+            .last()
+            .and_then(|(_, h)| h.last_fault.as_ref().map(|f| f.kind)),
         kinds: sim.iter().fold(Vec::new(), |mut v, (_, h)| {
             if let Some(k) = h.last_fault.as_ref().map(|f| f.kind) {
                 if !v.contains(&k) {
@@ -972,6 +977,11 @@ fn loss_and_delay_on_the_controller_sim_path_complete_or_end_safe() {
             "{}: neither completed nor ended safe",
             o.what
         );
+        // A link too slow for the loop cycles through stops until the
+        // latch holds the arm, at rest.
+        if o.last_kind == Some(FaultKind::Latched) && o.ends == PeerState::Stopped {
+            assert!(o.at_rest, "{}: latched but not stopped at rest", o.what);
+        }
     }
     assert!(outcomes[0].completed.is_some(), "the clean direct path");
     assert!(outcomes[4].completed.is_some(), "the proxy without delay");

@@ -26,6 +26,7 @@ def test_defaults_are_the_rust_sims_and_bad_values_name_the_field():
     assert (s.torque_timeout, s.command_deadline, s.deadline_window, s.max_late) == (0.02, 0.003, 100, 10)
     assert (s.resume_after, s.resume_max_late, s.resume_ramp, s.health_period) == (100, 2, 0.5, 0.5)
     assert s.speed_limit_scale == 1.0
+    assert (s.latch_after, s.latch_window, s.latch_silence) == (10, 10.0, 0.25)
     assert (s.stop.brake_time, s.stop.max_deceleration) == (0.04, 50.0)
     assert (s.stop.hold_stiffness, s.stop.hold_damping) == (900.0, 60.0)
     p = P.Params.from_dict({"safety": {"sim": {"torque_timeout": 0.05, "stop": {"brake_time": 0.1}}}})
@@ -34,6 +35,7 @@ def test_defaults_are_the_rust_sims_and_bad_values_name_the_field():
         ({"torque_timeout": -1}, "safety.sim.torque_timeout"),
         ({"max_late": 0}, "safety.sim.max_late"),
         ({"resume_max_late": 10}, "safety.sim.resume_max_late"),
+        ({"latch_silence": 0}, "safety.sim.latch_silence"),
         ({"stop": {"hold_damping": math.nan}}, "safety.sim.stop.hold_damping"),
         ({"nope": 1}, "safety.sim.nope"),
     ]:
@@ -224,4 +226,41 @@ def test_a_joint_past_its_velocity_limit_stops_the_arm(model):
         tau[5] += 0.17
         c.command(tau=tau)
         c.tick()
+    assert c.health.state == "ok"
+
+
+def test_repeated_stops_latch_until_the_commands_pause(model):
+    """As the Rust sim: the tenth stop within latch_window latches; a perfect
+    stream does not resume the arm, only a pause of latch_silence and an
+    on-time stream after it."""
+    s = SimSafety()
+    c = Clock(model)
+    hold = lambda: list(model.inverse_dynamics(np.asarray(c.core.state.q, float), np.zeros(6), np.zeros(6)))  # noqa: E731  gravity only
+
+    def answered(n):
+        for _ in range(n):
+            c.command(tau=hold())
+            c.tick()
+
+    for cycle in range(s.latch_after):
+        answered(100)
+        assert c.health.state == "ok", cycle
+        for _ in range(25):  # 25 ms of silence: a torque timeout
+            c.tick()
+        assert c.health.state == "stopped", cycle
+    assert c.health.last_fault["kind"] == "latched" and c.health.faults == s.latch_after
+    assert c.health.last_fault["detail"].startswith("10 protective stops within 10 s (the last: torque_timeout): latched")
+    q_latched = np.array(c.core.state.q)
+    answered(2000)
+    assert c.health.state == "stopped"
+    assert max(abs(v) for v in c.core.state.qd) < 5e-3
+    assert np.max(np.abs(np.array(c.core.state.q) - q_latched)) < 0.02
+    for _ in range(int(0.8 * s.latch_silence / DT)):  # a short pause: still latched
+        c.tick()
+    answered(200)
+    assert c.health.state == "stopped"
+    for _ in range(int(s.latch_silence / DT) + 1):  # a pause as long: cleared
+        c.tick()
+    assert c.health.state == "stopped" and not c.wd.latched
+    answered(100)
     assert c.health.state == "ok"

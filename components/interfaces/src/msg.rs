@@ -405,10 +405,13 @@ pub enum FaultKind {
     /// `speed_limit_scale`): a loop gone unstable (a link too slow for the
     /// impedance loop), so a protective stop.
     JointSpeed,
+    /// Sim: `latch_after` protective stops within `latch_window`; it stays
+    /// stopped until its commands pause for `latch_silence` and begin again.
+    Latched,
 }
 
 impl FaultKind {
-    pub const NAMES: [&'static str; 11] = [
+    pub const NAMES: [&'static str; 12] = [
         "torque_timeout",
         "deadline_missed",
         "startup",
@@ -420,7 +423,13 @@ impl FaultKind {
         "planner_silent",
         "arm_stopped",
         "joint_speed",
+        "latched",
     ];
+
+    /// The name on the wire (`torque_timeout`, …).
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
 }
 
 /// The last fault a peer saw.

@@ -14,7 +14,9 @@ and is held there by computed torque on the plant model; it resumes once the
 stream is on time again (at most ``resume_max_late`` of the last
 ``resume_after`` steps without an on-time command), blending from the brake's
 torque to the commands' over ``resume_ramp``. It starts in that stop, until
-the controller's stream begins.
+the controller's stream begins. ``latch_after`` stops within ``latch_window``
+latch it (fault ``latched``): it stays stopped until the commands pause for
+``latch_silence`` and begin again on time.
 
 No clock reads and no I/O here: times come in as arguments.
 """
@@ -53,6 +55,11 @@ class SimSafety:
     #: A joint faster than its URDF velocity limit times this: protective stop
     #: (fault ``joint_speed``, an unstable loop). As the Rust sim.
     speed_limit_scale: float = 1.0
+    #: This many stops within ``latch_window`` (s) latch the stop until the
+    #: commands pause for ``latch_silence`` (s); 0: never. As the Rust sim.
+    latch_after: int = 10
+    latch_window: float = 10.0
+    latch_silence: float = 0.25
     stop: StopConfig = field(default_factory=StopConfig)
     health_period: float = HEALTH_PERIOD
 
@@ -74,7 +81,7 @@ class SimSafety:
                 raise SafetyError(f"safety.sim.{k}: unknown field, expected one of {', '.join(sorted(names))}")
             if k == "stop":
                 s.stop = _stop_config(v)
-            elif k in ("deadline_window", "max_late", "resume_after", "resume_max_late"):
+            elif k in ("deadline_window", "max_late", "resume_after", "resume_max_late", "latch_after"):
                 if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                     raise SafetyError(f"safety.sim.{k}: must be an integer >= 0")
                 setattr(s, k, v)
@@ -86,7 +93,15 @@ class SimSafety:
         return s
 
     def validate(self) -> None:
-        for f in ("torque_timeout", "command_deadline", "resume_ramp", "speed_limit_scale", "health_period"):
+        for f in (
+            "torque_timeout",
+            "command_deadline",
+            "resume_ramp",
+            "speed_limit_scale",
+            "latch_window",
+            "latch_silence",
+            "health_period",
+        ):
             v = getattr(self, f)
             if not (math.isfinite(v) and v > 0.0):
                 raise SafetyError(f"safety.sim.{f}: must be finite and > 0")
@@ -241,6 +256,9 @@ class Watchdog:
         self.misses = deque()
         self.on_time = deque()
         self.ramp_from = None
+        # Sim times of the stops within latch_window; latched after too many.
+        self.stops = deque()
+        self.latched = False
 
     def start(self, now, state):
         """Braked and holding until the controller's stream begins."""
@@ -311,6 +329,17 @@ class Watchdog:
         else:
             fault = None
         braking = self.stop.engaged and self.ramp_from is None
+        if self.latched:
+            # Released only by a pause in the commands, then as any stop.
+            paused = self.last_on_time is None or (newest - self.last_on_time) * self.dt >= s.latch_silence - 1e-9
+            if not paused:
+                return
+            self.latched = False
+            self.stops.clear()
+            self.on_time.clear()
+            self.health.log.append(
+                ("info", f"latch cleared: no command for {s.latch_silence * 1e3:g} ms; resuming on an on-time stream")
+            )
         if not braking and fault is not None:
             self.ramp_from = None
             if fault == "joint_speed":
@@ -318,6 +347,21 @@ class Watchdog:
                 # on a fresh stream begun after the stop.
                 self.on_time.clear()
             self.stop.engage(core_state.t, core_state.q, core_state.qd)
+            if s.latch_after > 0:
+                while self.stops and self.stops[0] <= core_state.t - s.latch_window:
+                    self.stops.popleft()
+                self.stops.append(core_state.t)
+                if len(self.stops) >= s.latch_after:
+                    self.latched = True
+                    self.health.enter(
+                        "stopped",
+                        "latched",
+                        t,
+                        f"{len(self.stops)} protective stops within {s.latch_window:g} s (the last: {fault}): "
+                        f"latched; it resumes after the commands pause for {s.latch_silence * 1e3:g} ms "
+                        "(restart the controller)",
+                    )
+                    return
             if fault == "torque_timeout":
                 detail = f"no valid torque command for {s.torque_timeout * 1e3:g} ms: protective stop"
             elif fault == "joint_speed":

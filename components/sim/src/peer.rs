@@ -67,6 +67,15 @@ pub struct SimSafety {
     /// stop (fault `joint_speed`): the loop has gone unstable, e.g. on a link
     /// too slow for the impedance loop. Default 1.0.
     pub speed_limit_scale: f64,
+    /// This many protective stops within `latch_window` latch the stop: the
+    /// arm stays stopped, however good the stream looks, until the commands
+    /// pause for `latch_silence` (a controller restart, a cut link healed)
+    /// and begin again on time (fault `latched`). 0: never latch. Default 10.
+    pub latch_after: u32,
+    /// See `latch_after`, s of sim time. Default 10.
+    pub latch_window: f64,
+    /// See `latch_after`, s. Default 0.25.
+    pub latch_silence: f64,
     /// The brake.
     pub stop: StopConfig,
     /// Period of the health reports, s. Default 0.5.
@@ -84,6 +93,9 @@ impl Default for SimSafety {
             resume_max_late: 2,
             resume_ramp: 0.5,
             speed_limit_scale: 1.0,
+            latch_after: 10,
+            latch_window: 10.0,
+            latch_silence: 0.25,
             stop: StopConfig::default(),
             health_period: HEALTH_PERIOD,
         }
@@ -101,6 +113,8 @@ impl SimSafety {
             ("command_deadline", self.command_deadline),
             ("resume_ramp", self.resume_ramp),
             ("speed_limit_scale", self.speed_limit_scale),
+            ("latch_window", self.latch_window),
+            ("latch_silence", self.latch_silence),
             ("health_period", self.health_period),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -193,6 +207,10 @@ pub struct SimMachine {
     /// Joint speed limits (URDF velocity limit × `speed_limit_scale`; ∞
     /// where the URDF gives none).
     speed_limits: Vec<f64>,
+    /// Sim times of the protective stops within `latch_window`.
+    stops: std::collections::VecDeque<f64>,
+    /// Too many stops: stopped until the commands pause and begin again.
+    latched: bool,
 }
 
 impl SimMachine {
@@ -201,6 +219,7 @@ impl SimMachine {
     pub fn new(core: Sim, cfg: SimPeerConfig, disturbances: &[Disturbance]) -> Self {
         let dof = core.model().dof();
         let window = cfg.safety.deadline_window.max(1) as usize;
+        let cfg_latch = cfg.safety.latch_after as usize;
         let speed_limits = core
             .model()
             .joints()
@@ -231,6 +250,8 @@ impl SimMachine {
             on_time: std::collections::VecDeque::with_capacity(window + 1),
             ramp_from: None,
             speed_limits,
+            stops: std::collections::VecDeque::with_capacity(cfg_latch + 1),
+            latched: false,
         }
     }
 
@@ -443,6 +464,23 @@ impl SimMachine {
             None
         };
         let braking = self.stop.engaged() && self.ramp_from.is_none();
+        if self.latched {
+            // Released only by a pause in the commands; then it resumes as
+            // any stop does, on an on-time stream begun after the pause.
+            let paused = self
+                .last_on_time
+                .is_none_or(|on| newest.saturating_sub(on) as f64 * dt >= s.latch_silence - 1e-9);
+            if !paused {
+                return;
+            }
+            self.latched = false;
+            self.stops.clear();
+            self.on_time.clear();
+            out.push(Action::info(format!(
+                "latch cleared: no command for {} ms; resuming on an on-time stream",
+                s.latch_silence * 1e3
+            )));
+        }
         match (braking, fault) {
             (false, Some(kind)) => {
                 self.ramp_from = None;
@@ -454,6 +492,30 @@ impl SimMachine {
                 let st = self.core.state().clone();
                 self.stop.engage(st.t, &st.q, &st.qd);
                 let (late, window) = (late_count, s.deadline_window);
+                if s.latch_after > 0 {
+                    self.stops.retain(|&t0| t0 > st.t - s.latch_window);
+                    self.stops.push_back(st.t);
+                    if self.stops.len() >= s.latch_after as usize {
+                        self.latched = true;
+                        let n = self.stops.len();
+                        self.health.enter(
+                            PeerState::Stopped,
+                            FaultKind::Latched,
+                            self.current.t,
+                            || {
+                                format!(
+                                    "{n} protective stops within {} s (the last: {}): latched; \
+                                     it resumes after the commands pause for {} ms (restart the controller)",
+                                    s.latch_window,
+                                    kind.name(),
+                                    s.latch_silence * 1e3
+                                )
+                            },
+                            out,
+                        );
+                        return;
+                    }
+                }
                 self.health.enter(
                     PeerState::Stopped,
                     kind,

@@ -519,3 +519,78 @@ fn on_the_wall_clock_a_congested_link_drops_publications_instead_of_stalling_the
     assert!(machine(TimeMode::Wall, f64::INFINITY, &[]).drop_when_congested());
     assert!(!machine(TimeMode::Sim, f64::INFINITY, &[]).drop_when_congested());
 }
+
+/// A link that keeps failing: every stop is followed by a good stream and
+/// another stop. The tenth stop within `latch_window` latches: no good
+/// stream resumes the arm, only a pause of `latch_silence` in the commands
+/// (a controller restart) and an on-time stream after it.
+#[test]
+fn repeated_protective_stops_latch_until_the_commands_pause() {
+    let mut r = Rig::new(&[]);
+    let cfg = SimSafety::default();
+    let mut last_health = None;
+    let watch = |out: &[Action], h: &mut Option<dtp_interfaces::Health>| {
+        for a in out {
+            if let Some(Msg::Health(x)) = a.published() {
+                *h = Some(x.clone());
+            }
+        }
+    };
+    for cycle in 0..cfg.latch_after {
+        // A good stream resumes it (99 of 100 on time)...
+        for _ in 0..100 {
+            let out = r.tick();
+            watch(&out, &mut last_health);
+            let tau = r.command(0.0);
+            r.answer(tau);
+        }
+        assert_eq!(r.m.state(), PeerState::Ok, "cycle {cycle}: resumed");
+        // ...and 25 ms of silence stops it again.
+        for _ in 0..25 {
+            let out = r.tick();
+            watch(&out, &mut last_health);
+        }
+        assert_eq!(r.m.state(), PeerState::Stopped, "cycle {cycle}: stopped");
+    }
+    let h = last_health.clone().expect("health");
+    let f = h.last_fault.expect("a fault");
+    assert_eq!(f.kind, FaultKind::Latched);
+    assert!(
+        f.detail
+            .starts_with("10 protective stops within 10 s (the last: torque_timeout): latched"),
+        "{}",
+        f.detail
+    );
+    assert_eq!(h.faults, u64::from(cfg.latch_after));
+    // Latched: two seconds of a perfect stream do not resume it, and the
+    // arm is held at rest.
+    let q_latched = r.js.q.clone();
+    for _ in 0..2000 {
+        r.tick();
+        let tau = r.command(0.0);
+        r.answer(tau);
+        assert_eq!(r.m.state(), PeerState::Stopped);
+    }
+    assert!(r.js.qd.iter().all(|v| v.abs() < REST), "{:?}", r.js.qd);
+    for (a, b) in r.js.q.iter().zip(&q_latched) {
+        assert!((a - b).abs() < 0.02, "moved while latched: {a} vs {b}");
+    }
+    // A pause shorter than latch_silence does not clear it...
+    let short = (0.8 * cfg.latch_silence / 1e-3) as usize;
+    for _ in 0..short {
+        r.tick();
+    }
+    for _ in 0..200 {
+        r.tick();
+        let tau = r.command(0.0);
+        r.answer(tau);
+    }
+    assert_eq!(r.m.state(), PeerState::Stopped, "a short pause");
+    // ...one as long does; then an on-time stream resumes the arm.
+    for _ in 0..=((cfg.latch_silence / 1e-3) as usize) {
+        r.tick();
+    }
+    assert_eq!(r.m.state(), PeerState::Stopped);
+    r.run_answered(100, 0.0);
+    assert_eq!(r.m.state(), PeerState::Ok, "resumed after the pause");
+}
