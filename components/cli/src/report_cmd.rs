@@ -54,7 +54,25 @@ pub fn trace_of(
             )))
         })?;
     let params = loaded.params.clone().unwrap_or_else(|| sc.params());
-    crate::up::report::trace(&sc, &params, &loaded.recording, loaded.time().lockstep())
+    let lockstep = loaded.time().lockstep();
+    let mut sc = sc;
+    if loaded.truncated.is_some() && lockstep {
+        // The last instant before the cut may lack a message or two.
+        let sched = dtp_interfaces::Schedule::new(&params.timing);
+        let limit = dtp_interfaces::schedule::us(sc.run_time);
+        if let Some(end) =
+            dtp_scenario::recording::lockstep_complete_until(&sched, &loaded.recording, limit)
+        {
+            if end < limit {
+                eprintln!(
+                    "dtp report: the recording is whole up to t = {:.6} s; reporting up to there",
+                    end as f64 * 1e-6
+                );
+                sc.run_time = end as f64 * 1e-6;
+            }
+        }
+    }
+    crate::up::report::trace(&sc, &params, &loaded.recording, lockstep)
 }
 
 fn report(a: &Args) -> anyhow::Result<()> {

@@ -101,6 +101,36 @@ fn plan_run(st: &PlannerStatus) -> Option<PlanRun> {
     })
 }
 
+/// Lockstep: the newest selector tick at or before `limit_us` up to which
+/// `rec` holds everything [`trace_from_lockstep`] needs (the EE state and
+/// the joint state of every tick, the horizon of every run released by
+/// then), µs; `None` without the start. A file cut short (SIGKILL) ends
+/// mid-step: the messages of one instant arrive from different peers in
+/// any order, so its last tick may lack one of them.
+pub fn lockstep_complete_until(sched: &Schedule, rec: &Recording, limit_us: u64) -> Option<u64> {
+    let ee: std::collections::BTreeSet<u64> = rec.ee.iter().map(|e| sched.step_of(e.t)).collect();
+    if !ee.contains(&0) {
+        return None;
+    }
+    let horizons: std::collections::BTreeSet<u64> = rec.horizons.iter().map(|h| h.id).collect();
+    // The first instant something is missing at.
+    let mut broken = u64::MAX;
+    let ticks: std::collections::BTreeSet<u64> = rec.references.iter().map(|r| us(r.t)).collect();
+    for &s in ticks.range(..=limit_us) {
+        let j = if s == 0 { 0 } else { s.div_ceil(sched.sim_us) };
+        if !ee.contains(&sched.window_of(s)) || !rec.joints.contains_key(&j) {
+            broken = s;
+            break;
+        }
+    }
+    for st in &rec.statuses {
+        if st.horizon_id != 0 && plan_run(st).is_some() && !horizons.contains(&st.horizon_id) {
+            broken = broken.min(sched.release_us(us(st.t)));
+        }
+    }
+    ticks.range(..broken.min(limit_us.saturating_add(1))).next_back().copied()
+}
+
 /// The trace of a lockstep run: one row per selector tick up to `run_time`
 /// with the EE state the selector saw ([`Schedule::window_of`]) and the
 /// interaction force of the sim state at that instant, every MPC run after
