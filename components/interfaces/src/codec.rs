@@ -1,10 +1,14 @@
 //! The one codec of dtp: JSON objects carrying `"schema": SCHEMA_VERSION`.
 //!
 //! [`encode`] refuses what [`decode`] would refuse, so a peer never puts a
-//! payload its peers drop. Decoding checks the payload's shape against the
-//! message's field list ([`Message::FIELDS`], also what
-//! [`describe`] publishes for other implementations) before serde sees it, so
-//! every error names the offending field: unknown schema version, missing or
+//! payload its peers drop. A well-formed payload takes the fast path: serde
+//! straight between the bytes and the message, one allocation to encode (the
+//! payload) and only the message's own vectors to decode. Anything else
+//! takes the checked path ([`decode_checked`], [`encode_checked`]), which
+//! checks the payload's shape against the message's field list
+//! ([`Message::FIELDS`], also what [`describe`] publishes for other
+//! implementations) before serde sees it, so every error names the offending
+//! field: unknown schema version, missing or
 //! unknown field, wrong array size, wrong type, non-finite number (serde
 //! writes NaN/∞ as `null`; Python writes `NaN` tokens, which are not JSON).
 //!
@@ -125,9 +129,39 @@ pub trait Message: Serialize + DeserializeOwned {
     }
 }
 
+/// Room for a typical message, so the payload is one allocation.
+const PAYLOAD_CAPACITY: usize = 1024;
+
 /// Encodes `msg` as a JSON object with `"schema"`; refuses non-finite
-/// numbers and inconsistent sizes, naming the field.
+/// numbers and inconsistent sizes, naming the field. A valid message is
+/// written straight from the struct into one buffer; the checked path
+/// ([`encode_checked`]) gives the error otherwise.
 pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
+    let mut out = Vec::with_capacity(PAYLOAD_CAPACITY);
+    encode_into(msg, &mut out)?;
+    Ok(out)
+}
+
+/// [`encode`] into `out` (cleared first), reusing its capacity.
+pub fn encode_into<M: Message>(msg: &M, out: &mut Vec<u8>) -> Result<(), CodecError> {
+    if encode_fast(msg, out).is_some() {
+        return Ok(());
+    }
+    *out = encode_checked(msg)?;
+    Ok(())
+}
+
+/// [`decode`] without the fast path: the payload is read into a
+/// `serde_json::Value` and checked field by field first, so an error names
+/// the field. The same answers as [`decode`], slower; what [`decode`] falls
+/// back on.
+pub fn decode_checked<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
+    decode_via_value(bytes)
+}
+
+/// [`encode`] without the fast path (through a `serde_json::Value`, keys in
+/// alphabetical order); the same acceptance as [`encode`].
+pub fn encode_checked<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
     let v = serde_json::to_value(msg).map_err(|e| CodecError::Encode {
         message: M::NAME,
         reason: e.to_string(),
@@ -145,8 +179,17 @@ pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
 }
 
 /// Decodes a payload produced by [`encode`] (or any implementation that
-/// follows [`describe`]).
+/// follows [`describe`]). A well-formed payload is read straight into the
+/// message; anything else goes through [`decode_checked`], which names the
+/// field.
 pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
+    match decode_fast(bytes) {
+        Some(m) => Ok(m),
+        None => decode_via_value(bytes),
+    }
+}
+
+fn decode_via_value<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
     let v: Value = match serde_json::from_slice(bytes) {
         Ok(v) => v,
         Err(e) => {
@@ -353,6 +396,158 @@ fn non_negative(field: &str, v: f64) -> Result<(), CodecError> {
     } else {
         Err(CodecError::invalid(field, format!("must be >= 0, got {v}")))
     }
+}
+
+// ------------------------------------------------------------ fast paths
+//
+// A well-formed payload is written and read straight between the message
+// and the bytes (serde, no `serde_json::Value`, no strings); anything the
+// fast path does not take goes through the checked path above, which names
+// the field. The fast path takes nothing the checked one refuses: every
+// message struct denies unknown fields, its optional fields are `Option`s
+// (absent or null: `None`, as `Ty::Optional`), a JSON `null` where a number
+// belongs fails serde, and the schema version is checked here. The codec
+// tests hold the two paths to the same answers on valid and broken payloads.
+
+/// The payload as written: `"schema"` first, then the message's fields.
+#[derive(Serialize)]
+struct Versioned<'a, M> {
+    schema: u64,
+    #[serde(flatten)]
+    msg: &'a M,
+}
+
+/// Writes `msg` with serde; `None` if it has a number serde would write as
+/// `null` (NaN, ∞) or anything else the checked path must judge.
+fn encode_fast<M: Message>(msg: &M, out: &mut Vec<u8>) -> Option<()> {
+    msg.check().ok()?;
+    out.clear();
+    serde_json::to_writer(
+        &mut *out,
+        &Versioned {
+            schema: SCHEMA_VERSION,
+            msg,
+        },
+    )
+    .ok()?;
+    // Optional fields are skipped when `None`, so a `null` is a non-finite
+    // number (or text that reads "null": the checked path decides).
+    (!out.windows(4).any(|w| w == b"null")).then_some(())
+}
+
+/// A message read with its `"schema"` field taken out of the map on the way
+/// (wherever it sits), without buffering the payload.
+struct Unversioned<M>(M);
+
+impl<'de, M: serde::Deserialize<'de>> serde::Deserialize<'de> for Unversioned<M> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_map(UnversionedVisitor(std::marker::PhantomData))
+    }
+}
+
+struct UnversionedVisitor<M>(std::marker::PhantomData<M>);
+
+impl<'de, M: serde::Deserialize<'de>> serde::de::Visitor<'de> for UnversionedVisitor<M> {
+    type Value = Unversioned<M>;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a message object")
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+        use serde::de::Error;
+        let mut rest = WithoutSchema {
+            inner: map,
+            schema: None,
+        };
+        let msg = M::deserialize(serde::de::value::MapAccessDeserializer::new(&mut rest))?;
+        // What the message's own visitor left unread (it stops at its end).
+        if serde::de::MapAccess::next_key::<serde::de::IgnoredAny>(&mut rest)?.is_some() {
+            return Err(A::Error::custom("trailing field"));
+        }
+        match rest.schema {
+            Some(SCHEMA_VERSION) => Ok(Unversioned(msg)),
+            _ => Err(A::Error::custom("schema")),
+        }
+    }
+}
+
+/// The map of a payload without its `"schema"` entry (kept aside).
+struct WithoutSchema<A> {
+    inner: A,
+    schema: Option<u64>,
+}
+
+/// A map key, borrowed from the payload when it has no escapes.
+enum Key<'de> {
+    Borrowed(&'de str),
+    Owned(String),
+}
+
+impl<'de> serde::Deserialize<'de> for Key<'de> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Key<'de>;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a field name")
+            }
+            fn visit_borrowed_str<E>(self, s: &'de str) -> Result<Key<'de>, E> {
+                Ok(Key::Borrowed(s))
+            }
+            fn visit_str<E>(self, s: &str) -> Result<Key<'de>, E> {
+                Ok(Key::Owned(s.to_owned()))
+            }
+        }
+        d.deserialize_str(V)
+    }
+}
+
+impl<'de, A: serde::de::MapAccess<'de>> serde::de::MapAccess<'de> for WithoutSchema<A> {
+    type Error = A::Error;
+
+    fn next_key_seed<K: serde::de::DeserializeSeed<'de>>(
+        &mut self,
+        seed: K,
+    ) -> Result<Option<K::Value>, A::Error> {
+        use serde::de::{value, Error, IntoDeserializer};
+        loop {
+            let key = match self.inner.next_key::<Key<'de>>()? {
+                None => return Ok(None),
+                Some(k) => k,
+            };
+            let name = match &key {
+                Key::Borrowed(s) => *s,
+                Key::Owned(s) => s.as_str(),
+            };
+            if name == SCHEMA_FIELD {
+                if self.schema.is_some() {
+                    return Err(A::Error::custom("duplicate schema"));
+                }
+                self.schema = Some(self.inner.next_value()?);
+                continue;
+            }
+            return match key {
+                Key::Borrowed(s) => seed
+                    .deserialize(value::BorrowedStrDeserializer::<A::Error>::new(s))
+                    .map(Some),
+                Key::Owned(s) => seed.deserialize(s.into_deserializer()).map(Some),
+            };
+        }
+    }
+
+    fn next_value_seed<V: serde::de::DeserializeSeed<'de>>(
+        &mut self,
+        seed: V,
+    ) -> Result<V::Value, A::Error> {
+        self.inner.next_value_seed(seed)
+    }
+}
+
+fn decode_fast<M: Message>(bytes: &[u8]) -> Option<M> {
+    let Unversioned(msg) = serde_json::from_slice::<Unversioned<M>>(bytes).ok()?;
+    msg.check().ok()?;
+    Some(msg)
 }
 
 // ---------------------------------------------------------------- messages
@@ -733,7 +928,7 @@ impl Message for Health {
         f(
             "last_fault",
             Ty::Optional(&Ty::Struct(FAULT_FIELDS)),
-            "the fault holding the state, or the last one; null if none yet",
+            "the fault holding the state, or the last one; absent or null if none yet",
         ),
         f("faults", Ty::U64, "faults entered since start"),
         f(

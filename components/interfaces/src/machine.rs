@@ -115,37 +115,55 @@ impl Msg {
 
     /// Encodes with the one codec.
     pub fn encode(&self) -> Result<Vec<u8>, crate::CodecError> {
-        use crate::codec::encode;
+        self.encode_with(CodecPath::Fast)
+    }
+
+    /// Encodes through the codec's checked path only
+    /// ([`crate::codec::encode_checked`]; benchmarks, tests).
+    pub fn encode_checked(&self) -> Result<Vec<u8>, crate::CodecError> {
+        self.encode_with(CodecPath::Checked)
+    }
+
+    fn encode_with(&self, p: CodecPath) -> Result<Vec<u8>, crate::CodecError> {
         match self {
-            Msg::Horizon(m) => encode(m),
-            Msg::Reference(m) => encode(m),
-            Msg::Lock(m) => encode(m),
-            Msg::EeState(m) => encode(m),
-            Msg::JointState(m) => encode(m),
-            Msg::Torque(m) => encode(m),
-            Msg::GoalActive(m) => encode(m),
-            Msg::Disturbance(m) => encode(m),
-            Msg::Clock(m) => encode(m),
-            Msg::PlannerStatus(m) => encode(m),
-            Msg::Health(m) => encode(m),
+            Msg::Horizon(m) => p.encode(m),
+            Msg::Reference(m) => p.encode(m),
+            Msg::Lock(m) => p.encode(m),
+            Msg::EeState(m) => p.encode(m),
+            Msg::JointState(m) => p.encode(m),
+            Msg::Torque(m) => p.encode(m),
+            Msg::GoalActive(m) => p.encode(m),
+            Msg::Disturbance(m) => p.encode(m),
+            Msg::Clock(m) => p.encode(m),
+            Msg::PlannerStatus(m) => p.encode(m),
+            Msg::Health(m) => p.encode(m),
         }
     }
 
     /// Decodes a payload received on `topic`.
     pub fn decode(topic: Topic, bytes: &[u8]) -> Result<Msg, crate::CodecError> {
-        use crate::codec::decode;
+        Self::decode_with(topic, bytes, CodecPath::Fast)
+    }
+
+    /// Decodes through the codec's checked path only
+    /// ([`crate::codec::decode_checked`]; benchmarks, tests).
+    pub fn decode_checked(topic: Topic, bytes: &[u8]) -> Result<Msg, crate::CodecError> {
+        Self::decode_with(topic, bytes, CodecPath::Checked)
+    }
+
+    fn decode_with(topic: Topic, bytes: &[u8], p: CodecPath) -> Result<Msg, crate::CodecError> {
         Ok(match topic {
-            Topic::Horizon => Msg::Horizon(decode(bytes)?),
-            Topic::Reference => Msg::Reference(decode(bytes)?),
-            Topic::Lock => Msg::Lock(decode(bytes)?),
-            Topic::EeState => Msg::EeState(decode(bytes)?),
-            Topic::JointState => Msg::JointState(decode(bytes)?),
-            Topic::Torque => Msg::Torque(decode(bytes)?),
-            Topic::GoalActive => Msg::GoalActive(decode(bytes)?),
-            Topic::Disturbance => Msg::Disturbance(decode(bytes)?),
-            Topic::Clock => Msg::Clock(decode(bytes)?),
-            Topic::PlannerStatus => Msg::PlannerStatus(decode(bytes)?),
-            Topic::Health => Msg::Health(decode(bytes)?),
+            Topic::Horizon => Msg::Horizon(p.decode(bytes)?),
+            Topic::Reference => Msg::Reference(p.decode(bytes)?),
+            Topic::Lock => Msg::Lock(p.decode(bytes)?),
+            Topic::EeState => Msg::EeState(p.decode(bytes)?),
+            Topic::JointState => Msg::JointState(p.decode(bytes)?),
+            Topic::Torque => Msg::Torque(p.decode(bytes)?),
+            Topic::GoalActive => Msg::GoalActive(p.decode(bytes)?),
+            Topic::Disturbance => Msg::Disturbance(p.decode(bytes)?),
+            Topic::Clock => Msg::Clock(p.decode(bytes)?),
+            Topic::PlannerStatus => Msg::PlannerStatus(p.decode(bytes)?),
+            Topic::Health => Msg::Health(p.decode(bytes)?),
         })
     }
 
@@ -366,5 +384,29 @@ mod tests {
         assert_eq!(Msg::decode(Topic::Clock, &b), Ok(m));
         assert!(Msg::decode(Topic::EeState, &b).is_err());
         assert_eq!(Msg::type_name(Topic::Torque), "TorqueCommand");
+    }
+}
+
+/// The codec's fast path (with the checked one as its fallback) or the
+/// checked one alone.
+#[derive(Clone, Copy)]
+enum CodecPath {
+    Fast,
+    Checked,
+}
+
+impl CodecPath {
+    fn encode<M: crate::codec::Message>(self, m: &M) -> Result<Vec<u8>, crate::CodecError> {
+        match self {
+            CodecPath::Fast => crate::codec::encode(m),
+            CodecPath::Checked => crate::codec::encode_checked(m),
+        }
+    }
+
+    fn decode<M: crate::codec::Message>(self, bytes: &[u8]) -> Result<M, crate::CodecError> {
+        match self {
+            CodecPath::Fast => crate::codec::decode(bytes),
+            CodecPath::Checked => crate::codec::decode_checked(bytes),
+        }
     }
 }

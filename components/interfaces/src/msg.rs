@@ -476,7 +476,9 @@ pub struct Health {
     /// `planner`, `selector`, `controller` or `sim`.
     pub peer: String,
     pub state: PeerState,
-    /// The fault that holds it in `state` (or the last one, once ok again).
+    /// The fault that holds it in `state` (or the last one, once ok again);
+    /// absent (or null) before the first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_fault: Option<Fault>,
     /// Faults entered since start.
     pub faults: u64,

@@ -3,7 +3,9 @@
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
-use dtp_interfaces::codec::{decode, describe, encode, json_schema, CodecError};
+use dtp_interfaces::codec::{
+    decode, decode_checked, describe, encode, encode_checked, json_schema, CodecError,
+};
 use dtp_interfaces::*;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
@@ -142,6 +144,79 @@ fn roundtrip<M: Message + PartialEq + std::fmt::Debug>(m: &M) {
     // `float_roundtrip` parser (its default parser is off by an ulp at times).
     assert_eq!(&back, m);
     assert_eq!(encode(&back).expect("re-encode"), bytes);
+    // The fast paths say what the checked ones say.
+    let checked = encode_checked(m).expect("checked encode");
+    assert_eq!(
+        serde_json::from_slice::<Value>(&checked).unwrap(),
+        v,
+        "the same object, whatever the key order"
+    );
+    assert_eq!(&decode_checked::<M>(&bytes).expect("checked decode"), m);
+    assert_eq!(&decode::<M>(&checked).expect("decode of the checked"), m);
+    same_answer::<M>(&bytes);
+    for broken in breakages(&v) {
+        same_answer::<M>(broken.as_bytes());
+    }
+}
+
+/// `decode` (fast path first) and `decode_checked` agree on `bytes`.
+fn same_answer<M: Message + PartialEq + std::fmt::Debug>(bytes: &[u8]) {
+    assert_eq!(
+        decode::<M>(bytes),
+        decode_checked::<M>(bytes),
+        "on {}",
+        String::from_utf8_lossy(bytes)
+    );
+}
+
+/// Broken variants of a valid payload: each field missing, null, of another
+/// type, repeated; an unknown field; the schema missing, moved, repeated,
+/// of another version or type.
+fn breakages(v: &Value) -> Vec<String> {
+    let obj = v.as_object().unwrap();
+    let mut out = Vec::new();
+    let others = [
+        json!(null),
+        json!("x"),
+        json!(-1),
+        json!(1.5),
+        json!([]),
+        json!({}),
+        json!(true),
+    ];
+    for k in obj.keys() {
+        let mut w = obj.clone();
+        w.remove(k);
+        out.push(Value::Object(w).to_string());
+        for o in &others {
+            let mut w = obj.clone();
+            w.insert(k.clone(), o.clone());
+            out.push(Value::Object(w).to_string());
+        }
+        // Repeated (serde_json's map keeps one; the text has both).
+        let text = Value::Object(obj.clone()).to_string();
+        out.push(format!("{},\"{k}\":{}}}", &text[..text.len() - 1], obj[k]));
+    }
+    let mut w = obj.clone();
+    w.insert("nope".into(), json!(0));
+    out.push(Value::Object(w).to_string());
+    for schema in [json!(1), json!(3), json!("2"), json!(2.0), json!(null)] {
+        let mut w = obj.clone();
+        w.insert("schema".into(), schema);
+        out.push(Value::Object(w).to_string());
+    }
+    // The schema last, and twice.
+    let mut w = obj.clone();
+    w.remove("schema");
+    let rest = Value::Object(w).to_string();
+    out.push(format!("{},\"schema\":2}}", &rest[..rest.len() - 1]));
+    out.push(format!(
+        "{{\"schema\":2,{}",
+        &Value::Object(obj.clone()).to_string()[1..]
+    ));
+    out.push(format!("{} ", Value::Object(obj.clone())));
+    out.push(format!("{} x", Value::Object(obj.clone())));
+    out
 }
 
 proptest! {

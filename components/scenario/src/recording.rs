@@ -128,7 +128,10 @@ pub fn lockstep_complete_until(sched: &Schedule, rec: &Recording, limit_us: u64)
             broken = broken.min(sched.release_us(us(st.t)));
         }
     }
-    ticks.range(..broken.min(limit_us.saturating_add(1))).next_back().copied()
+    ticks
+        .range(..broken.min(limit_us.saturating_add(1)))
+        .next_back()
+        .copied()
 }
 
 /// The trace of a lockstep run: one row per selector tick up to `run_time`

@@ -53,11 +53,20 @@ fn a_cut_recording_is_reported_up_to_its_last_whole_tick() {
         Err(TraceError::MissingEe { k, tick_us: tick })
     );
     let end = lockstep_complete_until(&sched, &r, limit).unwrap();
-    let before = full.rows.iter().rev().map(|x| us(x.t)).find(|&s| s < tick).unwrap();
+    let before = full
+        .rows
+        .iter()
+        .rev()
+        .map(|x| us(x.t))
+        .find(|&s| s < tick)
+        .unwrap();
     assert_eq!(end, before, "the tick before the broken one");
     short.run_time = end as f64 * 1e-6;
     let head = trace_from_lockstep(&short, PlantKind::Arm, &sched, &r).unwrap();
-    assert_eq!(head.rows.len(), full.rows.iter().filter(|x| us(x.t) <= end).count());
+    assert_eq!(
+        head.rows.len(),
+        full.rows.iter().filter(|x| us(x.t) <= end).count()
+    );
     for (a, b) in head.rows.iter().zip(&full.rows) {
         assert_eq!(a.t.to_bits(), b.t.to_bits());
         assert_eq!(a.ref_p, b.ref_p);

@@ -1,6 +1,8 @@
 //! Codec rows: encode and decode of each message type through the one codec,
 //! exactly the peers' path (`Msg::encode` before a put, `Msg::decode` on a
-//! sample), with the allocations per message counted.
+//! sample), with the allocations per message counted; against the codec's
+//! checked path alone (through a `serde_json::Value`, field by field: what
+//! every payload took before the fast path, and what a malformed one takes).
 
 use dtp_interfaces::Msg;
 use serde_json::json;
@@ -29,45 +31,69 @@ pub fn rows(msgs: &[Msg], calls: usize) -> Vec<Row> {
             let ((), n) = alloc::count(|| (0..k).for_each(|_| f()));
             json!(n as f64 / k as f64)
         };
-        let enc = time_each(calls, |_| {
-            let _ = std::hint::black_box(m.encode());
-        });
-        let enc_allocs = allocs(&mut || {
-            let _ = std::hint::black_box(m.encode());
-        });
-        let dec = time_each(calls, |_| {
-            let _ = std::hint::black_box(Msg::decode(topic, std::hint::black_box(&bytes)));
-        });
-        let dec_allocs = allocs(&mut || {
-            let _ = std::hint::black_box(Msg::decode(topic, &bytes));
-        });
         let note = if counting {
             json!(null)
         } else {
             json!("allocations not counted: the counting allocator is only in the dtp binary")
         };
-        out.push(
-            Row::new(
-                format!("codec.{name}.encode"),
-                "codec",
-                format!("encode {name} ({} B)", bytes.len()),
-            )
-            .samples(enc)
-            .extra(
-                json!({"bytes": bytes.len(), "allocations_per_message": enc_allocs, "note": note}),
-            ),
-        );
-        out.push(
-            Row::new(
-                format!("codec.{name}.decode"),
-                "codec",
-                format!("decode {name} ({} B)", bytes.len()),
-            )
-            .samples(dec)
-            .extra(
-                json!({"bytes": bytes.len(), "allocations_per_message": dec_allocs, "note": note}),
-            ),
-        );
+        let row = |what: &str, label: String, samples, allocations, vs: Option<String>| {
+            let r = Row::new(format!("codec.{name}.{what}"), "codec", label)
+                .samples(samples)
+                .extra(json!({"bytes": bytes.len(), "allocations_per_message": allocations, "note": note}));
+            match vs {
+                Some(id) => r.vs(id),
+                None => r,
+            }
+        };
+        let size = bytes.len();
+        for checked in [true, false] {
+            let (tag, label) = if checked {
+                ("_checked", " (checked path)")
+            } else {
+                ("", "")
+            };
+            let encode = || {
+                if checked {
+                    m.encode_checked()
+                } else {
+                    m.encode()
+                }
+            };
+            let decode = |b: &[u8]| {
+                if checked {
+                    Msg::decode_checked(topic, b)
+                } else {
+                    Msg::decode(topic, b)
+                }
+            };
+            let enc = time_each(calls, |_| {
+                let _ = std::hint::black_box(encode());
+            });
+            let enc_allocs = allocs(&mut || {
+                let _ = std::hint::black_box(encode());
+            });
+            let dec = time_each(calls, |_| {
+                let _ = std::hint::black_box(decode(std::hint::black_box(&bytes)));
+            });
+            let dec_allocs = allocs(&mut || {
+                let _ = std::hint::black_box(decode(&bytes));
+            });
+            let vs = |what: &str| (!checked).then(|| format!("codec.{name}.{what}_checked"));
+            out.push(row(
+                &format!("encode{tag}"),
+                format!("encode {name} ({size} B){label}"),
+                enc,
+                enc_allocs,
+                vs("encode"),
+            ));
+            out.push(row(
+                &format!("decode{tag}"),
+                format!("decode {name} ({size} B){label}"),
+                dec,
+                dec_allocs,
+                vs("decode"),
+            ));
+        }
     }
     out
 }
