@@ -617,11 +617,25 @@ impl RobotModel {
         self.check("qd", qd)?;
         self.check("tau", tau)?;
         self.fk_local(d, q);
-        // Pass 1: velocities, bias accelerations c = v × S q̇ and bias forces.
-        self.forward_pass(d, Some(qd), None, &Vector3::zeros());
+        // Pass 1: velocities (the RNEA forward pass without its
+        // accelerations, which ABA does not use), bias accelerations
+        // c = v × S q̇ and bias forces.
         let n = self.dof();
         for (i, b) in self.bodies.iter().enumerate() {
-            let (w, v) = (d.w[i], d.v[i]);
+            let (mut w, mut v) = if i == 0 {
+                (Vector3::zeros(), Vector3::zeros())
+            } else {
+                let rt = d.rot[i].transpose();
+                let (wp, vp) = (d.w[i - 1], d.v[i - 1]);
+                (rt * wp, rt * (vp + wp.cross(&d.pos[i])))
+            };
+            if b.prismatic {
+                v += b.axis * qd[i];
+            } else {
+                w += b.axis * qd[i];
+            }
+            d.w[i] = w;
+            d.v[i] = v;
             // Bias acceleration c_i = v_i × S q̇_i (the velocity-product term;
             // pass 1's accelerations also carry the parent's, so not reused).
             let (sw, sv) = if b.prismatic {
@@ -661,8 +675,10 @@ impl RobotModel {
             d.dd[i] = dd;
             d.ui[i] = ui;
             if i > 0 {
-                let ia = d.ia[i] - u6 * u6.transpose() / dd;
-                let pa = d.pa[i] + ia * d.cc[i] + u6 * (ui / dd);
+                // One division per body (a 6×6 one is 36).
+                let u_dd = u6 * (1.0 / dd);
+                let ia = d.ia[i] - u_dd * u6.transpose();
+                let pa = d.pa[i] + ia * d.cc[i] + u_dd * ui;
                 let (r, p) = (d.rot[i], d.pos[i]);
                 d.ia[i - 1] += inertia_to_parent(&r, &p, &ia);
                 let (fn_, ff) = (
