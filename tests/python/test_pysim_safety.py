@@ -26,7 +26,7 @@ def test_defaults_are_the_rust_sims_and_bad_values_name_the_field():
     assert (s.torque_timeout, s.command_deadline, s.deadline_window, s.max_late) == (0.02, 0.003, 100, 10)
     assert (s.resume_after, s.resume_max_late, s.resume_ramp, s.health_period) == (100, 2, 0.5, 0.5)
     assert s.speed_limit_scale == 1.0
-    assert (s.latch_after, s.latch_window, s.latch_silence) == (10, 10.0, 0.25)
+    assert (s.latch_after, s.latch_window, s.latch_silence) == (3, 10.0, 0.25)
     assert (s.stop.brake_time, s.stop.max_deceleration) == (0.04, 50.0)
     assert (s.stop.hold_stiffness, s.stop.hold_damping) == (900.0, 60.0)
     p = P.Params.from_dict({"safety": {"sim": {"torque_timeout": 0.05, "stop": {"brake_time": 0.1}}}})
@@ -229,32 +229,48 @@ def test_a_joint_past_its_velocity_limit_stops_the_arm(model):
     assert c.health.state == "ok"
 
 
-def test_repeated_stops_latch_until_the_commands_pause(model):
-    """As the Rust sim: the tenth stop within latch_window latches; a perfect
+def test_repeated_joint_speed_stops_latch_until_the_commands_pause(model):
+    """As the Rust sim: on-time commands that keep spinning the wrist past its
+    limit; the third joint-speed stop within latch_window latches; a steady
     stream does not resume the arm, only a pause of latch_silence and an
-    on-time stream after it."""
+    on-time stream after it. Stops for silence never latch."""
     s = SimSafety()
-    c = Clock(model)
+    limits = [j.velocity_limit for j in model.joints]
+    c = Clock(model, velocity_limits=limits)
     hold = lambda: list(model.inverse_dynamics(np.asarray(c.core.state.q, float), np.zeros(6), np.zeros(6)))  # noqa: E731  gravity only
+
+    def spin():
+        tau = hold()
+        tau[5] += 0.17
+        c.command(tau=tau)
+        c.tick()
 
     def answered(n):
         for _ in range(n):
             c.command(tau=hold())
             c.tick()
 
-    for cycle in range(s.latch_after):
-        answered(100)
-        assert c.health.state == "ok", cycle
-        for _ in range(25):  # 25 ms of silence: a torque timeout
-            c.tick()
-        assert c.health.state == "stopped", cycle
-    assert c.health.last_fault["kind"] == "latched" and c.health.faults == s.latch_after
-    assert c.health.last_fault["detail"].startswith("10 protective stops within 10 s (the last: torque_timeout): latched")
+    answered(700)
+    t0 = c.core.state.t
+    for stop in range(s.latch_after):
+        for _ in range(3000):
+            spin()
+            if c.health.state == "stopped":
+                break
+        assert c.health.state == "stopped", stop
+        for _ in range(120):
+            spin()
+        assert (c.health.state == "ok") == (stop + 1 < s.latch_after), stop
+    assert c.core.state.t - t0 < s.latch_window
+    assert c.health.last_fault["kind"] == "latched"
+    assert c.health.last_fault["detail"].startswith(
+        "3 joint-speed stops within 10 s (joint 5; an unstable loop): latched"
+    )
     q_latched = np.array(c.core.state.q)
     answered(2000)
     assert c.health.state == "stopped"
     assert max(abs(v) for v in c.core.state.qd) < 5e-3
-    assert np.max(np.abs(np.array(c.core.state.q) - q_latched)) < 0.02
+    assert np.max(np.abs(np.array(c.core.state.q) - q_latched)) < 0.05
     for _ in range(int(0.8 * s.latch_silence / DT)):  # a short pause: still latched
         c.tick()
     answered(200)
@@ -264,3 +280,10 @@ def test_repeated_stops_latch_until_the_commands_pause(model):
     assert c.health.state == "stopped" and not c.wd.latched
     answered(100)
     assert c.health.state == "ok"
+    # Stops for silence: however many, each resumes on the next stream.
+    for cycle in range(10):
+        answered(100)
+        assert c.health.state == "ok", cycle
+        for _ in range(25):
+            c.tick()
+        assert c.health.state == "stopped", cycle

@@ -405,8 +405,9 @@ pub enum FaultKind {
     /// `speed_limit_scale`): a loop gone unstable (a link too slow for the
     /// impedance loop), so a protective stop.
     JointSpeed,
-    /// Sim: `latch_after` protective stops within `latch_window`; it stays
-    /// stopped until its commands pause for `latch_silence` and begin again.
+    /// Sim: `latch_after` joint-speed stops within `latch_window` (an
+    /// unstable loop); it stays stopped until its commands pause for
+    /// `latch_silence` and begin again.
     Latched,
 }
 

@@ -14,9 +14,10 @@ and is held there by computed torque on the plant model; it resumes once the
 stream is on time again (at most ``resume_max_late`` of the last
 ``resume_after`` steps without an on-time command), blending from the brake's
 torque to the commands' over ``resume_ramp``. It starts in that stop, until
-the controller's stream begins. ``latch_after`` stops within ``latch_window``
-latch it (fault ``latched``): it stays stopped until the commands pause for
-``latch_silence`` and begin again on time.
+the controller's stream begins. ``latch_after`` joint-speed stops (an
+unstable loop) within ``latch_window`` latch it (fault ``latched``): it stays
+stopped until the commands pause for ``latch_silence`` and begin again on
+time.
 
 No clock reads and no I/O here: times come in as arguments.
 """
@@ -55,9 +56,10 @@ class SimSafety:
     #: A joint faster than its URDF velocity limit times this: protective stop
     #: (fault ``joint_speed``, an unstable loop). As the Rust sim.
     speed_limit_scale: float = 1.0
-    #: This many stops within ``latch_window`` (s) latch the stop until the
-    #: commands pause for ``latch_silence`` (s); 0: never. As the Rust sim.
-    latch_after: int = 10
+    #: This many joint-speed stops within ``latch_window`` (s) latch the stop
+    #: until the commands pause for ``latch_silence`` (s); 0: never. Stops for
+    #: silence or late commands do not count. As the Rust sim.
+    latch_after: int = 3
     latch_window: float = 10.0
     latch_silence: float = 0.25
     stop: StopConfig = field(default_factory=StopConfig)
@@ -347,7 +349,7 @@ class Watchdog:
                 # on a fresh stream begun after the stop.
                 self.on_time.clear()
             self.stop.engage(core_state.t, core_state.q, core_state.qd)
-            if s.latch_after > 0:
+            if s.latch_after > 0 and fault == "joint_speed":
                 while self.stops and self.stops[0] <= core_state.t - s.latch_window:
                     self.stops.popleft()
                 self.stops.append(core_state.t)
@@ -357,9 +359,9 @@ class Watchdog:
                         "stopped",
                         "latched",
                         t,
-                        f"{len(self.stops)} protective stops within {s.latch_window:g} s (the last: {fault}): "
-                        f"latched; it resumes after the commands pause for {s.latch_silence * 1e3:g} ms "
-                        "(restart the controller)",
+                        f"{len(self.stops)} joint-speed stops within {s.latch_window:g} s (joint {int(over[0])}; "
+                        f"an unstable loop): latched; it resumes after the commands pause for "
+                        f"{s.latch_silence * 1e3:g} ms (restart the controller)",
                     )
                     return
             if fault == "torque_timeout":

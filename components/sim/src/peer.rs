@@ -67,10 +67,14 @@ pub struct SimSafety {
     /// stop (fault `joint_speed`): the loop has gone unstable, e.g. on a link
     /// too slow for the impedance loop. Default 1.0.
     pub speed_limit_scale: f64,
-    /// This many protective stops within `latch_window` latch the stop: the
-    /// arm stays stopped, however good the stream looks, until the commands
-    /// pause for `latch_silence` (a controller restart, a cut link healed)
-    /// and begin again on time (fault `latched`). 0: never latch. Default 10.
+    /// This many joint-speed stops within `latch_window` latch the stop:
+    /// the loop itself is unstable (a link too slow for it, a wrist too
+    /// stiff for the controller's rate), so resuming on the same stream only
+    /// spins the arm up again. The arm stays stopped, however good the stream
+    /// looks, until the commands pause for `latch_silence` (a controller
+    /// restart) and begin again on time (fault `latched`). Stops for silence
+    /// or late commands do not count: a link or a host that recovers resumes
+    /// the arm. 0: never latch. Default 3.
     pub latch_after: u32,
     /// See `latch_after`, s of sim time. Default 10.
     pub latch_window: f64,
@@ -93,7 +97,7 @@ impl Default for SimSafety {
             resume_max_late: 2,
             resume_ramp: 0.5,
             speed_limit_scale: 1.0,
-            latch_after: 10,
+            latch_after: 3,
             latch_window: 10.0,
             latch_silence: 0.25,
             stop: StopConfig::default(),
@@ -207,7 +211,7 @@ pub struct SimMachine {
     /// Joint speed limits (URDF velocity limit × `speed_limit_scale`; ∞
     /// where the URDF gives none).
     speed_limits: Vec<f64>,
-    /// Sim times of the protective stops within `latch_window`.
+    /// Sim times of the joint-speed stops within `latch_window`.
     stops: std::collections::VecDeque<f64>,
     /// Too many stops: stopped until the commands pause and begin again.
     latched: bool,
@@ -492,7 +496,7 @@ impl SimMachine {
                 let st = self.core.state().clone();
                 self.stop.engage(st.t, &st.q, &st.qd);
                 let (late, window) = (late_count, s.deadline_window);
-                if s.latch_after > 0 {
+                if s.latch_after > 0 && kind == FaultKind::JointSpeed {
                     self.stops.retain(|&t0| t0 > st.t - s.latch_window);
                     self.stops.push_back(st.t);
                     if self.stops.len() >= s.latch_after as usize {
@@ -504,10 +508,10 @@ impl SimMachine {
                             self.current.t,
                             || {
                                 format!(
-                                    "{n} protective stops within {} s (the last: {}): latched; \
+                                    "{n} joint-speed stops within {} s (joint {}; an unstable loop): latched; \
                                      it resumes after the commands pause for {} ms (restart the controller)",
                                     s.latch_window,
-                                    kind.name(),
+                                    overspeed.unwrap_or(0),
                                     s.latch_silence * 1e3
                                 )
                             },

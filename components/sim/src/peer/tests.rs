@@ -520,50 +520,64 @@ fn on_the_wall_clock_a_congested_link_drops_publications_instead_of_stalling_the
     assert!(!machine(TimeMode::Sim, f64::INFINITY, &[]).drop_when_congested());
 }
 
-/// A link that keeps failing: every stop is followed by a good stream and
-/// another stop. The tenth stop within `latch_window` latches: no good
-/// stream resumes the arm, only a pause of `latch_silence` in the commands
-/// (a controller restart) and an on-time stream after it.
+/// Health published in `out`, if any.
+fn health_in(out: &[Action]) -> Option<dtp_interfaces::Health> {
+    out.iter().rev().find_map(|a| match a.published() {
+        Some(Msg::Health(h)) => Some(h.clone()),
+        _ => None,
+    })
+}
+
+/// A loop that keeps going unstable: on-time commands spin the wrist past
+/// its limit, the arm stops, a stream begun after the stop resumes it, the
+/// wrist spins up again. The third joint-speed stop within `latch_window`
+/// latches: no stream resumes the arm, only a pause of `latch_silence` in
+/// the commands (a controller restart) and an on-time stream after it.
 #[test]
-fn repeated_protective_stops_latch_until_the_commands_pause() {
+fn repeated_joint_speed_stops_latch_until_the_commands_pause() {
     let mut r = Rig::new(&[]);
     let cfg = SimSafety::default();
-    let mut last_health = None;
-    let watch = |out: &[Action], h: &mut Option<dtp_interfaces::Health>| {
-        for a in out {
-            if let Some(Msg::Health(x)) = a.published() {
-                *h = Some(x.clone());
-            }
-        }
+    r.run_answered(700, 0.0);
+    let spin = |r: &mut Rig| {
+        let mut tau = r.command(0.0);
+        tau[5] += 0.17; // a terminal 3.4 rad/s, past the 3.14 rad/s limit
+        r.answer(tau);
     };
-    for cycle in 0..cfg.latch_after {
-        // A good stream resumes it (99 of 100 on time)...
-        for _ in 0..100 {
+    let mut last = None;
+    for stop in 0..cfg.latch_after {
+        // Spin until the stop...
+        let mut stopped = false;
+        for _ in 0..3000 {
             let out = r.tick();
-            watch(&out, &mut last_health);
-            let tau = r.command(0.0);
-            r.answer(tau);
+            last = health_in(&out).or(last);
+            if r.m.state() == PeerState::Stopped {
+                stopped = true;
+                break;
+            }
+            spin(&mut r);
         }
-        assert_eq!(r.m.state(), PeerState::Ok, "cycle {cycle}: resumed");
-        // ...and 25 ms of silence stops it again.
-        for _ in 0..25 {
+        assert!(stopped, "stop {stop}: no joint-speed stop");
+        // ...and go on: a stream begun after the stop resumes the arm, the
+        // first two times.
+        for _ in 0..120 {
+            spin(&mut r);
             let out = r.tick();
-            watch(&out, &mut last_health);
+            last = health_in(&out).or(last);
         }
-        assert_eq!(r.m.state(), PeerState::Stopped, "cycle {cycle}: stopped");
+        let resumed = r.m.state() == PeerState::Ok;
+        assert_eq!(resumed, stop + 1 < cfg.latch_after, "after stop {stop}");
     }
-    let h = last_health.clone().expect("health");
-    let f = h.last_fault.expect("a fault");
+    assert!(r.js.t - 100.7 < cfg.latch_window, "{} s", r.js.t - 100.7);
+    let f = last.expect("health").last_fault.expect("a fault");
     assert_eq!(f.kind, FaultKind::Latched);
     assert!(
         f.detail
-            .starts_with("10 protective stops within 10 s (the last: torque_timeout): latched"),
+            .starts_with("3 joint-speed stops within 10 s (joint 5; an unstable loop): latched"),
         "{}",
         f.detail
     );
-    assert_eq!(h.faults, u64::from(cfg.latch_after));
-    // Latched: two seconds of a perfect stream do not resume it, and the
-    // arm is held at rest.
+    // Latched: two seconds of a steady stream do not resume it, and the arm
+    // is held at rest.
     let q_latched = r.js.q.clone();
     for _ in 0..2000 {
         r.tick();
@@ -573,18 +587,13 @@ fn repeated_protective_stops_latch_until_the_commands_pause() {
     }
     assert!(r.js.qd.iter().all(|v| v.abs() < REST), "{:?}", r.js.qd);
     for (a, b) in r.js.q.iter().zip(&q_latched) {
-        assert!((a - b).abs() < 0.02, "moved while latched: {a} vs {b}");
+        assert!((a - b).abs() < 0.05, "moved while latched: {a} vs {b}");
     }
     // A pause shorter than latch_silence does not clear it...
-    let short = (0.8 * cfg.latch_silence / 1e-3) as usize;
-    for _ in 0..short {
+    for _ in 0..(0.8 * cfg.latch_silence / 1e-3) as usize {
         r.tick();
     }
-    for _ in 0..200 {
-        r.tick();
-        let tau = r.command(0.0);
-        r.answer(tau);
-    }
+    r.run_answered(200, 0.0);
     assert_eq!(r.m.state(), PeerState::Stopped, "a short pause");
     // ...one as long does; then an on-time stream resumes the arm.
     for _ in 0..=((cfg.latch_silence / 1e-3) as usize) {
@@ -593,4 +602,19 @@ fn repeated_protective_stops_latch_until_the_commands_pause() {
     assert_eq!(r.m.state(), PeerState::Stopped);
     r.run_answered(100, 0.0);
     assert_eq!(r.m.state(), PeerState::Ok, "resumed after the pause");
+}
+
+/// Stops for silence are a link's or a host's, which recover: however
+/// many, each is followed by a resume on the next on-time stream.
+#[test]
+fn repeated_stops_for_silence_never_latch() {
+    let mut r = Rig::new(&[]);
+    for cycle in 0..20 {
+        r.run_answered(100, 0.0);
+        assert_eq!(r.m.state(), PeerState::Ok, "cycle {cycle}: resumed");
+        for _ in 0..25 {
+            r.tick();
+        }
+        assert_eq!(r.m.state(), PeerState::Stopped, "cycle {cycle}: stopped");
+    }
 }
