@@ -222,3 +222,80 @@ fn a_bad_scenario_file_exits_2_naming_the_field() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The CPUs a process may run on, as `/proc/PID/status` lists them.
+fn cpus_allowed(pid: u32) -> Option<String> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .map(|v| v.trim().to_string())
+}
+
+/// `dtp up --cpu N` runs itself and every peer it launches on CPU N; a CPU
+/// it may not use is a one-line error naming the flag.
+#[test]
+fn up_cpu_pins_the_run_and_every_peer() {
+    let dir = std::env::temp_dir().join(format!("dtp-up-cpu-{}", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_dtp"))
+        .args(["up", "--cpu", "4096", "--quiet", "--no-plots"])
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--cpu: CPU 4096 is not one"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+
+    // The last CPU this machine has (the parent of the peers stays where
+    // the test runs, so the peers' list shows the flag, not inheritance).
+    let last = std::thread::available_parallelism().unwrap().get() - 1;
+    let mut up = Command::new(env!("CARGO_BIN_EXE_dtp"))
+        .args(["up", "--realtime", "--until", "3", "--quiet", "--no-plots"])
+        .args(["--cpu", &last.to_string(), "--robot", "cpu_test"])
+        .arg("--out")
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert_ne!(
+        cpus_allowed(std::process::id()).as_deref(),
+        Some(last.to_string().as_str()),
+        "this test itself must not be pinned already"
+    );
+    // Its peers, once they are up: children of `dtp up` in /proc.
+    let mut seen = Vec::new();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while seen.len() < 4 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+        seen = std::fs::read_dir("/proc")
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+            .filter(|pid| {
+                std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                    .ok()
+                    .and_then(|s| {
+                        let after = s.rsplit_once(')')?.1.split_whitespace().nth(1)?.to_string();
+                        after.parse::<u32>().ok()
+                    })
+                    == Some(up.id())
+            })
+            .collect();
+    }
+    assert!(seen.len() >= 4, "the four peers never showed up: {seen:?}");
+    assert_eq!(
+        cpus_allowed(up.id()).as_deref(),
+        Some(last.to_string().as_str())
+    );
+    for pid in &seen {
+        assert_eq!(
+            cpus_allowed(*pid).as_deref(),
+            Some(last.to_string().as_str()),
+            "peer {pid}"
+        );
+    }
+    assert!(up.wait().unwrap().success());
+    let _ = std::fs::remove_dir_all(&dir);
+}

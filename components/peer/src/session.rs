@@ -151,6 +151,29 @@ pub fn size_zenoh_runtime() {
     }
 }
 
+/// Pins the calling thread, and so every thread and process it starts
+/// afterwards (they inherit the affinity), to CPU `cpu`. `dtp up --cpu`
+/// calls it before it launches its peers: one arm's peers then hand each
+/// message over on one core instead of waking a thread on the other, which
+/// on this 2-core VM cost about 40 % of their CPU (README, Performance).
+/// Peers started by hand get the same with `taskset -c CPU dtp …`.
+pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
+    let ids = core_affinity::get_core_ids()
+        .ok_or_else(|| "the CPUs this process may use cannot be read".to_string())?;
+    let id = ids.iter().find(|c| c.id == cpu).copied().ok_or_else(|| {
+        let list: Vec<String> = ids.iter().map(|c| c.id.to_string()).collect();
+        format!(
+            "CPU {cpu} is not one this process may use ({})",
+            list.join(", ")
+        )
+    })?;
+    if core_affinity::set_for_current(id) {
+        Ok(())
+    } else {
+        Err(format!("could not pin to CPU {cpu}"))
+    }
+}
+
 /// JSON text of a flag value (a string or a list of strings never fails).
 fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
     serde_json::to_string(v).unwrap_or_default()

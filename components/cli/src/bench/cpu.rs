@@ -54,7 +54,7 @@ fn children(parent: u32) -> Vec<u32> {
 }
 
 /// `dtp up` arguments of one arm on the wall clock.
-fn up_args(robot: &str, out: &Path, seconds: f64) -> Vec<String> {
+fn up_args(robot: &str, out: &Path, seconds: f64, cpu: Option<usize>) -> Vec<String> {
     let mut v: Vec<String> = [
         "up",
         "--realtime",
@@ -76,12 +76,34 @@ fn up_args(robot: &str, out: &Path, seconds: f64) -> Vec<String> {
         "--out".into(),
         out.display().to_string(),
     ]);
+    if let Some(c) = cpu {
+        v.extend(["--cpu".into(), c.to_string()]);
+    }
     v
 }
 
-/// CPU share of one core per peer and for the observer.
+/// The CPU rows, then the same arm with `dtp up --cpu 1` (every peer and
+/// the observer on one core) against them.
 pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
-    match measure(out, seconds) {
+    let mut rows = rows_for(out, seconds, None);
+    for r in rows_for(out, seconds, Some(1)) {
+        let Some(id) = ["cpu.arm", "cpu.observer"]
+            .into_iter()
+            .find(|id| r.id == *id)
+        else {
+            continue;
+        };
+        let mut r = r.vs(id);
+        r.id = id.replace("cpu.", "cpu.pinned.");
+        r.what = format!("{}, dtp up --cpu 1", r.what);
+        rows.push(r);
+    }
+    rows
+}
+
+/// CPU share of one core per peer and for the observer.
+fn rows_for(out: &Path, seconds: f64, cpu: Option<usize>) -> Vec<Row> {
+    match measure(out, seconds, cpu) {
         Ok(r) => r,
         Err(e) => ["cpu.arm", "cpu.observer"]
             .iter()
@@ -90,10 +112,10 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
     }
 }
 
-fn measure(out: &Path, seconds: f64) -> anyhow::Result<Vec<Row>> {
+fn measure(out: &Path, seconds: f64, cpu: Option<usize>) -> anyhow::Result<Vec<Row>> {
     let exe = std::env::current_exe()?;
     let mut child = Command::new(&exe)
-        .args(up_args("bench", &out.join("cpu"), seconds))
+        .args(up_args("bench", &out.join("cpu"), seconds, cpu))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -201,7 +223,8 @@ fn measure(out: &Path, seconds: f64) -> anyhow::Result<Vec<Row>> {
 /// How many arms run side by side with every run reaching its target, < 1 %
 /// deadlines missed and ≤ 60 N on the holder: `counts` in increasing order,
 /// stopping at the first that fails.
-pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64) -> Vec<Row> {
+pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool) -> Vec<Row> {
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let exe = match std::env::current_exe() {
         Ok(e) => e,
         Err(e) => return vec![Row::new("arms.carried", "arms", "arms").skip(e.to_string())],
@@ -216,6 +239,7 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64) -> Vec<Row> {
                         &format!("arm{k}"),
                         &out.join(format!("arms{n}/arm{k}")),
                         seconds,
+                        pin.then_some(k % cores),
                     ))
                     .stdout(Stdio::piped())
                     .stderr(Stdio::null())
@@ -257,9 +281,16 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64) -> Vec<Row> {
     vec![Row::new(
         "arms.carried",
         "arms",
-        "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N)",
+        format!(
+            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N){}",
+            if pin {
+                ", arm k on CPU k mod cores"
+            } else {
+                ""
+            }
+        ),
     )
     .unit("arms")
     .stats(Stats::single(carried as f64), "none tried")
-    .extra(json!({"tried": tried, "seconds": seconds}))]
+    .extra(json!({"tried": tried, "seconds": seconds, "pinned": pin}))]
 }

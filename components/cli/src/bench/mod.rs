@@ -58,6 +58,9 @@ pub struct Args {
     /// Arms row: the counts to try, in increasing order.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
     pub arms: Vec<usize>,
+    /// Arms row: run arm k on CPU k mod cores (`dtp up --cpu`).
+    #[arg(long)]
+    pub pin: bool,
     /// Folder for logs, the anchors' job and the peers' files.
     #[arg(long, default_value = "out/bench")]
     pub work: PathBuf,
@@ -245,7 +248,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
             skipped_groups.push(json!({"group": "arms", "reason": "not in --quick"}));
         } else {
             eprintln!("dtp bench: arms side by side…");
-            rows.extend(cpu::arms_rows(&work.join("arms"), &a.arms, 25.0));
+            rows.extend(cpu::arms_rows(&work.join("arms"), &a.arms, 25.0, a.pin));
         }
     }
     stats::fill_ratios(&mut rows);

@@ -96,6 +96,12 @@ pub struct Args {
     /// observer and operator (mode 0600).
     #[arg(long, value_name = "FILE", requires = "secure")]
     pub credentials: Option<PathBuf>,
+    /// Run this command and every peer it launches on CPU N (Linux
+    /// affinity, inherited): one arm's peers then pass each message on one
+    /// core, about 40 % less CPU on a 2-core VM (README, Performance). For
+    /// several arms on one host give each its own CPU.
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
 }
 
 /// The Python simulator program: `--python` or `./.venv/bin/python`.
@@ -130,6 +136,9 @@ pub fn run(a: Args) -> i32 {
 
 fn up(a: &Args) -> anyhow::Result<()> {
     let bad = |e: String| anyhow::Error::new(crate::BadInput(e));
+    if let Some(cpu) = a.cpu {
+        dtp_peer::session::pin_to_cpu(cpu).map_err(|e| bad(format!("--cpu: {e}")))?;
+    }
     let mut sc = Scenario::load(&a.scenario).map_err(|e| bad(format!("--scenario: {e}")))?;
     if let Some(s) = a.scheme {
         sc.scheme = s.into();
