@@ -200,6 +200,11 @@ fn mtls_between_two_hosts() {
             .args(["--time", "sim", "--params"])
             .arg(&params)
             .args(extra)
+            // Logs that say where a run stands if it ever stalls.
+            .env(
+                "RUST_LOG",
+                "error,zenoh_transport=warn,dtp=info,dtp_peer=info",
+            )
             .stdin(Stdio::piped())
             .stdout(if stdout {
                 Stdio::piped()
@@ -282,6 +287,12 @@ fn mtls_between_two_hosts() {
             "the run did not complete in 180 s; logs in {}",
             dir.display()
         );
+        // A few refused goals prove the point; a session per loop turn for
+        // the whole run only loads the two hosts.
+        if refused_goals >= 3 {
+            std::thread::sleep(Duration::from_millis(50));
+            continue;
+        }
         let o = goal(
             &a,
             &observer,

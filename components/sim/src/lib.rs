@@ -394,7 +394,8 @@ pub struct Sim {
     /// An active disturbance holds the orientation (the angular rows are needed).
     rot_active: bool,
     state: JointState,
-    tip: [f64; 3],
+    /// Tip position of the current state when a disturbance needed it.
+    tip: Option<[f64; 3]>,
     // Scratch, allocated in `new`.
     a: na::DMatrix<f64>,
     rhs: na::DVector<f64>,
@@ -489,7 +490,7 @@ impl Sim {
                 interaction_force: [0.0; 3],
                 interaction_torque: [0.0; 3],
             },
-            tip: [0.0; 3],
+            tip: None,
             a: na::DMatrix::zeros(n, n),
             rhs: na::DVector::zeros(n),
             jac: na::Matrix6xX::zeros(n),
@@ -869,25 +870,31 @@ impl Sim {
     /// Captures the anchors of holds active at the current time, then
     /// recomputes the tip position and the interaction force of the state.
     fn refresh_output(&mut self) -> Result<(), SimError> {
-        let pose = self.model.tip_pose(&mut self.data, &self.state.q)?;
-        let p = pose.translation.vector;
-        self.tip = [p.x, p.y, p.z];
         let t = self.state.t;
-        for (k, s) in self.script.iter_mut().enumerate() {
+        for (k, s) in self.script.iter().enumerate() {
             self.active[k] = Self::is_active(&s.d, t);
-            if self.active[k]
-                && matches!(s.d.kind, DisturbanceKind::Hold { .. })
-                && s.anchor.is_none()
-            {
-                s.anchor = Some(self.tip);
-                s.anchor_rot = Some(pose.rotation);
-            }
         }
         self.update_active_flags();
         let mut f = [0.0; 3];
         let mut m = [0.0; 3];
+        // The tip's pose is needed only while a disturbance acts on it (and
+        // for a hold's anchor): free motion skips a forward kinematics per
+        // step. `tip_position` computes it when asked.
         if self.any_active {
-            let ext = self.ext_terms(t, &self.tip, &pose.rotation);
+            let pose = self.model.tip_pose(&mut self.data, &self.state.q)?;
+            let p = pose.translation.vector;
+            self.tip = Some([p.x, p.y, p.z]);
+            let tip = [p.x, p.y, p.z];
+            for (k, s) in self.script.iter_mut().enumerate() {
+                if self.active[k]
+                    && matches!(s.d.kind, DisturbanceKind::Hold { .. })
+                    && s.anchor.is_none()
+                {
+                    s.anchor = Some(tip);
+                    s.anchor_rot = Some(pose.rotation);
+                }
+            }
+            let ext = self.ext_terms(t, &tip, &pose.rotation);
             let jac = self.model.tip_jacobian(&mut self.data, &self.state.q)?;
             for r in 0..3 {
                 let (mut v, mut w) = (0.0, 0.0);
@@ -898,6 +905,8 @@ impl Sim {
                 f[r] = ext.f_explicit[r] - ext.d * v;
                 m[r] = ext.m_explicit[r] - ext.d_rot * w;
             }
+        } else {
+            self.tip = None;
         }
         self.state.interaction_force = f;
         self.state.interaction_torque = m;
@@ -937,9 +946,21 @@ impl Sim {
         &self.state
     }
 
-    /// Tip position of the current state, base frame, m.
+    /// Tip position of the current state, base frame, m (for inspection:
+    /// in free motion it is computed here, with scratch of its own).
     pub fn tip_position(&self) -> [f64; 3] {
-        self.tip
+        if let Some(p) = self.tip {
+            return p;
+        }
+        let mut data = self.model.new_data();
+        match self.model.tip_pose(&mut data, &self.state.q) {
+            Ok(pose) => {
+                let p = pose.translation.vector;
+                [p.x, p.y, p.z]
+            }
+            // The state is always one the model took.
+            Err(_) => [f64::NAN; 3],
+        }
     }
 
     /// The robot model being simulated.
