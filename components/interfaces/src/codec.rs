@@ -137,26 +137,10 @@ const PAYLOAD_CAPACITY: usize = 1024;
 /// written straight from the struct into one buffer; the checked path
 /// ([`encode_checked`]) gives the error otherwise.
 pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
-    let mut out = Vec::with_capacity(PAYLOAD_CAPACITY);
-    encode_into(msg, &mut out)?;
-    Ok(out)
-}
-
-/// [`encode`] into `out` (cleared first), reusing its capacity.
-pub fn encode_into<M: Message>(msg: &M, out: &mut Vec<u8>) -> Result<(), CodecError> {
-    if encode_fast(msg, out).is_some() {
-        return Ok(());
+    match encode_fast(msg) {
+        Some(bytes) => Ok(bytes),
+        None => encode_checked(msg),
     }
-    *out = encode_checked(msg)?;
-    Ok(())
-}
-
-/// [`decode`] without the fast path: the payload is read into a
-/// `serde_json::Value` and checked field by field first, so an error names
-/// the field. The same answers as [`decode`], slower; what [`decode`] falls
-/// back on.
-pub fn decode_checked<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
-    decode_via_value(bytes)
 }
 
 /// [`encode`] without the fast path (through a `serde_json::Value`, keys in
@@ -185,11 +169,15 @@ pub fn encode_checked<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
 pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
     match decode_fast(bytes) {
         Some(m) => Ok(m),
-        None => decode_via_value(bytes),
+        None => decode_checked(bytes),
     }
 }
 
-fn decode_via_value<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
+/// [`decode`] without the fast path: the payload is read into a
+/// `serde_json::Value` and checked field by field first, so an error names
+/// the field. The same answers as [`decode`], slower; what [`decode`] falls
+/// back on.
+pub fn decode_checked<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
     let v: Value = match serde_json::from_slice(bytes) {
         Ok(v) => v,
         Err(e) => {
@@ -417,13 +405,14 @@ struct Versioned<'a, M> {
     msg: &'a M,
 }
 
-/// Writes `msg` with serde; `None` if it has a number serde would write as
-/// `null` (NaN, ∞) or anything else the checked path must judge.
-fn encode_fast<M: Message>(msg: &M, out: &mut Vec<u8>) -> Option<()> {
+/// Writes `msg` with serde into one buffer; `None` if it has a number serde
+/// would write as `null` (NaN, ∞) or anything else the checked path must
+/// judge.
+fn encode_fast<M: Message>(msg: &M) -> Option<Vec<u8>> {
     msg.check().ok()?;
-    out.clear();
+    let mut out = Vec::with_capacity(PAYLOAD_CAPACITY);
     serde_json::to_writer(
-        &mut *out,
+        &mut out,
         &Versioned {
             schema: SCHEMA_VERSION,
             msg,
@@ -432,7 +421,7 @@ fn encode_fast<M: Message>(msg: &M, out: &mut Vec<u8>) -> Option<()> {
     .ok()?;
     // Optional fields are skipped when `None`, so a `null` is a non-finite
     // number (or text that reads "null": the checked path decides).
-    (!out.windows(4).any(|w| w == b"null")).then_some(())
+    (!out.windows(4).any(|w| w == b"null")).then_some(out)
 }
 
 /// A message read with its `"schema"` field taken out of the map on the way
@@ -460,11 +449,9 @@ impl<'de, M: serde::Deserialize<'de>> serde::de::Visitor<'de> for UnversionedVis
             inner: map,
             schema: None,
         };
+        // The message's own visitor reads the map to its end (serde_json
+        // refuses anything left after it).
         let msg = M::deserialize(serde::de::value::MapAccessDeserializer::new(&mut rest))?;
-        // What the message's own visitor left unread (it stops at its end).
-        if serde::de::MapAccess::next_key::<serde::de::IgnoredAny>(&mut rest)?.is_some() {
-            return Err(A::Error::custom("trailing field"));
-        }
         match rest.schema {
             Some(SCHEMA_VERSION) => Ok(Unversioned(msg)),
             _ => Err(A::Error::custom("schema")),

@@ -426,11 +426,6 @@ impl FaultKind {
         "joint_speed",
         "latched",
     ];
-
-    /// The name on the wire (`torque_timeout`, …).
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
 }
 
 /// The last fault a peer saw.

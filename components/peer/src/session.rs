@@ -155,7 +155,8 @@ pub fn size_zenoh_runtime() {
 /// afterwards (they inherit the affinity), to CPU `cpu`. `dtp up --cpu`
 /// calls it before it launches its peers: one arm's peers then hand each
 /// message over on one core instead of waking a thread on the other, which
-/// on this 2-core VM cost about 40 % of their CPU (README, Performance).
+/// on this 2-core VM cost a fifth to a third of their CPU (README,
+/// Performance).
 /// Peers started by hand get the same with `taskset -c CPU dtp …`.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
     let ids = core_affinity::get_core_ids()

@@ -258,8 +258,8 @@ class Watchdog:
         self.misses = deque()
         self.on_time = deque()
         self.ramp_from = None
-        # Sim times of the stops within latch_window; latched after too many.
-        self.stops = deque()
+        # Sim times of the joint-speed stops within latch_window; latched after too many.
+        self.speed_stops = deque()
         self.latched = False
 
     def start(self, now, state):
@@ -337,7 +337,7 @@ class Watchdog:
             if not paused:
                 return
             self.latched = False
-            self.stops.clear()
+            self.speed_stops.clear()
             self.on_time.clear()
             self.health.log.append(
                 ("info", f"latch cleared: no command for {s.latch_silence * 1e3:g} ms; resuming on an on-time stream")
@@ -350,16 +350,16 @@ class Watchdog:
                 self.on_time.clear()
             self.stop.engage(core_state.t, core_state.q, core_state.qd)
             if s.latch_after > 0 and fault == "joint_speed":
-                while self.stops and self.stops[0] <= core_state.t - s.latch_window:
-                    self.stops.popleft()
-                self.stops.append(core_state.t)
-                if len(self.stops) >= s.latch_after:
+                while self.speed_stops and self.speed_stops[0] <= core_state.t - s.latch_window:
+                    self.speed_stops.popleft()
+                self.speed_stops.append(core_state.t)
+                if len(self.speed_stops) >= s.latch_after:
                     self.latched = True
                     self.health.enter(
                         "stopped",
                         "latched",
                         t,
-                        f"{len(self.stops)} joint-speed stops within {s.latch_window:g} s (joint {int(over[0])}; "
+                        f"{len(self.speed_stops)} joint-speed stops within {s.latch_window:g} s (joint {int(over[0])}; "
                         f"an unstable loop): latched; it resumes after the commands pause for "
                         f"{s.latch_silence * 1e3:g} ms (restart the controller)",
                     )

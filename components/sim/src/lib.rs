@@ -394,8 +394,6 @@ pub struct Sim {
     /// An active disturbance holds the orientation (the angular rows are needed).
     rot_active: bool,
     state: JointState,
-    /// Tip position of the current state when a disturbance needed it.
-    tip: Option<[f64; 3]>,
     // Scratch, allocated in `new`.
     a: na::DMatrix<f64>,
     rhs: na::DVector<f64>,
@@ -490,7 +488,6 @@ impl Sim {
                 interaction_force: [0.0; 3],
                 interaction_torque: [0.0; 3],
             },
-            tip: None,
             a: na::DMatrix::zeros(n, n),
             rhs: na::DVector::zeros(n),
             jac: na::Matrix6xX::zeros(n),
@@ -867,8 +864,9 @@ impl Sim {
         t >= d.t_start - TIME_TOLERANCE && t < d.t_end - TIME_TOLERANCE
     }
 
-    /// Captures the anchors of holds active at the current time, then
-    /// recomputes the tip position and the interaction force of the state.
+    /// Marks the disturbances active at the current time and, while any is,
+    /// captures the anchors of new holds and recomputes the interaction
+    /// force of the state (zero in free motion).
     fn refresh_output(&mut self) -> Result<(), SimError> {
         let t = self.state.t;
         for (k, s) in self.script.iter().enumerate() {
@@ -883,7 +881,6 @@ impl Sim {
         if self.any_active {
             let pose = self.model.tip_pose(&mut self.data, &self.state.q)?;
             let p = pose.translation.vector;
-            self.tip = Some([p.x, p.y, p.z]);
             let tip = [p.x, p.y, p.z];
             for (k, s) in self.script.iter_mut().enumerate() {
                 if self.active[k]
@@ -905,8 +902,6 @@ impl Sim {
                 f[r] = ext.f_explicit[r] - ext.d * v;
                 m[r] = ext.m_explicit[r] - ext.d_rot * w;
             }
-        } else {
-            self.tip = None;
         }
         self.state.interaction_force = f;
         self.state.interaction_torque = m;
@@ -947,11 +942,9 @@ impl Sim {
     }
 
     /// Tip position of the current state, base frame, m (for inspection:
-    /// in free motion it is computed here, with scratch of its own).
+    /// computed here, with scratch of its own; the step computes the tip only
+    /// while a disturbance acts on it).
     pub fn tip_position(&self) -> [f64; 3] {
-        if let Some(p) = self.tip {
-            return p;
-        }
         let mut data = self.model.new_data();
         match self.model.tip_pose(&mut data, &self.state.q) {
             Ok(pose) => {

@@ -212,7 +212,7 @@ pub struct SimMachine {
     /// where the URDF gives none).
     speed_limits: Vec<f64>,
     /// Sim times of the joint-speed stops within `latch_window`.
-    stops: std::collections::VecDeque<f64>,
+    speed_stops: std::collections::VecDeque<f64>,
     /// Too many stops: stopped until the commands pause and begin again.
     latched: bool,
 }
@@ -223,7 +223,7 @@ impl SimMachine {
     pub fn new(core: Sim, cfg: SimPeerConfig, disturbances: &[Disturbance]) -> Self {
         let dof = core.model().dof();
         let window = cfg.safety.deadline_window.max(1) as usize;
-        let cfg_latch = cfg.safety.latch_after as usize;
+        let latch = cfg.safety.latch_after as usize;
         let speed_limits = core
             .model()
             .joints()
@@ -254,7 +254,7 @@ impl SimMachine {
             on_time: std::collections::VecDeque::with_capacity(window + 1),
             ramp_from: None,
             speed_limits,
-            stops: std::collections::VecDeque::with_capacity(cfg_latch + 1),
+            speed_stops: std::collections::VecDeque::with_capacity(latch + 1),
             latched: false,
         }
     }
@@ -478,7 +478,7 @@ impl SimMachine {
                 return;
             }
             self.latched = false;
-            self.stops.clear();
+            self.speed_stops.clear();
             self.on_time.clear();
             out.push(Action::info(format!(
                 "latch cleared: no command for {} ms; resuming on an on-time stream",
@@ -497,11 +497,11 @@ impl SimMachine {
                 self.stop.engage(st.t, &st.q, &st.qd);
                 let (late, window) = (late_count, s.deadline_window);
                 if s.latch_after > 0 && kind == FaultKind::JointSpeed {
-                    self.stops.retain(|&t0| t0 > st.t - s.latch_window);
-                    self.stops.push_back(st.t);
-                    if self.stops.len() >= s.latch_after as usize {
+                    self.speed_stops.retain(|&t0| t0 > st.t - s.latch_window);
+                    self.speed_stops.push_back(st.t);
+                    if self.speed_stops.len() >= s.latch_after as usize {
                         self.latched = true;
-                        let n = self.stops.len();
+                        let n = self.speed_stops.len();
                         self.health.enter(
                             PeerState::Stopped,
                             FaultKind::Latched,

@@ -98,7 +98,7 @@ pub struct Args {
     pub credentials: Option<PathBuf>,
     /// Run this command and every peer it launches on CPU N (Linux
     /// affinity, inherited): one arm's peers then pass each message on one
-    /// core, about 40 % less CPU on a 2-core VM (README, Performance). For
+    /// core, a fifth to a third less CPU on a 2-core VM (README, Performance). For
     /// several arms on one host give each its own CPU.
     #[arg(long, value_name = "N")]
     pub cpu: Option<usize>,
