@@ -4,7 +4,7 @@ For each chain (base -> tip) Pinocchio builds the full model from the URDF
 and a reduced model that locks every joint not on the base -> tip path at its
 neutral (zero) position, which is exactly the model dtp-robot extracts: frozen
 branches and fixed children are lumped into the body they hang from. At random
-states we compare M (CRBA), g, nle, qdd (ABA), the tip pose and the tip
+states we compare M (CRBA), g, nle, the observer's p = M v and Cᵀ v, qdd (ABA), the tip pose and the tip
 Jacobian (LOCAL_WORLD_ALIGNED at the tip frame) rotated into the base frame;
 gravity is given to dtp in the base frame.
 """
@@ -97,6 +97,8 @@ class PinChain:
         M = np.triu(M) + np.triu(M, 1).T
         g = pin.computeGeneralizedGravity(m, d, qp).copy()
         nle = pin.nonLinearEffects(m, d, qp, v).copy()
+        # Pinocchio's C is the Christoffel one (Ṁ = C + Cᵀ), as the observer's.
+        C = pin.computeCoriolisMatrix(m, d, qp, v).copy()
         qdd = pin.aba(m, d, qp, v, tau).copy()
         pin.framesForwardKinematics(m, d, qp)
         oMb, oMt = d.oMf[self.base_f], d.oMf[self.tip_f]
@@ -104,7 +106,7 @@ class PinChain:
         J = pin.computeFrameJacobian(m, d, qp, self.tip_f, pin.LOCAL_WORLD_ALIGNED)
         R = oMb.rotation
         J = np.vstack([R.T @ J[:3], R.T @ J[3:]])
-        return dict(M=M, g=g, nle=nle, qdd=qdd, p=bMt.translation.copy(), R=bMt.rotation.copy(), J=J)
+        return dict(M=M, g=g, nle=nle, p=M @ v, Ct_v=C.T @ v, qdd=qdd, pos=bMt.translation.copy(), R=bMt.rotation.copy(), J=J)
 
 
 def quat_xyzw_to_R(q):
@@ -194,7 +196,9 @@ def test_against_pinocchio(name, urdf, base, tip, dof):
         assert_close(ours["g"], r["g"], f"{tag}: g")
         assert_close(ours["nle"], r["nle"], f"{tag}: nle")
         assert_close(ours["qdd"], r["qdd"], f"{tag}: qdd")
-        assert_close(ours["ee_pose"]["translation"], r["p"], f"{tag}: tip position")
+        assert_close(ours["p"], r["p"], f"{tag}: p = M v")
+        assert_close(ours["Ct_v"], r["Ct_v"], f"{tag}: Cᵀ v")
+        assert_close(ours["ee_pose"]["translation"], r["pos"], f"{tag}: tip position")
         quat = np.array(ours["ee_pose"]["quaternion_xyzw"])
         assert abs(np.linalg.norm(quat) - 1.0) < 1e-12
         assert_close(quat_xyzw_to_R(quat), r["R"], f"{tag}: tip rotation")

@@ -1,8 +1,10 @@
 //! `dtp robot`: inspect a URDF model. Reads one JSON state
 //! `{"q": [...], "v": [...], "tau": [...]}` on stdin (`v`, `tau` default to
 //! zeros) and prints the dynamics, the tip pose and the tip Jacobian at it:
-//! `{"qdd", "M", "g", "nle", "ee_pose": {"translation", "quaternion_xyzw"}, "J"}`
-//! (`J` is 6 rows × dof, linear rows first, base frame; `qdd` by ABA).
+//! `{"qdd", "M", "g", "nle", "p", "Ct_v", "ee_pose": {"translation", "quaternion_xyzw"}, "J"}`
+//! (`J` is 6 rows × dof, linear rows first, base frame; `qdd` by ABA; `p` the
+//! generalised momentum M v and `Ct_v` = Cᵀ(q, v) v, the momentum observer's
+//! terms, from the one recursive pass it uses).
 //! With `--info` it prints the chain (joints with limits, moving links with
 //! their lumped mass) instead; unbounded limits print as `null`.
 //! Exit codes: 0 success, 1 output failure, 2 bad input (one line on stderr
@@ -54,6 +56,9 @@ struct Output {
     m: Vec<Vec<f64>>,
     g: Vec<f64>,
     nle: Vec<f64>,
+    p: Vec<f64>,
+    #[serde(rename = "Ct_v")]
+    ct_v: Vec<f64>,
     ee_pose: EePose,
     #[serde(rename = "J")]
     j: Vec<Vec<f64>>,
@@ -191,6 +196,11 @@ fn state_json(m: &RobotModel, stdin: &str) -> Result<String, BadInput> {
         .collect();
     let g = m.gravity_torques(&mut d, q)?.as_slice().to_vec();
     let nle = m.nonlinear_effects(&mut d, q, &v)?.as_slice().to_vec();
+    let mt = m.momentum_terms(&mut d, q, &v)?;
+    let (p, ct_v) = (
+        mt.momentum.as_slice().to_vec(),
+        mt.coriolis_transpose_qd.as_slice().to_vec(),
+    );
     let pose = m.tip_pose(&mut d, q)?;
     let t = pose.translation.vector;
     let quat = pose.rotation.into_inner().coords; // (x, y, z, w)
@@ -203,6 +213,8 @@ fn state_json(m: &RobotModel, stdin: &str) -> Result<String, BadInput> {
         m: mrows,
         g,
         nle,
+        p,
+        ct_v,
         ee_pose: EePose {
             translation: [t.x, t.y, t.z],
             quaternion_xyzw: [quat.x, quat.y, quat.z, quat.w],

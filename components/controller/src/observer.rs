@@ -20,10 +20,10 @@
 //! for `r` solved for the new `r` (the bilinear transform of the low-pass:
 //! stable for every `K_O dt`, pole `(1 − K_O dt/2)/(1 + K_O dt/2) ≈ e^{−K_O dt}`).
 //!
-//! **`Cᵀ q̇`** is computed as `Ṁ q̇ − C q̇`: `C q̇ + g` by RNEA, and `Ṁ q̇` by a
-//! central difference of `M` along `q̇`, `(M(q + ε q̇) − M(q − ε q̇)) q̇ / 2ε` with
-//! `ε |q̇|∞ = 1e-5 rad`: truncation `~ (1e-5)²/6 · |M'''| |q̇|²` and round-off
-//! `~ 1e-16 / 2e-5 · |M| |q̇|²`, both below 1e-10 · |q̇|² N·m for the shipped arm.
+//! **`p`, `Cᵀ q̇` and `g`** come from one recursive pass over the chain
+//! ([`RobotModel::momentum_terms`]: `p_i = S_iᵀ H_i` and `Cᵀ q̇ = ∂T/∂q` from
+//! the bodies' momenta), without forming `M` (the observer used to take three
+//! mass matrices per step: `M q̇` and a central difference for `Ṁ q̇`).
 //!
 //! **Friction.** The model's friction `τ_f = B q̇ + τ_c tanh(q̇ / v_s)` (the
 //! simulator's law, `viscous_friction`, `coulomb_friction`,
@@ -56,8 +56,6 @@ use serde::{Deserialize, Serialize};
 pub const DEFAULT_OBSERVER_GAIN: f64 = 50.0;
 /// Default damping λ of the least-squares tip force, m.
 pub const DEFAULT_FORCE_DAMPING: f64 = 0.005;
-/// Joint displacement of the central difference for Ṁ q̇, rad (or m).
-const MDOT_STEP: f64 = 1e-5;
 
 /// Configuration of the [`MomentumObserver`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -142,8 +140,6 @@ pub struct MomentumObserver {
     // Scratch.
     p: Vec<f64>,
     beta: Vec<f64>,
-    q_shift: Vec<f64>,
-    mdot_qd: Vec<f64>,
 }
 
 impl MomentumObserver {
@@ -172,8 +168,6 @@ impl MomentumObserver {
             force: [0.0; 3],
             p: vec![0.0; n],
             beta: vec![0.0; n],
-            q_shift: vec![0.0; n],
-            mdot_qd: vec![0.0; n],
             model,
         })
     }
@@ -225,37 +219,13 @@ impl MomentumObserver {
         Ok(())
     }
 
-    /// `p = M q̇` and `β = C q̇ + g − Ṁ q̇ + τ_f` (= g − Cᵀ q̇ + τ_f) into scratch.
+    /// `p = M q̇` and `β = g − Cᵀ q̇ + τ_f` into scratch.
     fn momentum_and_beta(&mut self, q: &[f64], qd: &[f64]) -> Result<(), ControllerError> {
-        let n = q.len();
-        let m = self.model.mass_matrix(&mut self.data, q)?;
-        for i in 0..n {
-            self.p[i] = (0..n).map(|j| m[(i, j)] * qd[j]).sum();
-        }
-        let nle = self.model.nonlinear_effects(&mut self.data, q, qd)?;
-        self.beta.copy_from_slice(nle.as_slice());
-        // Ṁ q̇ by a central difference of M along q̇ (module docs).
-        let vmax = qd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        self.mdot_qd.fill(0.0);
-        if vmax > 0.0 {
-            let eps = MDOT_STEP / vmax;
-            for (sign, w) in [(1.0, 0.5 / eps), (-1.0, -0.5 / eps)] {
-                for i in 0..n {
-                    self.q_shift[i] = q[i] + sign * eps * qd[i];
-                }
-                let ms = self.model.mass_matrix(&mut self.data, &self.q_shift)?;
-                for i in 0..n {
-                    let mut s = 0.0;
-                    for j in 0..n {
-                        s += ms[(i, j)] * qd[j];
-                    }
-                    self.mdot_qd[i] += w * s;
-                }
-            }
-        }
-        for i in 0..n {
+        let t = self.model.momentum_terms(&mut self.data, q, qd)?;
+        self.p.copy_from_slice(t.momentum.as_slice());
+        for i in 0..q.len() {
             let friction = self.viscous[i] * qd[i] + self.coulomb[i] * (qd[i] * self.inv_vs).tanh();
-            self.beta[i] += friction - self.mdot_qd[i];
+            self.beta[i] = t.gravity[i] - t.coriolis_transpose_qd[i] + friction;
         }
         Ok(())
     }

@@ -290,5 +290,6 @@ pub(crate) fn build(
         tip_rot: acc.r,
         tip_pos: acc.p,
         gravity: [0.0, 0.0, -9.81],
+        kinematics_id: crate::next_kinematics_id(),
     })
 }

@@ -115,6 +115,17 @@ pub(crate) struct Body {
     pub i_o: Matrix3<f64>,
 }
 
+/// What [`RobotModel::momentum_terms`] computes (borrowed from the data).
+#[derive(Debug, Clone, Copy)]
+pub struct MomentumTerms<'d> {
+    /// `p = M(q) q̇`.
+    pub momentum: &'d na::DVector<f64>,
+    /// `Cᵀ(q, q̇) q̇ = ∂T/∂q` (Christoffel-consistent C, `Ṁ = C + Cᵀ`).
+    pub coriolis_transpose_qd: &'d na::DVector<f64>,
+    /// `g(q)`.
+    pub gravity: &'d na::DVector<f64>,
+}
+
 /// Immutable robot model (a serial chain extracted from a URDF).
 #[derive(Debug, Clone)]
 pub struct RobotModel {
@@ -127,12 +138,29 @@ pub struct RobotModel {
     tip_rot: Matrix3<f64>,
     tip_pos: Vector3<f64>,
     gravity: [f64; 3],
+    /// Identifies the chain's geometry (joint placements, axes, tip frame),
+    /// fixed at construction and shared by clones: a [`RobotData`] reuses its
+    /// forward kinematics only for the model that computed them.
+    kinematics_id: u64,
+}
+
+/// A fresh [`RobotModel::kinematics_id`] per model built.
+pub(crate) fn next_kinematics_id() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
 /// Scratch buffers for one user of a model (allocated once by
 /// [`RobotModel::new_data`]).
 #[derive(Debug, Clone)]
 pub struct RobotData {
+    // The q (bit for bit) and model whose placements `rot`/`pos` hold, and
+    // whether `rot0`/`pos0` are up to date with them: one forward kinematics
+    // per state however many quantities a caller asks for at it.
+    fk_q: Vec<u64>,
+    fk_model: u64,
+    fk_world_valid: bool,
     // joint placement of body i in body i-1 (parent) frame
     rot: Vec<Matrix3<f64>>,
     pos: Vec<Vector3<f64>>,
@@ -164,6 +192,8 @@ pub struct RobotData {
     nle: na::DVector<f64>,
     qdd: na::DVector<f64>,
     m: na::DMatrix<f64>,
+    momentum: na::DVector<f64>,
+    coriolis_t: na::DVector<f64>,
 }
 
 impl RobotModel {
@@ -244,6 +274,9 @@ impl RobotModel {
         let n = self.dof();
         let z3 = vec![Vector3::zeros(); n];
         RobotData {
+            fk_q: vec![0; n],
+            fk_model: 0,
+            fk_world_valid: false,
             rot: vec![Matrix3::identity(); n],
             pos: z3.clone(),
             rot0: vec![Matrix3::identity(); n],
@@ -269,6 +302,8 @@ impl RobotModel {
             nle: na::DVector::zeros(n),
             qdd: na::DVector::zeros(n),
             m: na::DMatrix::zeros(n, n),
+            momentum: na::DVector::zeros(n),
+            coriolis_t: na::DVector::zeros(n),
         }
     }
 
@@ -297,8 +332,18 @@ impl RobotModel {
         Ok(())
     }
 
-    /// Joint placements of each body in its parent frame.
+    /// Joint placements of each body in its parent frame (kept when `d`
+    /// already holds them for this model and bit-identical `q`).
     fn fk_local(&self, d: &mut RobotData, q: &[f64]) {
+        if d.fk_model == self.kinematics_id && d.fk_q.iter().zip(q).all(|(a, b)| *a == b.to_bits())
+        {
+            return;
+        }
+        d.fk_model = self.kinematics_id;
+        d.fk_world_valid = false;
+        for (k, x) in d.fk_q.iter_mut().zip(q) {
+            *k = x.to_bits();
+        }
         for (i, b) in self.bodies.iter().enumerate() {
             if b.prismatic {
                 d.rot[i] = b.rot_tree;
@@ -313,6 +358,10 @@ impl RobotModel {
 
     /// Body poses in the base frame (after `fk_local`).
     fn fk_world(&self, d: &mut RobotData) {
+        if d.fk_world_valid {
+            return;
+        }
+        d.fk_world_valid = true;
         for i in 0..self.dof() {
             if i == 0 {
                 d.rot0[0] = d.rot[0];
@@ -602,6 +651,87 @@ impl RobotModel {
         self.rnea_core(d, Some(qd), None);
         d.nle.copy_from(&d.tau);
         Ok((&d.m, &d.nle))
+    }
+
+    /// The generalised momentum `p = M(q) q̇`, `Cᵀ(q, q̇) q̇` and the gravity
+    /// torques `g(q)` in one recursive pass, without forming `M` (what a
+    /// momentum observer needs at every step).
+    ///
+    /// With the kinetic energy `T = ½ q̇ᵀ M q̇ = Σ_b ½ v_bᵀ I_b v_b` (spatial
+    /// velocities and inertias, base frame), `p_i = ∂T/∂q̇_i = S_iᵀ H_i` with
+    /// `H_i = Σ I_b v_b` the momentum of the bodies from `i` to the tip; and
+    /// since `Ṁ = C + Cᵀ`, Lagrange's equations give `Cᵀ q̇ = ∂T/∂q`. Turning
+    /// joint `i` moves every later axis (`∂S_j/∂q_i = S_i × S_j`) and every
+    /// later inertia (`∂I_b/∂q_i = S_i ×* I_b − I_b S_i ×`), which leaves
+    /// `∂T/∂q_i = −S_iᵀ (v_i ×* H_i)` (`×*` the force cross product). `g` is
+    /// RNEA's at rest.
+    pub fn momentum_terms<'d>(
+        &self,
+        d: &'d mut RobotData,
+        q: &[f64],
+        qd: &[f64],
+    ) -> Result<MomentumTerms<'d>, RobotError> {
+        self.check_data(d)?;
+        self.check("q", q)?;
+        self.check("qd", qd)?;
+        self.fk_local(d, q);
+        let n = self.dof();
+        // Base to tip: velocities and the gravity acceleration (base
+        // accelerating at −g, as in RNEA), body frames.
+        let a0 = -Vector3::from(self.gravity);
+        for (i, b) in self.bodies.iter().enumerate() {
+            let rt = d.rot[i].transpose();
+            let (mut w, mut v, ag) = if i == 0 {
+                (Vector3::zeros(), Vector3::zeros(), rt * a0)
+            } else {
+                let (wp, vp) = (d.w[i - 1], d.v[i - 1]);
+                (rt * wp, rt * (vp + wp.cross(&d.pos[i])), rt * d.av[i - 1])
+            };
+            if b.prismatic {
+                v += b.axis * qd[i];
+            } else {
+                w += b.axis * qd[i];
+            }
+            d.w[i] = w;
+            d.v[i] = v;
+            d.av[i] = ag;
+        }
+        // Tip to base: H (momentum) and W (gravity wrench I a_g), each about
+        // the body origin (angular, linear).
+        let z = Vector3::zeros();
+        let (mut hn, mut hf, mut wn, mut wf) = (z, z, z, z);
+        for i in (0..n).rev() {
+            let b = &self.bodies[i];
+            if i + 1 < n {
+                let (r, p) = (&d.rot[i + 1], &d.pos[i + 1]);
+                for (an, af) in [(&mut hn, &mut hf), (&mut wn, &mut wf)] {
+                    let rf = r * *af;
+                    *an = r * *an + p.cross(&rf);
+                    *af = rf;
+                }
+            }
+            let (w, v, ag) = (d.w[i], d.v[i], d.av[i]);
+            hn += b.i_o * w + b.h.cross(&v);
+            hf += b.mass * v + w.cross(&b.h);
+            wn += b.h.cross(&ag);
+            wf += b.mass * ag;
+            // v_i ×* H_i
+            let xn = w.cross(&hn) + v.cross(&hf);
+            let xf = w.cross(&hf);
+            let (p, ct, g) = if b.prismatic {
+                (b.axis.dot(&hf), -b.axis.dot(&xf), b.axis.dot(&wf))
+            } else {
+                (b.axis.dot(&hn), -b.axis.dot(&xn), b.axis.dot(&wn))
+            };
+            d.momentum[i] = p;
+            d.coriolis_t[i] = ct;
+            d.g[i] = g;
+        }
+        Ok(MomentumTerms {
+            momentum: &d.momentum,
+            coriolis_transpose_qd: &d.coriolis_t,
+            gravity: &d.g,
+        })
     }
 
     /// Forward dynamics q̈ = M⁻¹(τ − h), by the articulated-body algorithm.

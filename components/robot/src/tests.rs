@@ -266,6 +266,18 @@ fn prismatic_cart_pole_matches_closed_form() {
             .expect("fd")
             .clone();
         assert_mat_close(&qdd, &qdd_t, 1e-11, "cart-pole qdd");
+        // T = ½(mc + mp) ẋ² − mp l sin θ ẋ θ̇ + ½(mp l² + ip) θ̇²: ∂T/∂x = 0,
+        // ∂T/∂θ = −mp l cos θ ẋ θ̇.
+        let mt_ = m.momentum_terms(&mut d, &q, &qd).expect("momentum");
+        assert_mat_close(mt_.momentum, &(&mm * dv(&qd)), 1e-12, "cart-pole p");
+        let ct = dv(&[0.0, -mp * l * c * qd[0] * qd[1]]);
+        assert_mat_close(mt_.coriolis_transpose_qd, &ct, 1e-12, "cart-pole Cᵀq̇");
+        assert_mat_close(
+            mt_.gravity,
+            &dv(&[0.0, mp * G0 * l * c]),
+            1e-12,
+            "cart-pole g",
+        );
         let p = m.tip_pose(&mut d, &q).expect("pose").translation.vector;
         assert_close(p.x, q[0], 1e-14, "cart x");
         check_jacobian_fd(&m, &q);
@@ -359,6 +371,77 @@ fn arm6_energy_rate_equals_power() {
         let rhs = v.dot(&c);
         assert_close(lhs, rhs, 1e-6, "q̇ᵀ(½Ṁq̇) = q̇ᵀ C q̇");
     }
+}
+
+#[test]
+fn arm6_momentum_terms_match_m_qd_the_kinetic_energy_gradient_and_g() {
+    // p = M q̇ (CRBA), g (RNEA at rest) and Cᵀ q̇ = ∂T/∂q with T = ½ q̇ᵀ M q̇
+    // by central differences of T along each joint (Lagrange's equations).
+    let m = arm();
+    let mut d = m.new_data();
+    let mut rng = Rng(2718);
+    for _ in 0..20 {
+        let q = rng.vec(6, -3.0, 3.0);
+        let qd = rng.vec(6, -3.0, 3.0);
+        let mm = m.mass_matrix(&mut d, &q).expect("M").clone();
+        let g = m.gravity_torques(&mut d, &q).expect("g").clone();
+        let v = dv(&qd);
+        let mut dtdq = DVector::zeros(6);
+        let h = 1e-5;
+        for i in 0..6 {
+            let (mut qp, mut qm) = (q.clone(), q.clone());
+            qp[i] += h;
+            qm[i] -= h;
+            let tp = 0.5 * v.dot(&(m.mass_matrix(&mut d, &qp).expect("M") * &v));
+            let tm = 0.5 * v.dot(&(m.mass_matrix(&mut d, &qm).expect("M") * &v));
+            dtdq[i] = (tp - tm) / (2.0 * h);
+        }
+        let t = m.momentum_terms(&mut d, &q, &qd).expect("momentum");
+        assert_mat_close(t.momentum, &(&mm * &v), 1e-13, "p = M q̇");
+        assert_mat_close(t.gravity, &g, 1e-13, "g");
+        assert_mat_close(t.coriolis_transpose_qd, &dtdq, 1e-8, "Cᵀ q̇ = ∂T/∂q");
+    }
+    // Wrong sizes are refused, not read past.
+    assert!(m.momentum_terms(&mut d, &[0.0; 5], &[0.0; 6]).is_err());
+    assert!(m.momentum_terms(&mut d, &[0.0; 6], &[0.0; 7]).is_err());
+}
+
+#[test]
+fn one_data_reuses_kinematics_only_for_its_model_and_the_same_q() {
+    // A longer upper arm: same dof, different geometry.
+    let a = arm();
+    let xml = arm6::URDF.replace(r#"<origin xyz="-0.425 0 0""#, r#"<origin xyz="-0.6 0 0""#);
+    assert_ne!(xml, arm6::URDF);
+    let b = RobotModel::from_urdf_str(&xml, arm6::BASE_LINK, arm6::TIP_LINK).expect("b");
+    let fresh = |m: &RobotModel, q: &[f64]| {
+        let mut d = m.new_data();
+        let p = m.tip_pose(&mut d, q).expect("pose");
+        let mm = m.mass_matrix(&mut d, q).expect("M").clone();
+        (p, mm)
+    };
+    let q1 = arm6::HOME_Q;
+    let mut q2 = q1;
+    q2[2] += 1e-9;
+    let mut shared = a.new_data();
+    for (m, q) in [
+        (&a, q1),
+        (&b, q1),
+        (&a, q1),
+        (&a, q2),
+        (&b, q2),
+        (&b, q1),
+        (&a.clone(), q1),
+    ] {
+        let (p, mm) = fresh(m, &q);
+        let p_shared = m.tip_pose(&mut shared, &q).expect("pose");
+        assert_eq!(p_shared, p, "tip pose from shared data");
+        assert_eq!(
+            m.mass_matrix(&mut shared, &q).expect("M"),
+            &mm,
+            "M from shared data"
+        );
+    }
+    assert_ne!(fresh(&a, &q1).0, fresh(&b, &q1).0, "the two models differ");
 }
 
 /// Rotation vector of `r`, accurate for small angles (atan2 of the skew part).
