@@ -174,6 +174,30 @@ pub(crate) struct DualActiveSet {
     /// Add and drop steps of the last solve.
     steps: u32,
     max_steps: u32,
+    /// What the last factorisation and the working set of the equalities
+    /// alone were computed from (H, then E, bit for bit): the three axes of a
+    /// horizon share H, and E never changes, so most solves reuse both. A
+    /// reused state is the one recomputing would give, to the bit.
+    reuse: Reuse,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Reuse {
+    /// H of `l`, `jt0` (empty: nothing factored yet).
+    h: Vec<u64>,
+    /// E of `jt_eq`, `rr_eq` (empty: not taken since `h`).
+    e: Vec<u64>,
+    jt_eq: Vec<f64>,
+    rr_eq: Vec<f64>,
+}
+
+fn same_bits(key: &[u64], x: &[f64]) -> bool {
+    key.len() == x.len() && key.iter().zip(x).all(|(k, v)| *k == v.to_bits())
+}
+
+fn set_bits(key: &mut Vec<u64>, x: &[f64]) {
+    key.clear();
+    key.extend(x.iter().map(|v| v.to_bits()));
 }
 
 impl DualActiveSet {
@@ -198,6 +222,12 @@ impl DualActiveSet {
             // Far above what non-degenerate problems need (each row enters
             // about once), low enough to bound the time spent on a cycling one.
             max_steps: (2 * (n + m) + 10) as u32,
+            reuse: Reuse {
+                h: Vec::with_capacity(n * n),
+                e: Vec::with_capacity(n * n),
+                jt_eq: vec![0.0; n * n],
+                rr_eq: vec![0.0; n * n],
+            },
         }
     }
 
@@ -284,11 +314,22 @@ impl DualActiveSet {
     /// `false` if the equalities are dependent.
     fn start(&mut self, qp: &AxisQp, warm: impl Iterator<Item = Bound>) -> bool {
         self.act.clear();
-        for i in 0..qp.neq {
-            self.load(qp, Row::Eq(i as u32));
-            if !self.add(Row::Eq(i as u32), 0.0) {
-                return false;
+        let e = &qp.e[..qp.neq * qp.n];
+        if same_bits(&self.reuse.e, e) {
+            self.jt.copy_from_slice(&self.reuse.jt_eq);
+            self.rr.copy_from_slice(&self.reuse.rr_eq);
+            self.act.extend((0..qp.neq).map(|i| Row::Eq(i as u32)));
+            self.mult[..qp.neq].fill(0.0);
+        } else {
+            for i in 0..qp.neq {
+                self.load(qp, Row::Eq(i as u32));
+                if !self.add(Row::Eq(i as u32), 0.0) {
+                    return false;
+                }
             }
+            set_bits(&mut self.reuse.e, e);
+            self.reuse.jt_eq.copy_from_slice(&self.jt);
+            self.reuse.rr_eq.copy_from_slice(&self.rr);
         }
         for b in warm {
             if (b.k as usize) < qp.m && self.act.len() < self.n {
@@ -437,6 +478,12 @@ impl DualActiveSet {
     /// H = LLᵀ and J = L⁻ᵀ. `false` unless H is numerically positive definite.
     fn factor(&mut self, h: &[f64]) -> bool {
         let n = self.n;
+        if same_bits(&self.reuse.h, h) {
+            self.jt.copy_from_slice(&self.jt0);
+            return true;
+        }
+        self.reuse.h.clear();
+        self.reuse.e.clear();
         if !dense::cholesky(h, &mut self.l, n) {
             return false;
         }
@@ -448,7 +495,11 @@ impl DualActiveSet {
             dense::backward(&self.l, col, n);
         }
         self.jt0.copy_from_slice(&self.jt);
-        self.jt.iter().all(|v| v.is_finite())
+        let ok = self.jt.iter().all(|v| v.is_finite());
+        if ok {
+            set_bits(&mut self.reuse.h, h);
+        }
+        ok
     }
 
     /// d = Jᵀ n_p.

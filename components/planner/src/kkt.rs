@@ -27,6 +27,10 @@ pub(crate) struct Condensed {
     /// Condensed cost of the current axis (see [`Condensed::prepare`]).
     hess: Vec<f64>,
     grad: Vec<f64>,
+    /// The (wc, wu) that `hess` was built from, bit for bit, and whether
+    /// `chol` is its factor: the axes of a horizon share them.
+    hess_key: Option<[u64; 4]>,
+    chol_ok: bool,
     // Scratch of `solve_equality`: L, Y = L⁻¹Eᵀ (by columns), w = L⁻¹g.
     chol: Vec<f64>,
     y: Vec<f64>,
@@ -92,6 +96,8 @@ impl Condensed {
             s,
             gram,
             hess: vec![0.0; nu * nu],
+            hess_key: None,
+            chol_ok: false,
             grad: vec![0.0; nu],
             chol: vec![0.0; nu * nu],
             y: vec![0.0; 3 * nu],
@@ -111,16 +117,28 @@ impl Condensed {
                 self.free[i][r] = (0..3).map(|k| self.phi_pow[i][r][k] * xt0[k]).sum();
             }
         }
-        for a in 0..nu {
-            for b in 0..nu {
-                let mut v = if a == b { wu } else { 0.0 };
-                for c in 0..3 {
-                    if wc[c] > 0.0 {
-                        v += wc[c] * self.gram[c][a * nu + b];
+        let key = [
+            wc[0].to_bits(),
+            wc[1].to_bits(),
+            wc[2].to_bits(),
+            wu.to_bits(),
+        ];
+        if self.hess_key != Some(key) {
+            self.hess_key = Some(key);
+            self.chol_ok = false;
+            for a in 0..nu {
+                for b in 0..nu {
+                    let mut v = if a == b { wu } else { 0.0 };
+                    for c in 0..3 {
+                        if wc[c] > 0.0 {
+                            v += wc[c] * self.gram[c][a * nu + b];
+                        }
                     }
+                    self.hess[a * nu + b] = v;
                 }
-                self.hess[a * nu + b] = v;
             }
+        }
+        for a in 0..nu {
             let mut g = 0.0;
             for c in 0..3 {
                 if wc[c] > 0.0 {
@@ -143,8 +161,11 @@ impl Condensed {
     /// solve the 3 × 3 system `YᵀY λ = r + Yᵀw` and `ũ = L⁻ᵀ(Yλ − w)`.
     pub(crate) fn solve_equality(&mut self, xt_target: [f64; 3], u: &mut [f64]) -> bool {
         let (n, nu) = (self.n, self.nu);
-        if !dense::cholesky(&self.hess, &mut self.chol, nu) {
-            return false;
+        if !self.chol_ok {
+            if !dense::cholesky(&self.hess, &mut self.chol, nu) {
+                return false;
+            }
+            self.chol_ok = true;
         }
         for c in 0..3 {
             let y = &mut self.y[c * nu..(c + 1) * nu];

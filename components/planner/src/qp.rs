@@ -717,8 +717,11 @@ impl HorizonSolver {
             .max(lim.v_max[ax] * big_t * 1e-6)
             .max(1e-9);
         // Cost weights of each scaled component, normalised per axis (the
-        // axes are independent, so this leaves the minimiser unchanged).
-        let cscale = [l, l / big_t, l / (big_t * big_t)];
+        // axes are independent, so this leaves the minimiser unchanged). The
+        // common factor l² cancels in the normalisation and is left out, so
+        // the three axes of a horizon get the same H, bit for bit (factored
+        // once).
+        let cscale = [1.0, 1.0 / big_t, 1.0 / (big_t * big_t)];
         let qw = [w.q_pos, w.q_vel, w.q_acc];
         let wc = [
             qw[0] * cscale[0] * cscale[0],
@@ -726,7 +729,7 @@ impl HorizonSolver {
             qw[2] * cscale[2] * cscale[2],
         ];
         let uscale = l / (big_t * big_t * big_t);
-        let wu = w.r * uscale * uscale;
+        let wu = w.r / (big_t * big_t * big_t * big_t * big_t * big_t);
         let norm = wc.iter().copied().fold(wu, f64::max);
         let s = lim.s_max.map_or(f64::INFINITY, |s| s[ax]);
         AxisData {
@@ -1137,6 +1140,44 @@ impl HorizonSolver {
 #[allow(clippy::unwrap_used)] // tests: a panic is the failure report
 mod tests {
     use super::*;
+
+    /// What a solver reuses between solves (the factor of H shared by the
+    /// axes, the equalities' working set, the warm start) never changes an
+    /// answer: every problem of a re-plan sequence, solved in turn by one
+    /// solver, gives the bits a fresh solver gives for it alone.
+    #[test]
+    fn reused_factorisations_and_warm_starts_give_a_fresh_solvers_bits() {
+        for name in [
+            "free",
+            "velocity_limited",
+            "acceleration_limited",
+            "jerk_limited",
+            "position_limited",
+        ] {
+            let set = crate::cases::case_set(name).unwrap();
+            let mut seq = HorizonSolver::new(11, Weights::default(), set.limits.clone()).unwrap();
+            let mut active = 0;
+            for pb in &set.problems {
+                let r = seq.solve(pb).unwrap();
+                let mut fresh =
+                    HorizonSolver::new(11, Weights::default(), set.limits.clone()).unwrap();
+                let rf = fresh.solve(pb).unwrap();
+                assert_eq!(r.status, rf.status, "{name}");
+                let bits = |s: &HorizonSolver| -> Vec<u64> {
+                    s.inputs().iter().flatten().map(|v| v.to_bits()).collect()
+                };
+                assert_eq!(bits(&seq), bits(&fresh), "{name}: t0 {}", pb.t0);
+                active += r
+                    .axis_methods
+                    .iter()
+                    .filter(|m| **m == Some(SolveMethod::ActiveSet))
+                    .count();
+            }
+            if name != "free" {
+                assert!(active > 0, "{name}: no axis took the active set");
+            }
+        }
+    }
 
     /// The exported QPs, solved on their own by Clarabel, give the jerks the
     /// solver answers (free and bound-active horizons, with and without
