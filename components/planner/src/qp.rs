@@ -1155,12 +1155,12 @@ mod tests {
             "position_limited",
         ] {
             let set = crate::cases::case_set(name).unwrap();
-            let mut seq = HorizonSolver::new(11, Weights::default(), set.limits.clone()).unwrap();
+            let mut seq = HorizonSolver::new(11, Weights::default(), set.limits).unwrap();
             let mut active = 0;
             for pb in &set.problems {
                 let r = seq.solve(pb).unwrap();
                 let mut fresh =
-                    HorizonSolver::new(11, Weights::default(), set.limits.clone()).unwrap();
+                    HorizonSolver::new(11, Weights::default(), set.limits).unwrap();
                 let rf = fresh.solve(pb).unwrap();
                 assert_eq!(r.status, rf.status, "{name}");
                 let bits = |s: &HorizonSolver| -> Vec<u64> {
