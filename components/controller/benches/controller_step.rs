@@ -104,7 +104,7 @@ fn bench(c: &mut Criterion) {
         );
     });
 
-    // Momentum observer update (M twice more for Ṁ q̇, RNEA, J, the 3 × 3 solve).
+    // Momentum observer update (one momentum_terms pass, J, the 3 × 3 solve).
     let mut obs = MomentumObserver::new(&ObserverConfig::default(), model).expect("observer");
     obs.update(&js, &tau, 0.001).expect("init");
     c.bench_function("observer_update", |b| {

@@ -1159,8 +1159,7 @@ mod tests {
             let mut active = 0;
             for pb in &set.problems {
                 let r = seq.solve(pb).unwrap();
-                let mut fresh =
-                    HorizonSolver::new(11, Weights::default(), set.limits).unwrap();
+                let mut fresh = HorizonSolver::new(11, Weights::default(), set.limits).unwrap();
                 let rf = fresh.solve(pb).unwrap();
                 assert_eq!(r.status, rf.status, "{name}");
                 let bits = |s: &HorizonSolver| -> Vec<u64> {
