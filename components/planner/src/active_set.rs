@@ -288,10 +288,23 @@ impl DualActiveSet {
             }
         }
         let outcome = self.iterate(qp);
-        if outcome == Outcome::Optimal {
+        // A warm start in canonical order that took no step and kept every
+        // row already is the recomputation below, bit for bit (the same rows
+        // added in the same order to the same factorisation): the steady
+        // state of a re-plan, skipped.
+        let neq = qp.neq;
+        let canonical_warm = self.steps == 0
+            && self.act.len() == neq + warm.len()
+            && self.act[neq..]
+                .iter()
+                .zip(warm)
+                .all(|(r, b)| *r == Row::Ineq(*b))
+            && warm
+                .windows(2)
+                .all(|w| (w[0].k, w[0].upper) < (w[1].k, w[1].upper));
+        if outcome == Outcome::Optimal && !canonical_warm {
             // Canonical order: the inequality rows sorted (equalities first,
             // as they were).
-            let neq = qp.neq;
             self.act[neq..].sort_unstable_by_key(|r| match r {
                 Row::Ineq(b) => (b.k, b.upper),
                 Row::Eq(i) => (*i, false),

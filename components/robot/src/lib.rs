@@ -679,19 +679,10 @@ impl RobotModel {
         // Base to tip: velocities and the gravity acceleration (base
         // accelerating at −g, as in RNEA), body frames.
         let a0 = -Vector3::from(self.gravity);
-        for (i, b) in self.bodies.iter().enumerate() {
+        for i in 0..n {
             let rt = d.rot[i].transpose();
-            let (mut w, mut v, ag) = if i == 0 {
-                (Vector3::zeros(), Vector3::zeros(), rt * a0)
-            } else {
-                let (wp, vp) = (d.w[i - 1], d.v[i - 1]);
-                (rt * wp, rt * (vp + wp.cross(&d.pos[i])), rt * d.av[i - 1])
-            };
-            if b.prismatic {
-                v += b.axis * qd[i];
-            } else {
-                w += b.axis * qd[i];
-            }
+            let ag = if i == 0 { rt * a0 } else { rt * d.av[i - 1] };
+            let (w, v) = self.body_velocity(d, i, qd[i]);
             d.w[i] = w;
             d.v[i] = v;
             d.av[i] = ag;
@@ -752,18 +743,7 @@ impl RobotModel {
         // c = v × S q̇ and bias forces.
         let n = self.dof();
         for (i, b) in self.bodies.iter().enumerate() {
-            let (mut w, mut v) = if i == 0 {
-                (Vector3::zeros(), Vector3::zeros())
-            } else {
-                let rt = d.rot[i].transpose();
-                let (wp, vp) = (d.w[i - 1], d.v[i - 1]);
-                (rt * wp, rt * (vp + wp.cross(&d.pos[i])))
-            };
-            if b.prismatic {
-                v += b.axis * qd[i];
-            } else {
-                w += b.axis * qd[i];
-            }
+            let (w, v) = self.body_velocity(d, i, qd[i]);
             d.w[i] = w;
             d.v[i] = v;
             // Bias acceleration c_i = v_i × S q̇_i (the velocity-product term;
@@ -840,6 +820,26 @@ impl RobotModel {
             a = ap + self.s6(i) * qdd;
         }
         Ok(&d.qdd)
+    }
+
+    /// Spatial velocity (ω, v) of body `i` in its frame: its parent's (in
+    /// `d`, after `fk_local`) carried over the joint placement, plus the
+    /// joint's own `S q̇_i`.
+    fn body_velocity(&self, d: &RobotData, i: usize, qd_i: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let b = &self.bodies[i];
+        let (mut w, mut v) = if i == 0 {
+            (Vector3::zeros(), Vector3::zeros())
+        } else {
+            let rt = d.rot[i].transpose();
+            let (wp, vp) = (d.w[i - 1], d.v[i - 1]);
+            (rt * wp, rt * (vp + wp.cross(&d.pos[i])))
+        };
+        if b.prismatic {
+            v += b.axis * qd_i;
+        } else {
+            w += b.axis * qd_i;
+        }
+        (w, v)
     }
 
     fn s6(&self, i: usize) -> Vector6<f64> {
