@@ -679,10 +679,10 @@ impl RobotModel {
         // Base to tip: velocities and the gravity acceleration (base
         // accelerating at −g, as in RNEA), body frames.
         let a0 = -Vector3::from(self.gravity);
-        for i in 0..n {
+        for (i, qd_i) in qd.iter().enumerate() {
             let rt = d.rot[i].transpose();
             let ag = if i == 0 { rt * a0 } else { rt * d.av[i - 1] };
-            let (w, v) = self.body_velocity(d, i, qd[i]);
+            let (w, v) = self.body_velocity(d, i, *qd_i);
             d.w[i] = w;
             d.v[i] = v;
             d.av[i] = ag;
