@@ -7,7 +7,7 @@ use dtp_controller::{Controller, MomentumObserver};
 use dtp_interfaces::TimeMode;
 use dtp_planner::peer::PlannerMachine;
 use dtp_planner::Planner;
-use dtp_selector::peer::SelectorMachine;
+use dtp_selector::peer::{SelectorMachine, SelectorSafety};
 use dtp_selector::Selector;
 use dtp_sim::peer::{SimMachine, SimPeerConfig};
 use dtp_sim::Sim;
@@ -47,12 +47,11 @@ pub fn planner(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError>
 /// controller's stiffness ([`Params::selector_config`]).
 pub fn selector(p: &Params, mode: TimeMode) -> Result<SelectorMachine, BuildError> {
     let core = Selector::new(&p.selector_config()?, p.planner.n + 1)?;
-    Ok(SelectorMachine::new(
-        core,
-        &p.timing,
-        mode,
-        &p.safety.selector,
-    ))
+    let safety = SelectorSafety {
+        resume_hold: p.safety.sim.resume_ramp,
+        ..p.safety.selector
+    };
+    Ok(SelectorMachine::new(core, &p.timing, mode, &safety))
 }
 
 /// The controller machine with its contact observer ([`Params::observer`]),

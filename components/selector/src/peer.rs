@@ -51,6 +51,13 @@ pub struct SelectorSafety {
     pub planner_timeout: f64,
     /// Period of the health reports, s. Default 0.5.
     pub health_period: f64,
+    /// Wall clock: after the sim resumes from a protective stop, go on
+    /// holding this long, s: the sim blends its brake into the commands over
+    /// its `resume_ramp`, and a reference that moved on meanwhile would leave
+    /// the arm behind, to catch up at speed once the blend is over. Not a
+    /// parameter of its own: the sim's `resume_ramp` (default 0.5).
+    #[serde(skip)]
+    pub resume_hold: f64,
 }
 
 impl Default for SelectorSafety {
@@ -59,6 +66,7 @@ impl Default for SelectorSafety {
             ee_timeout: 0.05,
             planner_timeout: 1.0,
             health_period: HEALTH_PERIOD,
+            resume_hold: 0.5,
         }
     }
 }
@@ -120,6 +128,8 @@ pub struct SelectorMachine {
     active_goal: Option<ActiveGoal>,
     /// Wall clock: the sim reports a protective stop.
     arm_stopped: bool,
+    /// Wall clock: when the sim last left a protective stop.
+    arm_resumed_at: Option<f64>,
     health: HealthMonitor,
 }
 
@@ -143,6 +153,7 @@ impl SelectorMachine {
             adopted_t0: None,
             active_goal: None,
             arm_stopped: false,
+            arm_resumed_at: None,
             health: HealthMonitor::new("selector", safety.health_period),
         }
     }
@@ -366,12 +377,22 @@ impl SelectorMachine {
             return;
         };
         let stale = now - self.ee_at > self.safety.ee_timeout;
-        if self.arm_stopped {
+        let resuming = !self.arm_stopped
+            && self
+                .arm_resumed_at
+                .is_some_and(|at| now - at < self.safety.resume_hold);
+        let arm_held = self.arm_stopped || resuming;
+        if arm_held {
+            let hold = self.safety.resume_hold;
             self.health.enter(
                 PeerState::Holding,
                 FaultKind::ArmStopped,
                 now,
-                || "the sim reports a protective stop: holding the reference".into(),
+                || {
+                    format!(
+                        "the sim reports a protective stop: holding the reference until {hold} s after it resumes"
+                    )
+                },
                 out,
             );
         } else if stale {
@@ -403,7 +424,7 @@ impl SelectorMachine {
         } else {
             self.health.ok(now, out);
         }
-        self.tick_with(now, &ee, stale || self.arm_stopped, out);
+        self.tick_with(now, &ee, stale || arm_held, out);
         self.health.publish_if_due(now, now, out);
     }
 }
@@ -458,7 +479,11 @@ impl Machine for SelectorMachine {
             Event::Message(Msg::PlannerStatus(st)) => self.on_status(now, st, out),
             Event::Message(Msg::EeState(ee)) => self.on_ee(now, ee, out),
             Event::Message(Msg::Health(h)) if h.peer == "sim" && !self.lockstep() => {
-                self.arm_stopped = h.state == PeerState::Stopped;
+                let stopped = h.state == PeerState::Stopped;
+                if self.arm_stopped && !stopped {
+                    self.arm_resumed_at = Some(now);
+                }
+                self.arm_stopped = stopped;
             }
             Event::Message(Msg::GoalActive(g)) => {
                 if self.active_goal.is_some_and(|a| g.goal_id < a.goal_id) {

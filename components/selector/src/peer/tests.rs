@@ -256,6 +256,63 @@ fn wall_clock_ticks_on_the_newest_state_and_adopts_horizons_on_arrival() {
     );
 }
 
+fn sim_health(t: f64, state: PeerState) -> Msg {
+    Msg::Health(dtp_interfaces::Health {
+        t,
+        peer: "sim".into(),
+        state,
+        last_fault: None,
+        faults: 1,
+        dropped: Default::default(),
+        deadlines_missed: 0,
+    })
+}
+
+/// A protective stop of the sim holds the reference (locked, counted), and
+/// so do the `resume_hold` seconds after the sim resumes, while it blends
+/// its brake into the commands; then the reference moves on from where it
+/// waited.
+#[test]
+fn a_stopped_sim_holds_the_reference_until_its_resume_blend_is_over() {
+    let mut m = machine(TimeMode::Wall);
+    let hold = SelectorSafety::default().resume_hold;
+    assert_eq!(hold, 0.5);
+    feed_at(&mut m, 5.0, Msg::Horizon(horizon(1, 5.0)));
+    let run = |m: &mut SelectorMachine, from: f64, to: f64| -> Vec<(f64, Reference)> {
+        let mut out = Vec::new();
+        let mut t = from;
+        while t < to - 1e-9 {
+            feed_at(m, t, Msg::EeState(ee((t * 1e3).round() as u64)));
+            out.extend(refs(&tick(m, t)).into_iter().map(|r| (t, r)));
+            t += 0.01;
+        }
+        out
+    };
+    let moving = run(&mut m, 5.0, 5.2);
+    assert!(moving.iter().all(|(_, r)| !r.locked));
+    feed_at(&mut m, 5.2, sim_health(5.2, PeerState::Stopped));
+    let stopped = run(&mut m, 5.2, 5.6);
+    feed_at(&mut m, 5.6, sim_health(5.6, PeerState::Ok));
+    let blending = run(&mut m, 5.6, 5.6 + hold);
+    assert_eq!(m.state(), PeerState::Holding);
+    let after = run(&mut m, 5.6 + hold, 6.3);
+    let held: Vec<&Reference> = stopped.iter().chain(&blending).map(|(_, r)| r).collect();
+    let at = held[0].position;
+    assert!(held
+        .iter()
+        .all(|r| r.locked && r.position == at && r.velocity == [0.0; 3]));
+    assert!(
+        held.last().expect("held references").t_cum >= 0.4 + hold - 0.02,
+        "locked time counted"
+    );
+    assert!(
+        after.iter().all(|(_, r)| !r.locked),
+        "moves on after the blend"
+    );
+    assert!(after.last().expect("references").1.position[0] > at[0]);
+    assert_eq!(m.state(), PeerState::Ok);
+}
+
 /// A stale EE state (the controller is gone): the reference stops where it
 /// is, the time counts as locked, and the health says why; fresh again, it
 /// moves on from where it waited.
