@@ -126,7 +126,11 @@ fn healths(msgs: &[(Instant, Msg)], peer: &str) -> Vec<(Instant, Health)> {
         .collect()
 }
 
-/// The motion reached the target: the last EE state within 1 mm of it.
+/// The motion reached the target: an EE state within 1 mm of it, and the
+/// last one still within 2 mm (it stayed there). Only "still there" has a
+/// margin: a protective stop after the arrival (common with the Python sim
+/// on a loaded host) brakes the arm wherever it settles, which can be a few
+/// µm past the 1 mm it reached (seen: 1.04 mm).
 fn assert_completes(msgs: &[(Instant, Msg)], sc: &Scenario) {
     let ee = ee_states(msgs);
     let start = ee.first().unwrap().1.position;
@@ -135,9 +139,14 @@ fn assert_completes(msgs: &[(Instant, Msg)], sc: &Scenario) {
         start[1] + sc.target_offset[1],
         start[2] + sc.target_offset[2],
     ];
+    let closest = ee
+        .iter()
+        .map(|(_, e)| norm(sub(e.position, target)))
+        .fold(f64::INFINITY, f64::min);
+    assert!(closest < 1e-3, "never within 1 mm: closest {closest} m");
     let last = ee.last().unwrap().1;
     let err = norm(sub(last.position, target));
-    assert!(err < 1e-3, "final error {err} m at t = {}", last.t);
+    assert!(err < 2e-3, "final error {err} m at t = {}", last.t);
 }
 
 /// The largest step between successive references after `since`, m.

@@ -156,6 +156,33 @@ fn goal(ns: &str, config: &Path, connect: &str, args: &[&str]) -> Output {
     child.wait_with_output().unwrap()
 }
 
+/// `dtp status --json` as a peer of all four, with `config`'s credentials:
+/// what a user would run to see where a stalled run stands.
+fn status(ns: &str, config: &Path) -> String {
+    let mut child = Command::new("ip")
+        .args(["netns", "exec", ns])
+        .arg(harness::dtp_exe())
+        .args(["status", "--json", "--wait", "2", "--config"])
+        .arg(config)
+        .args(["--mode", "peer", "--connect", PLANNER])
+        .args(["--connect", "tls/10.99.0.2:7448"])
+        .args(["--connect", "tls/10.99.0.2:7449"])
+        .args(["--connect", "tls/10.99.0.2:7450"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(20) {
+            let _ = child.kill();
+            return "dtp status did not finish in 20 s".into();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    text(&child.wait_with_output().unwrap())
+}
+
 fn text(o: &Output) -> String {
     format!(
         "status {}, stdout {:?}, stderr {:?}",
@@ -282,11 +309,15 @@ fn mtls_between_two_hosts() {
                 panic!("{name} exited with {s}:\n{log}");
             }
         }
-        assert!(
-            start.elapsed() < Duration::from_secs(180),
-            "the run did not complete in 180 s; logs in {}",
-            dir.display()
-        );
+        if start.elapsed() >= Duration::from_secs(180) {
+            // Where each peer stands (it stalled twice under the full suite,
+            // never alone): their health, as the observer reads it.
+            panic!(
+                "the run did not complete in 180 s; the peers' health: {}; logs in {}",
+                status(&a, &observer),
+                dir.display()
+            );
+        }
         // A few refused goals prove the point; a session per loop turn for
         // the whole run only loads the two hosts.
         if refused_goals >= 3 {
