@@ -22,6 +22,7 @@
 #[path = "zenoh_harness.rs"]
 mod harness;
 
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -130,17 +131,21 @@ fn config(dir: &Path, name: &str, certs: &Path, as_name: &str, tag: &str) -> Pat
 /// The planner's endpoint on host A.
 const PLANNER: &str = "tls/10.99.0.1:7447";
 
-/// Runs `dtp goal <args>` in namespace `ns` as a client of `connect` with
-/// the session config `config`, at most 20 s.
-fn goal(ns: &str, config: &Path, connect: &str, args: &[&str]) -> Output {
+/// The endpoints of the peers on host B (selector, controller, sim), as
+/// `deploy/zenoh/secure/multi-host/` has them.
+const HOST_B_PEERS: [&str; 3] = [
+    "tls/10.99.0.2:7448",
+    "tls/10.99.0.2:7449",
+    "tls/10.99.0.2:7450",
+];
+
+/// Runs `dtp <args>` in namespace `ns`, at most 20 s (`None`: it did not
+/// finish and was killed).
+fn dtp_in(ns: &str, args: &[&OsStr]) -> Option<Output> {
     let mut child = Command::new("ip")
         .args(["netns", "exec", ns])
         .arg(harness::dtp_exe())
-        .arg("goal")
         .args(args)
-        .arg("--config")
-        .arg(config)
-        .args(["--mode", "client", "--connect", connect, "--timeout", "2"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -149,38 +154,35 @@ fn goal(ns: &str, config: &Path, connect: &str, args: &[&str]) -> Output {
     while child.try_wait().unwrap().is_none() {
         if start.elapsed() > Duration::from_secs(20) {
             let _ = child.kill();
-            panic!("dtp goal {args:?} did not finish in 20 s");
+            return None;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    child.wait_with_output().unwrap()
+    Some(child.wait_with_output().unwrap())
+}
+
+/// Runs `dtp goal <args>` in namespace `ns` as a client of `connect` with
+/// the session config `config`.
+fn goal(ns: &str, config: &Path, connect: &str, args: &[&str]) -> Output {
+    let mut all: Vec<&OsStr> = vec!["goal".as_ref()];
+    all.extend(args.iter().map(OsStr::new));
+    all.extend(["--config".as_ref(), config.as_os_str()]);
+    all.extend(["--mode", "client", "--connect", connect, "--timeout", "2"].map(OsStr::new));
+    dtp_in(ns, &all).unwrap_or_else(|| panic!("dtp goal {args:?} did not finish in 20 s"))
 }
 
 /// `dtp status --json` as a peer of all four, with `config`'s credentials:
 /// what a user would run to see where a stalled run stands.
 fn status(ns: &str, config: &Path) -> String {
-    let mut child = Command::new("ip")
-        .args(["netns", "exec", ns])
-        .arg(harness::dtp_exe())
-        .args(["status", "--json", "--wait", "2", "--config"])
-        .arg(config)
-        .args(["--mode", "peer", "--connect", PLANNER])
-        .args(["--connect", "tls/10.99.0.2:7448"])
-        .args(["--connect", "tls/10.99.0.2:7449"])
-        .args(["--connect", "tls/10.99.0.2:7450"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed() > Duration::from_secs(20) {
-            let _ = child.kill();
-            return "dtp status did not finish in 20 s".into();
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    let mut all: Vec<&OsStr> = ["status", "--json", "--wait", "2", "--config"]
+        .map(OsStr::new)
+        .to_vec();
+    all.push(config.as_os_str());
+    all.extend(["--mode", "peer", "--connect", PLANNER].map(OsStr::new));
+    for e in HOST_B_PEERS {
+        all.extend(["--connect", e].map(OsStr::new));
     }
-    text(&child.wait_with_output().unwrap())
+    dtp_in(ns, &all).map_or_else(|| "dtp status did not finish in 20 s".into(), |o| text(&o))
 }
 
 fn text(o: &Output) -> String {

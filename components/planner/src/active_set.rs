@@ -55,6 +55,13 @@ pub(crate) struct Bound {
     pub upper: bool,
 }
 
+impl Bound {
+    /// Its place in the canonical order of a working set.
+    fn order(&self) -> (u32, bool) {
+        (self.k, self.upper)
+    }
+}
+
 /// A row of the working set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Row {
@@ -299,14 +306,12 @@ impl DualActiveSet {
                 .iter()
                 .zip(warm)
                 .all(|(r, b)| *r == Row::Ineq(*b))
-            && warm
-                .windows(2)
-                .all(|w| (w[0].k, w[0].upper) < (w[1].k, w[1].upper));
+            && warm.windows(2).all(|w| w[0].order() < w[1].order());
         if outcome == Outcome::Optimal && !canonical_warm {
             // Canonical order: the inequality rows sorted (equalities first,
             // as they were).
             self.act[neq..].sort_unstable_by_key(|r| match r {
-                Row::Ineq(b) => (b.k, b.upper),
+                Row::Ineq(b) => b.order(),
                 Row::Eq(i) => (*i, false),
             });
             let mut rows = std::mem::take(&mut self.canon);
