@@ -89,6 +89,10 @@ pub(crate) struct AxisQp {
     pub hi: Vec<f64>,
     /// Euclidean norms of the rows of C (to compare violations).
     c_norm: Vec<f64>,
+    /// Per row of C, the columns from its first to its last non-zero
+    /// (a state at sample i depends on ũ_0 … ũ_i only, a jerk
+    /// row on one jerk): the products outside add exact zeros.
+    c_span: Vec<(usize, usize)>,
 }
 
 impl AxisQp {
@@ -105,6 +109,13 @@ impl AxisQp {
                     .max(f64::MIN_POSITIVE)
             })
             .collect();
+        let c_span = c
+            .chunks(n)
+            .map(|row| match row.iter().position(|v| *v != 0.0) {
+                Some(a) => (a, n - row.iter().rev().position(|v| *v != 0.0).unwrap_or(0)),
+                None => (0, 0),
+            })
+            .collect();
         AxisQp {
             n,
             neq,
@@ -117,7 +128,15 @@ impl AxisQp {
             lo: vec![0.0; m],
             hi: vec![0.0; m],
             c_norm,
+            c_span,
         }
+    }
+
+    /// [`dot_mag`] of row k of C with `x`, over the row's non-zeros.
+    #[inline]
+    fn c_dot_mag(&self, k: usize, x: &[f64]) -> (f64, f64) {
+        let (a, b) = self.c_span[k];
+        dot_mag(&self.c_row(k)[a..b], &x[a..b])
     }
 
     fn c_row(&self, k: usize) -> &[f64] {
@@ -131,6 +150,7 @@ impl AxisQp {
 
 /// `(Σ a_j b_j, Σ |a_j b_j|)`: the value and the magnitude its rounding
 /// error scales with.
+#[inline]
 fn dot_mag(a: &[f64], b: &[f64]) -> (f64, f64) {
     a.iter().zip(b).fold((0.0, 0.0), |(s, m), (x, y)| {
         let p = x * y;
@@ -265,16 +285,18 @@ impl DualActiveSet {
         }
     }
 
-    /// Solves `qp` from the working set `warm` (may be empty or stale).
+    /// Solves `qp` from the working set `warm` (may be empty or stale);
+    /// `l` is H's Cholesky factor (lower, row-major) when the caller has it
+    /// (the axes' condensed problem factors the same H), else it is computed.
     ///
     /// The answer is then recomputed from the final active rows alone, put
     /// into a fresh factorisation in the order of their row numbers, so that
     /// it does not depend on the path (warm start, order of adds and drops):
     /// the same problem gives the same bits whatever was solved before.
-    pub(crate) fn solve(&mut self, qp: &AxisQp, warm: &[Bound]) -> Outcome {
+    pub(crate) fn solve(&mut self, qp: &AxisQp, l: Option<&[f64]>, warm: &[Bound]) -> Outcome {
         debug_assert_eq!(qp.n, self.n);
         self.steps = 0;
-        if !self.factor(&qp.h) {
+        if !self.factor(&qp.h, l) {
             return Outcome::Singular;
         }
         if !self.start(qp, warm.iter().copied()) {
@@ -425,8 +447,9 @@ impl DualActiveSet {
                 }
                 self.steps += 1;
                 if t2 <= t1 {
-                    // Full step: p joins the working set.
-                    if !self.add(p, up) {
+                    // Full step: p joins the working set (d is still Jᵀn_p:
+                    // only x and the multipliers moved).
+                    if !self.add_projected(p, up) {
                         return Outcome::Singular;
                     }
                     break;
@@ -443,7 +466,7 @@ impl DualActiveSet {
         let mut worst: Option<Row> = None;
         let mut worst_v = 0.0;
         for k in 0..qp.m {
-            let (v, mag) = dot_mag(qp.c_row(k), &self.x);
+            let (v, mag) = qp.c_dot_mag(k, &self.x);
             let (lo, hi) = (qp.lo[k], qp.hi[k]);
             let over = v - hi;
             let under = lo - v;
@@ -493,8 +516,9 @@ impl DualActiveSet {
         }
     }
 
-    /// H = LLᵀ and J = L⁻ᵀ. `false` unless H is numerically positive definite.
-    fn factor(&mut self, h: &[f64]) -> bool {
+    /// H = LLᵀ (`given`, or computed) and J = L⁻ᵀ. `false` unless H is
+    /// numerically positive definite.
+    fn factor(&mut self, h: &[f64], given: Option<&[f64]>) -> bool {
         let n = self.n;
         if same_bits(&self.reuse.h, h) {
             self.jt.copy_from_slice(&self.jt0);
@@ -502,15 +526,23 @@ impl DualActiveSet {
         }
         self.reuse.h.clear();
         self.reuse.e.clear();
-        if !dense::cholesky(h, &mut self.l, n) {
-            return false;
+        match given {
+            Some(l) => self.l.copy_from_slice(l),
+            None => {
+                if !dense::cholesky(h, &mut self.l, n) {
+                    return false;
+                }
+            }
         }
-        // Column k of J = L⁻ᵀe_k.
+        // Column k of J = L⁻ᵀe_k: L⁻ᵀ is upper triangular, so only its first
+        // k + 1 entries are non-zero, and the back substitution of e_k runs
+        // over those rows alone (the rows below only subtract exact zeros:
+        // the full solve's values at a third of the work).
         for k in 0..n {
             let col = &mut self.jt[k * n..(k + 1) * n];
             col.fill(0.0);
             col[k] = 1.0;
-            dense::backward(&self.l, col, n);
+            dense::backward_leading(&self.l, col, n, k + 1);
         }
         self.jt0.copy_from_slice(&self.jt);
         let ok = self.jt.iter().all(|v| v.is_finite());
@@ -556,12 +588,18 @@ impl DualActiveSet {
     /// Adds the row whose normal is in `np` with multiplier `mult`.
     /// `false` (and nothing added) if it depends on the working set.
     fn add(&mut self, row: Row, mult: f64) -> bool {
+        self.project_normal();
+        self.add_projected(row, mult)
+    }
+
+    /// [`DualActiveSet::add`] with `d = Jᵀn_p` already computed (J unchanged
+    /// since).
+    fn add_projected(&mut self, row: Row, mult: f64) -> bool {
         let n = self.n;
         let q = self.act.len();
         if q >= n {
             return false;
         }
-        self.project_normal();
         let d_norm = self.d.iter().map(|v| v * v).sum::<f64>().sqrt();
         // Zero d[q+1..] into d[q] by rotations of J's columns q.., which keeps
         // JᵀN = [R; 0] for the rows already in.
@@ -672,7 +710,7 @@ fn certify(qp: &AxisQp, x: &[f64], act: &[Row], mult: &[f64], res: &mut [f64]) -
         }
     }
     for k in 0..qp.m {
-        let (v, mag) = dot_mag(qp.c_row(k), x);
+        let (v, mag) = qp.c_dot_mag(k, x);
         let tol = CERT_TOL * (mag + qp.lo[k].abs().max(qp.hi[k].abs()));
         if v > qp.hi[k] + tol || v < qp.lo[k] - tol {
             return false;
@@ -699,7 +737,7 @@ fn certify(qp: &AxisQp, x: &[f64], act: &[Row], mult: &[f64], res: &mut [f64]) -
                 if mu < 0.0 {
                     return false;
                 }
-                let (v, mag) = dot_mag(qp.c_row(k), x);
+                let (v, mag) = qp.c_dot_mag(k, x);
                 let bound = if upper { qp.hi[k] } else { qp.lo[k] };
                 if (v - bound).abs() > CERT_TOL * (mag + bound.abs()) {
                     return false;
@@ -750,7 +788,7 @@ mod tests {
         // bounds (x₀ − x₁ ≥ 0 too, with a zero multiplier: degenerate).
         let qp = toy([2.0, 1.0, -1.0]);
         let mut s = DualActiveSet::new(3, qp.m);
-        assert_eq!(s.solve(&qp, &[]), Outcome::Optimal);
+        assert_eq!(s.solve(&qp, None, &[]), Outcome::Optimal);
         assert!(s.certify(&qp));
         let x = s.x().to_vec();
         let want = [0.5, 0.5, 0.0];
@@ -760,7 +798,7 @@ mod tests {
         let mut warm = Vec::with_capacity(3);
         s.active_into(&mut warm);
         assert!(!warm.is_empty());
-        assert_eq!(s.solve(&qp, &warm), Outcome::Optimal);
+        assert_eq!(s.solve(&qp, None, &warm), Outcome::Optimal);
         assert!(s.certify(&qp));
         assert!(
             s.steps() <= 1,
@@ -769,7 +807,7 @@ mod tests {
         );
         // A wrong warm start still ends at the optimum.
         let bad = [Bound { k: 2, upper: true }, Bound { k: 1, upper: false }];
-        assert_eq!(s.solve(&qp, &bad), Outcome::Optimal);
+        assert_eq!(s.solve(&qp, None, &bad), Outcome::Optimal);
         assert!(s.certify(&qp));
         for i in 0..3 {
             assert!((s.x()[i] - want[i]).abs() < 1e-12);
@@ -780,7 +818,7 @@ mod tests {
     fn the_certificate_rejects_wrong_answers() {
         let qp = toy([2.0, 1.0, -1.0]);
         let mut s = DualActiveSet::new(3, qp.m);
-        assert_eq!(s.solve(&qp, &[]), Outcome::Optimal);
+        assert_eq!(s.solve(&qp, None, &[]), Outcome::Optimal);
         let mut res = vec![0.0; 3];
         let (x, act, mult) = (s.x.clone(), s.act.clone(), s.mult.clone());
         assert!(certify(&qp, &x, &act, &mult, &mut res));
@@ -801,7 +839,7 @@ mod tests {
         let qp = toy([2.0, 1.0, -1.0]);
         let mut s = DualActiveSet::new(3, qp.m);
         s.set_max_steps(0);
-        assert_eq!(s.solve(&qp, &[]), Outcome::StepLimit);
+        assert_eq!(s.solve(&qp, None, &[]), Outcome::StepLimit);
     }
 
     #[test]
@@ -810,6 +848,6 @@ mod tests {
         let mut qp = toy([0.0; 3]);
         qp.hi[..3].fill(0.2);
         let mut s = DualActiveSet::new(3, qp.m);
-        assert_ne!(s.solve(&qp, &[]), Outcome::Optimal);
+        assert_ne!(s.solve(&qp, None, &[]), Outcome::Optimal);
     }
 }

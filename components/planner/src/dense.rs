@@ -37,9 +37,15 @@ pub(crate) fn forward(l: &[f64], b: &mut [f64], n: usize) {
 
 /// Solves `Lᵀ x = y` in place (`y` becomes x).
 pub(crate) fn backward(l: &[f64], y: &mut [f64], n: usize) {
-    for i in (0..n).rev() {
+    backward_leading(l, y, n, n);
+}
+
+/// [`backward`] for a `y` whose entries from `m` on are zero (so are x's):
+/// solves the leading `m × m` block only.
+pub(crate) fn backward_leading(l: &[f64], y: &mut [f64], n: usize, m: usize) {
+    for i in (0..m).rev() {
         let mut s = y[i];
-        for k in i + 1..n {
+        for k in i + 1..m {
             s -= l[k * n + i] * y[k];
         }
         y[i] = s / l[i * n + i];
@@ -77,6 +83,16 @@ mod tests {
         for i in 0..n {
             let hx: f64 = (0..n).map(|j| h[i * n + j] * x[j]).sum();
             assert!((hx - b[i]).abs() < 1e-12);
+        }
+        // With trailing zeros in y, the leading block's solve is the full one.
+        for m in 1..=n {
+            let mut full = [0.0; 4];
+            full[..m].copy_from_slice(&b[..m]);
+            let mut lead = full;
+            backward(&l, &mut full, n);
+            backward_leading(&l, &mut lead, n, m);
+            assert_eq!(lead, full, "m = {m}");
+            assert!(full[m..].iter().all(|v| *v == 0.0));
         }
         // Indefinite and NaN matrices are refused.
         h[0] = -1.0;

@@ -138,16 +138,18 @@ impl Condensed {
                 }
             }
         }
-        for a in 0..nu {
-            let mut g = 0.0;
-            for c in 0..3 {
-                if wc[c] > 0.0 {
-                    for i in 1..n {
-                        g += wc[c] * self.s[(i * 3 + c) * nu + a] * (self.free[i][c] + off[c]);
+        // g = Σ_c Σ_i wc[c] (x̃_i[c] + off[c]) S_{c,i}ᵀ, row by row of S.
+        self.grad.fill(0.0);
+        for c in 0..3 {
+            if wc[c] > 0.0 {
+                for i in 1..n {
+                    let w = wc[c] * (self.free[i][c] + off[c]);
+                    let row = &self.s[(i * 3 + c) * nu..(i * 3 + c + 1) * nu];
+                    for (g, s) in self.grad.iter_mut().zip(row) {
+                        *g += w * s;
                     }
                 }
             }
-            self.grad[a] = g;
         }
     }
 
@@ -161,11 +163,8 @@ impl Condensed {
     /// solve the 3 × 3 system `YᵀY λ = r + Yᵀw` and `ũ = L⁻ᵀ(Yλ − w)`.
     pub(crate) fn solve_equality(&mut self, xt_target: [f64; 3], u: &mut [f64]) -> bool {
         let (n, nu) = (self.n, self.nu);
-        if !self.chol_ok {
-            if !dense::cholesky(&self.hess, &mut self.chol, nu) {
-                return false;
-            }
-            self.chol_ok = true;
+        if self.factor().is_none() {
+            return false;
         }
         for c in 0..3 {
             let y = &mut self.y[c * nu..(c + 1) * nu];
@@ -195,6 +194,23 @@ impl Condensed {
         }
         dense::backward(&self.chol, out, nu);
         out.iter().all(|v| v.is_finite())
+    }
+
+    /// The Cholesky factor L of H (`H = LLᵀ`, lower, row-major), computed
+    /// once per H; `None` unless H is numerically positive definite.
+    pub(crate) fn factor(&mut self) -> Option<&[f64]> {
+        if !self.chol_ok {
+            if !dense::cholesky(&self.hess, &mut self.chol, self.nu) {
+                return None;
+            }
+            self.chol_ok = true;
+        }
+        Some(&self.chol)
+    }
+
+    /// The factor of the last [`Condensed::factor`] if it is H's.
+    pub(crate) fn factored(&self) -> Option<&[f64]> {
+        self.chol_ok.then_some(&self.chol[..])
     }
 
     /// H of the last [`Condensed::prepare`], `nu × nu` row-major.

@@ -838,6 +838,9 @@ impl HorizonSolver {
     /// steps)`.
     fn active_set(&mut self, ax: usize, d: &AxisData) -> (bool, u32) {
         let (n, nu) = (self.n, self.nu);
+        // H's factor, shared with the equality fast path (none if H is not
+        // positive definite, which the active set then finds itself).
+        self.condensed.factor();
         let cd = &self.condensed;
         let qp = &mut self.axis_qp;
         qp.h.copy_from_slice(cd.hess());
@@ -865,7 +868,7 @@ impl HorizonSolver {
             qp.hi[k] = d.jb;
             k += 1;
         }
-        let outcome = self.dual.solve(qp, &self.warm[ax]);
+        let outcome = self.dual.solve(qp, cd.factored(), &self.warm[ax]);
         let steps = self.dual.steps();
         if outcome != Outcome::Optimal || !self.dual.certify(qp) {
             return (false, steps);
