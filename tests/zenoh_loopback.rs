@@ -293,6 +293,72 @@ fn realtime_peers_close_the_loop() {
     );
 }
 
+/// `dtp up --ee-state when-used` (the controller publishes only the EE
+/// states the selector and the planner act on): in lockstep the four
+/// processes give the default in-process run bit for bit with 320 EE states
+/// per simulated second on the wire (counted in the recording); on the wall
+/// clock the loop closes as well, and no tick goes without a fresh state.
+#[test]
+fn up_with_ee_states_when_used() {
+    let up = |name: &str, extra: &[&str]| {
+        let dir = harness::scratch(name);
+        let out = Command::new(harness::dtp_exe())
+            .args([
+                "up",
+                "--ee-state",
+                "when-used",
+                "--record",
+                "--quiet",
+                "--no-plots",
+            ])
+            .args(extra)
+            .args(["--stall-timeout", "60", "--out"])
+            .arg(&dir)
+            .output()
+            .expect("run dtp up");
+        assert!(
+            out.status.success(),
+            "dtp up {extra:?} failed ({}):\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+        let rec = dtp_record::read(&dir.join("run.mcap")).unwrap();
+        let n = |k: &str| {
+            rec.counts
+                .get(&format!("dtp/arm6/{k}"))
+                .copied()
+                .unwrap_or(0)
+        };
+        (s, n("ee_state"), n("torque"))
+    };
+    let (s, ee, torques) = up("up-ee-when-used", &["--scenario", "interrupted"]);
+    let (ip, _) = in_process(&Scenario::builtin("interrupted").unwrap());
+    assert_eq!(ip, s, "lockstep, EE states when used");
+    // 25 s: EE state 0, then one per selector tick (every MPC instant is
+    // one); a few more are resent while the controller waits.
+    assert!(torques >= 25_001, "{torques} torques");
+    assert!((8_001..8_101).contains(&ee), "{ee} EE states");
+
+    let (s, ee, torques) = up(
+        "up-ee-when-used-realtime",
+        &["--scenario", "free", "--realtime", "--until", "4"],
+    );
+    let d0: f64 = (0..3)
+        .map(|i| (s.target[i] - s.start[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(s.selector_ticks > 100 && s.mpc_runs > 3, "{s:?}");
+    assert!(s.final_position_error_m < d0, "no progress: {s:?}");
+    // About 320 of every 1000 (more when steps come late: each state then
+    // covers a longer interval).
+    let share = ee as f64 / torques as f64;
+    assert!(
+        torques > 1000 && (0.25..0.5).contains(&share),
+        "{ee} EE states for {torques} torques"
+    );
+}
+
 /// The other branches of the strategy go through zenoh unchanged too: the
 /// quicker motion and the baseline scheme (which hits infeasible horizons).
 #[test]

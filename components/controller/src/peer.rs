@@ -2,7 +2,8 @@
 //! with no transport and no clock (see `dtp_interfaces::machine`).
 //!
 //! For every joint state it publishes the torque answering its `seq`, then
-//! the measured EE state.
+//! the measured EE state (with `timing.ee_state = when_used`, only the EE
+//! states the selector and the planner act on: [`Schedule::publishes_ee_state`]).
 //! - **Lockstep**: joint state `k` waits (without blocking anything) until
 //!   the reference of the last selector tick at or before `k·dt` has arrived
 //!   ([`Schedule`]). EE state 0 is measured and published before the first
@@ -498,11 +499,16 @@ impl ControllerMachine {
                     tau: self.tau.clone(),
                 };
                 out.push(Action::Publish(Msg::Torque(cmd.clone())));
-                self.answered = Some(cmd);
-                // In lockstep EE state 0 went out before the step.
-                if !(self.lockstep() && js.seq == 0) {
+                // In lockstep EE state 0 went out before the step; with
+                // `timing.ee_state = when_used` only the states the selector
+                // or the planner acts on go out.
+                let prev = self.answered.as_ref().map(|a| us(a.t));
+                if !(self.lockstep() && js.seq == 0)
+                    && self.sched.publishes_ee_state(prev, us(js.t))
+                {
                     out.push(Action::Publish(Msg::EeState(ee)));
                 }
+                self.answered = Some(cmd);
                 self.last_ee = Some(ee);
             }
             Err(e) => {

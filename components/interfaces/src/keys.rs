@@ -136,8 +136,9 @@ impl Keys {
     }
 
     /// `…/ee_state`: measured end-effector state ([`crate::EeState`]).
-    /// Publisher: controller, 1 kHz (one per joint state).
-    /// Subscribers: selector, planner, observers.
+    /// Publisher: controller, 1 kHz (one per joint state; with
+    /// `timing.ee_state = when_used` only those the selector and the planner
+    /// act on, 320 per second). Subscribers: selector, planner, observers.
     pub fn ee_state(&self) -> String {
         self.k("ee_state")
     }
@@ -266,7 +267,7 @@ impl Keys {
                 self.ee_state(),
                 "controller",
                 "selector, planner",
-                "1 kHz",
+                "1 kHz (320 Hz: timing.ee_state = when_used)",
                 "EeState",
             ),
             put(

@@ -16,4 +16,4 @@ pub use codec::{decode, encode, CodecError, Message, ENCODING, SCHEMA_VERSION};
 pub use keys::{KeyError, Keys};
 pub use machine::{Action, Event, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic};
 pub use msg::*;
-pub use schedule::{Schedule, TimeMode, Timing};
+pub use schedule::{EeStateRate, Schedule, TimeMode, Timing};

@@ -111,6 +111,28 @@ pub struct Timing {
     /// steps ([`Schedule::controller_computes_at`]); it still answers every
     /// joint state. Default (null): every step (1/dt, 1 kHz).
     pub controller_hz: Option<f64>,
+    /// Which measured EE states the controller publishes. Default
+    /// `every_step` (1 kHz); `when_used`: only those the selector or the
+    /// planner acts on ([`Schedule::publishes_ee_state`]), 320 per second
+    /// with the paper's rates, which saves their messages' CPU (README,
+    /// Performance).
+    pub ee_state: EeStateRate,
+}
+
+/// Which measured EE states the controller publishes ([`Timing::ee_state`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EeStateRate {
+    /// One per plant step: what observers and recordings see at 1 kHz.
+    #[default]
+    EveryStep,
+    /// Only the EE state of a step whose window holds a selector tick or a
+    /// planner instant (and the first): the ones those peers act on. In
+    /// lockstep the run is the same bit for bit. On the wall clock their
+    /// timers keep their own phase, so the newest EE state they hold at a
+    /// tick is up to one selector period old (3.1 ms at 320 Hz, against
+    /// one plant step), plus the transport.
+    WhenUsed,
 }
 
 /// How the lockstep planner's computation time of each run is modelled
@@ -225,6 +247,7 @@ impl Default for Timing {
             planner_latency: 0.0,
             computation_time: ComputationTime::Fixed,
             controller_hz: None,
+            ee_state: EeStateRate::EveryStep,
         }
     }
 }
@@ -358,6 +381,8 @@ pub struct Schedule {
     pub computation_time: ComputationTime,
     /// Controller period, µs (`sim_us` when it runs every step).
     pub ctl_us: u64,
+    /// Which EE states the controller publishes.
+    pub ee_state: EeStateRate,
 }
 
 /// Calls `f` with every multiple of `period` in `(lo_excl, hi_incl]` (and 0
@@ -385,7 +410,50 @@ impl Schedule {
             ctl_us: t
                 .controller_hz
                 .map_or(us(t.dt).max(1), |hz| ((1e6 / hz).round() as u64).max(1)),
+            ee_state: t.ee_state,
         }
+    }
+
+    /// Whether the controller publishes the EE state measured at `t_us`
+    /// when the one before was measured at `prev_us` (`None`: the first of
+    /// its stream): always with [`EeStateRate::EveryStep`]; with
+    /// [`EeStateRate::WhenUsed`] when `(prev + dt, t + dt]` holds a selector
+    /// tick or a planner instant (the first state and a stream's restart
+    /// always). In lockstep `prev = t − dt`, so that is the state's window
+    /// `(t, t + dt]` (the instants that act on it before the plant steps
+    /// again; module docs); on the wall clock, where steps come late or
+    /// early, consecutive states' intervals leave no instant uncovered.
+    pub fn publishes_ee_state(&self, prev_us: Option<u64>, t_us: u64) -> bool {
+        match (self.ee_state, prev_us) {
+            (EeStateRate::EveryStep, _) => true,
+            (EeStateRate::WhenUsed, Some(p)) if p < t_us => {
+                self.instant_in(p + self.sim_us, t_us + self.sim_us)
+            }
+            (EeStateRate::WhenUsed, _) => true,
+        }
+    }
+
+    /// Whether a selector tick or a planner instant lies in `(lo, hi]`.
+    fn instant_in(&self, lo: u64, hi: u64) -> bool {
+        let holds = |period: u64| (lo / period + 1) * period <= hi;
+        holds(self.sel_us) || holds(self.mpc_us)
+    }
+
+    /// Lockstep: whether EE state `k` is published (the previous being
+    /// `k − 1`).
+    fn publishes_step(&self, k: u64) -> bool {
+        k == 0 || self.publishes_ee_state(Some(self.window_start(k - 1)), self.window_start(k))
+    }
+
+    /// The lockstep EE state that follows EE state `k`: `k + 1`, or with
+    /// [`EeStateRate::WhenUsed`] the next one published (at most a selector
+    /// period on).
+    pub fn next_ee_state_after(&self, k: u64) -> u64 {
+        let mut j = k + 1;
+        while !self.publishes_step(j) {
+            j += 1;
+        }
+        j
     }
 
     /// Whether the controller computes a torque at step `k` (else it holds
@@ -775,6 +843,71 @@ mod tests {
             r#"{"computation_time": {"kind": "random", "seed": 3, "min": 0, "max": 0.02, "mean": 1}}"#
         )
         .is_err());
+    }
+
+    /// `when_used`: exactly the windows the selector or the planner acts in
+    /// (counted by their own instants, [`Schedule::each_selector_tick`] and
+    /// [`Schedule::each_planner_instant`]), for instants on the ticks (5 Hz)
+    /// and off them (50 Hz), and every state by default.
+    #[test]
+    fn ee_states_when_used_are_those_of_the_selectors_and_planners_windows() {
+        // 50 Hz: 50 instants a second, 20 of them in a tick's window
+        // (20 000·j mod 3 125 < 1 000 for j ≡ 0, 3 mod 5): 320 + 30.
+        for (planner_hz, per_second) in [(5.0, 320), (50.0, 350)] {
+            let t = Timing {
+                planner_hz,
+                ee_state: EeStateRate::WhenUsed,
+                ..Timing::default()
+            };
+            let s = Schedule::new(&t);
+            let every = Schedule::new(&Timing {
+                planner_hz,
+                ..Timing::default()
+            });
+            let mut published = 0;
+            for k in 0..3000u64 {
+                let mut used = false;
+                s.each_selector_tick(k, |_| used = true);
+                s.each_planner_instant(k, |_| used = true);
+                let (prev, t_us) = (
+                    k.checked_sub(1).map(|j| s.window_start(j)),
+                    s.window_start(k),
+                );
+                assert_eq!(
+                    s.publishes_ee_state(prev, t_us),
+                    used,
+                    "{planner_hz} Hz, k = {k}"
+                );
+                assert!(every.publishes_ee_state(prev, t_us));
+                published += usize::from(used);
+            }
+            // Window 0 holds t = 0 and the tick at 0 (k = 0 counts once).
+            assert_eq!(published, 3 * per_second + 1, "{planner_hz} Hz");
+        }
+        // On the wall clock: the interval (prev + dt, t + dt] of each state,
+        // so that a late step hides no tick.
+        let s = Schedule::new(&Timing {
+            ee_state: EeStateRate::WhenUsed,
+            ..Timing::default()
+        });
+        assert!(s.publishes_ee_state(Some(2_124), 3_124)); // 3125 in (3124, 4124]
+        assert!(!s.publishes_ee_state(Some(3_125), 4_125)); // next tick 6250
+        assert!(s.publishes_ee_state(Some(2_000), 4_200)); // late: 3125 in (3000, 5200]
+        assert!(!s.publishes_ee_state(Some(4_200), 5_200)); // (5200, 6200]
+        assert!(s.publishes_ee_state(Some(5_200), 5_300)); // early: 6250 in (6200, 6300]
+        assert!(s.publishes_ee_state(None, 5_300)); // the first of a stream
+        assert!(s.publishes_ee_state(Some(9_000), 5_300)); // a restarted one
+                                                           // The lockstep successor of each published state is the next one.
+        let pub_k: Vec<u64> = (0..2000).filter(|&k| s.publishes_step(k)).collect();
+        for w in pub_k.windows(2) {
+            assert_eq!(s.next_ee_state_after(w[0]), w[1]);
+        }
+        assert_eq!(pub_k[..4], [0, 3, 6, 9]);
+        let every = Schedule::new(&Timing::default());
+        assert!((0..100).all(|k| every.next_ee_state_after(k) == k + 1));
+        let t: Timing = serde_json::from_str(r#"{"ee_state": "when_used"}"#).unwrap();
+        assert_eq!(t.ee_state, EeStateRate::WhenUsed);
+        assert!(serde_json::from_str::<Timing>(r#"{"ee_state": "sometimes"}"#).is_err());
     }
 
     /// 320 Hz on the 1 kHz plant: 320 computing steps per second, each the

@@ -464,7 +464,11 @@ impl PlannerMachine {
         }
         let k = self.sched.step_of(ee.t);
         let on_grid = (ee.t - k as f64 * self.sched.dt()).abs() <= 1e-9 && ee.t >= 0.0;
-        if !on_grid || self.max_k.is_some_and(|m| k > m + 1) {
+        if !on_grid
+            || self
+                .max_k
+                .is_some_and(|m| k > self.sched.next_ee_state_after(m))
+        {
             self.health.dropped(DropReason::OutOfStep);
             return;
         }
@@ -510,11 +514,18 @@ impl PlannerMachine {
         self.resume_goal(ee.t, hi, &ee, out);
         self.answer_waiting(ee.t, &ee, out);
         let mut jobs: Vec<(u64, Job)> = Vec::new();
+        // A goal from before we joined, at once (the first instant after
+        // the window we joined in starts).
+        let floor = match self.joined {
+            Some(j) if j > 0 => j + 1,
+            _ => 0,
+        };
         for (i, g) in self.goals.iter().enumerate() {
             let g_us = us(g.t);
             if !self.goal_done[i] && g_us <= hi {
-                // At its instant; a goal from before we joined at once.
-                jobs.push((g_us.max(if k == 0 { 0 } else { lo + 1 }), Job::Goal(i)));
+                // At its instant, also when it fell in a window whose EE
+                // state was not published (`timing.ee_state = when_used`).
+                jobs.push((g_us.max(floor), Job::Goal(i)));
             }
         }
         self.sched

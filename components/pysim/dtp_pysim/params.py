@@ -27,8 +27,9 @@ from .sim import ARM6_BASE, ARM6_TIP, ARM6_URDF, Disturbance, SimConfig, SimErro
 SECTIONS = ("timing", "planner", "selector", "controller", "observer", "sim", "robot", "goals", "disturbances", "safety")
 TIMING_FIELDS = {"dt": 0.001, "selector_hz": 320.0, "planner_hz": 5.0, "planner_latency": 0.0}
 # Timing fields of the other peers (the planner's computation-time model, the
-# controller's rate): accepted with their Rust shape, not used by the sim.
-OTHER_TIMING_FIELDS = {"computation_time": dict, "controller_hz": (int, float, type(None))}
+# controller's rate and which EE states it publishes): accepted with their Rust
+# shape, not used by the sim.
+OTHER_TIMING_FIELDS = {"computation_time": dict, "controller_hz": (int, float, type(None)), "ee_state": str}
 ROBOT_FIELDS = ("urdf", "base", "tip")
 
 

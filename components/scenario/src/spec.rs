@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use dtp_interfaces::{Disturbance, DisturbanceKind, Timing};
+use dtp_interfaces::{Disturbance, DisturbanceKind, EeStateRate, Timing};
 use dtp_planner::peer::ScheduledGoal;
 use dtp_planner::{PlannerConfig, Scheme};
 use dtp_selector::rotation;
@@ -34,6 +34,10 @@ pub struct Rates {
     /// per period and the plant holds it between; null (default): every
     /// plant step. `timing.controller_hz` in the parameter file.
     pub controller_hz: Option<f64>,
+    /// Which EE states the controller publishes: `every_step` (default) or
+    /// `when_used` (those the selector and the planner act on; 320 per
+    /// second). `timing.ee_state` in the parameter file.
+    pub ee_state: EeStateRate,
 }
 
 impl Default for Rates {
@@ -43,6 +47,7 @@ impl Default for Rates {
             selector_hz: 320.0,
             sim_hz: 1000.0,
             controller_hz: None,
+            ee_state: EeStateRate::EveryStep,
         }
     }
 }
@@ -548,6 +553,7 @@ impl Scenario {
                 planner_latency: self.planner_delay,
                 computation_time: self.computation_time,
                 controller_hz: self.rates.controller_hz,
+                ee_state: self.rates.ee_state,
             },
             planner: self.effective_planner(),
             selector: self.effective_selector(),

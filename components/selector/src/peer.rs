@@ -253,7 +253,7 @@ impl SelectorMachine {
         // The next window, a repeat of the last, or the window waited on.
         let expected = match (&self.work, &self.done) {
             (Some(w), _) => k == w.k,
-            (None, Some((d, _))) => k == *d || k == d + 1,
+            (None, Some((d, _))) => k == *d || k == self.sched.next_ee_state_after(*d),
             (None, None) => true,
         };
         if !on_grid || !expected {

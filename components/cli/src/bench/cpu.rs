@@ -54,7 +54,13 @@ fn children(parent: u32) -> Vec<u32> {
 }
 
 /// `dtp up` arguments of one arm on the wall clock.
-fn up_args(robot: &str, out: &Path, seconds: f64, cpu: Option<usize>) -> Vec<String> {
+fn up_args(
+    robot: &str,
+    out: &Path,
+    seconds: f64,
+    cpu: Option<usize>,
+    ee_when_used: bool,
+) -> Vec<String> {
     let mut v: Vec<String> = [
         "up",
         "--realtime",
@@ -79,31 +85,47 @@ fn up_args(robot: &str, out: &Path, seconds: f64, cpu: Option<usize>) -> Vec<Str
     if let Some(c) = cpu {
         v.extend(["--cpu".into(), c.to_string()]);
     }
+    if ee_when_used {
+        v.extend(["--ee-state".into(), "when-used".into()]);
+    }
     v
 }
 
-/// The CPU rows, then the same arm with `dtp up --cpu 1` (every peer and
-/// the observer on one core) against them.
+/// The CPU rows, then against them the same arm with `dtp up --cpu 1`
+/// (every peer and the observer on one core), with `--ee-state when-used`
+/// (the controller publishes 320 EE states a second, not 1000), and with
+/// both.
 pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
-    let mut rows = rows_for(out, seconds, None);
-    for r in rows_for(out, seconds, Some(1)) {
-        let Some(id) = ["cpu.arm", "cpu.observer"]
-            .into_iter()
-            .find(|id| r.id == *id)
-        else {
-            continue;
-        };
-        let mut r = r.vs(id);
-        r.id = id.replace("cpu.", "cpu.pinned.");
-        r.what = format!("{}, dtp up --cpu 1", r.what);
-        rows.push(r);
+    let mut rows = rows_for(out, seconds, None, false);
+    for (cpu, ee_when_used, id_part, what) in [
+        (Some(1), false, "pinned", "dtp up --cpu 1"),
+        (None, true, "ee_when_used", "dtp up --ee-state when-used"),
+        (
+            Some(1),
+            true,
+            "pinned_ee_when_used",
+            "dtp up --cpu 1 --ee-state when-used",
+        ),
+    ] {
+        for r in rows_for(out, seconds, cpu, ee_when_used) {
+            let Some(id) = ["cpu.arm", "cpu.observer"]
+                .into_iter()
+                .find(|id| r.id == *id)
+            else {
+                continue;
+            };
+            let mut r = r.vs(id);
+            r.id = id.replace("cpu.", &format!("cpu.{id_part}."));
+            r.what = format!("{}, {what}", r.what);
+            rows.push(r);
+        }
     }
     rows
 }
 
 /// CPU share of one core per peer and for the observer.
-fn rows_for(out: &Path, seconds: f64, cpu: Option<usize>) -> Vec<Row> {
-    match measure(out, seconds, cpu) {
+fn rows_for(out: &Path, seconds: f64, cpu: Option<usize>, ee_when_used: bool) -> Vec<Row> {
+    match measure(out, seconds, cpu, ee_when_used) {
         Ok(r) => r,
         Err(e) => ["cpu.arm", "cpu.observer"]
             .iter()
@@ -112,10 +134,21 @@ fn rows_for(out: &Path, seconds: f64, cpu: Option<usize>) -> Vec<Row> {
     }
 }
 
-fn measure(out: &Path, seconds: f64, cpu: Option<usize>) -> anyhow::Result<Vec<Row>> {
+fn measure(
+    out: &Path,
+    seconds: f64,
+    cpu: Option<usize>,
+    ee_when_used: bool,
+) -> anyhow::Result<Vec<Row>> {
     let exe = std::env::current_exe()?;
     let mut child = Command::new(&exe)
-        .args(up_args("bench", &out.join("cpu"), seconds, cpu))
+        .args(up_args(
+            "bench",
+            &out.join("cpu"),
+            seconds,
+            cpu,
+            ee_when_used,
+        ))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -223,7 +256,13 @@ fn measure(out: &Path, seconds: f64, cpu: Option<usize>) -> anyhow::Result<Vec<R
 /// How many arms run side by side with every run reaching its target, < 1 %
 /// deadlines missed and ≤ 60 N on the holder: `counts` in increasing order,
 /// stopping at the first that fails.
-pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool) -> Vec<Row> {
+pub fn arms_rows(
+    out: &Path,
+    counts: &[usize],
+    seconds: f64,
+    pin: bool,
+    ee_when_used: bool,
+) -> Vec<Row> {
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let exe = match std::env::current_exe() {
         Ok(e) => e,
@@ -240,6 +279,7 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool) -> Vec<R
                         &out.join(format!("arms{n}/arm{k}")),
                         seconds,
                         pin.then_some(k % cores),
+                        ee_when_used,
                     ))
                     .stdout(Stdio::piped())
                     .stderr(Stdio::null())
@@ -282,9 +322,14 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool) -> Vec<R
         "arms.carried",
         "arms",
         format!(
-            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N){}",
+            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N){}{}",
             if pin {
                 ", arm k on CPU k mod cores"
+            } else {
+                ""
+            },
+            if ee_when_used {
+                ", --ee-state when-used"
             } else {
                 ""
             }
@@ -292,5 +337,5 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool) -> Vec<R
     )
     .unit("arms")
     .stats(Stats::single(carried as f64), "none tried")
-    .extra(json!({"tried": tried, "seconds": seconds, "pinned": pin}))]
+    .extra(json!({"tried": tried, "seconds": seconds, "pinned": pin, "ee_state_when_used": ee_when_used}))]
 }

@@ -61,6 +61,10 @@ pub struct Args {
     /// Arms row: run arm k on CPU k mod cores (`dtp up --cpu`).
     #[arg(long)]
     pub pin: bool,
+    /// Arms row: every arm with `dtp up --ee-state when-used` (320 EE states
+    /// a second instead of 1000).
+    #[arg(long)]
+    pub ee_when_used: bool,
     /// Folder for logs, the anchors' job and the peers' files.
     #[arg(long, default_value = "out/bench")]
     pub work: PathBuf,
@@ -248,7 +252,13 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
             skipped_groups.push(json!({"group": "arms", "reason": "not in --quick"}));
         } else {
             eprintln!("dtp bench: arms side by side…");
-            rows.extend(cpu::arms_rows(&work.join("arms"), &a.arms, 25.0, a.pin));
+            rows.extend(cpu::arms_rows(
+                &work.join("arms"),
+                &a.arms,
+                25.0,
+                a.pin,
+                a.ee_when_used,
+            ));
         }
     }
     stats::fill_ratios(&mut rows);

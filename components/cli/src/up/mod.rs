@@ -102,6 +102,29 @@ pub struct Args {
     /// several arms on one host give each its own CPU.
     #[arg(long, value_name = "N")]
     pub cpu: Option<usize>,
+    /// Which EE states the controller publishes: every plant step (1 kHz,
+    /// the default) or only those the selector and the planner act on (320
+    /// per second; a fifth less CPU for the arm, README, Performance).
+    /// Overrides the scenario's `rates.ee_state` (and `--params`'
+    /// `timing.ee_state`).
+    #[arg(long, value_name = "RATE")]
+    pub ee_state: Option<EeStateArg>,
+}
+
+/// `--ee-state` values (`timing.ee_state`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EeStateArg {
+    EveryStep,
+    WhenUsed,
+}
+
+impl From<EeStateArg> for dtp_interfaces::EeStateRate {
+    fn from(a: EeStateArg) -> Self {
+        match a {
+            EeStateArg::EveryStep => dtp_interfaces::EeStateRate::EveryStep,
+            EeStateArg::WhenUsed => dtp_interfaces::EeStateRate::WhenUsed,
+        }
+    }
 }
 
 /// The Python simulator program: `--python` or `./.venv/bin/python`.
@@ -150,10 +173,16 @@ fn up(a: &Args) -> anyhow::Result<()> {
     if a.planner_hz.is_some() || a.planner_delay.is_some() {
         sc = crate::scenario_cmd::with_rates(&sc, a.planner_hz, a.planner_delay).map_err(bad)?;
     }
-    let params = match &a.params {
+    if let Some(e) = a.ee_state {
+        sc.rates.ee_state = e.into();
+    }
+    let mut params = match &a.params {
         Some(p) => Params::load(p).map_err(|e| bad(e.to_string()))?,
         None => sc.params(),
     };
+    if let Some(e) = a.ee_state {
+        params.timing.ee_state = e.into();
+    }
     params
         .validate()
         .map_err(|e| bad(format!("scenario parameters: {e}")))?;
