@@ -13,11 +13,41 @@ use dtp_peer::session::ZenohArgs;
 /// The peers in start order.
 pub const PEERS: [&str; 4] = ["planner", "selector", "controller", "sim"];
 
-/// Free loopback TCP ports (bound then released; good enough on one host).
+/// `n` free loopback TCP ports (bound, then released for the peers to
+/// bind), below the kernel's ephemeral range: a port the kernel hands out
+/// (`bind(0)`) can be taken as the source port of some other peer's
+/// outgoing connection before ours binds it, which made one of six `dtp up`
+/// started together fail with "address in use". Each call starts at a
+/// different place in the range (pid and clock), so concurrent runs rarely
+/// try the same ports; one that is taken is skipped.
 pub fn free_ports(n: usize) -> Vec<u16> {
-    let listeners: Vec<_> = (0..n)
-        .filter_map(|_| std::net::TcpListener::bind("127.0.0.1:0").ok())
-        .collect();
+    let ephemeral_lo = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<u32>().ok())
+        .unwrap_or(32_768);
+    let (lo, hi) = (10_000u32, ephemeral_lo.clamp(10_000 + 1_000, 65_536));
+    let span = hi - lo;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let seed = std::process::id().wrapping_mul(2_654_435_761) ^ nanos;
+    let mut listeners = Vec::with_capacity(n);
+    let mut k = 0;
+    while listeners.len() < n && k < span {
+        let port = lo + seed.wrapping_add(k) % span;
+        k += 1;
+        if let Ok(port) = u16::try_from(port) {
+            if let Ok(l) = std::net::TcpListener::bind(("127.0.0.1", port)) {
+                listeners.push(l);
+            }
+        }
+    }
+    if listeners.len() < n {
+        // No room below the ephemeral range: let the kernel choose.
+        listeners.extend(
+            (listeners.len()..n).filter_map(|_| std::net::TcpListener::bind("127.0.0.1:0").ok()),
+        );
+    }
     listeners
         .iter()
         .filter_map(|l| l.local_addr().ok().map(|a| a.port()))
@@ -216,5 +246,37 @@ impl Launch {
             &args,
             &self.log_dir.join(format!("{name}.log")),
         )
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// Distinct, bindable, and never in the kernel's ephemeral range (where
+    /// an outgoing connection may take them first).
+    #[test]
+    fn free_ports_are_distinct_bindable_and_below_the_ephemeral_range() {
+        let lo = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+            .ok()
+            .and_then(|s| s.split_whitespace().next()?.parse::<u16>().ok())
+            .unwrap_or(32_768);
+        let ports = free_ports(5);
+        assert_eq!(ports.len(), 5);
+        let distinct: std::collections::BTreeSet<u16> = ports.iter().copied().collect();
+        assert_eq!(distinct.len(), 5, "{ports:?}");
+        assert!(ports.iter().all(|p| (10_000..lo).contains(p)), "{ports:?}");
+        let held: Vec<_> = ports
+            .iter()
+            .map(|p| std::net::TcpListener::bind(("127.0.0.1", *p)).unwrap())
+            .collect();
+        // While they are held, the next call picks others.
+        let more = free_ports(5);
+        assert!(
+            more.iter().all(|p| !ports.contains(p)),
+            "{ports:?} {more:?}"
+        );
+        drop(held);
     }
 }
