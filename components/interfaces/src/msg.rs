@@ -11,6 +11,49 @@ pub const STATE_DIM: usize = 9;
 /// Cartesian state in the paper's order.
 pub type CartState = [f64; STATE_DIM];
 
+/// Reading a `Vec` field with room reserved first: a JSON array gives
+/// serde no length, so a plain `Vec` grows 4 → 8 → 16 elements, one
+/// allocation each. Joint vectors reserve 8 (one allocation up to 8 joints),
+/// a horizon's samples 16 (N = 11 gives 12). Writing is unchanged.
+mod reserve {
+    use std::marker::PhantomData;
+
+    use serde::de::{Deserialize, Deserializer, SeqAccess, Visitor};
+
+    /// Joint vectors (`q`, `qd`, `tau`).
+    pub fn joints<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        d.deserialize_seq(Reserved::<f64>(8, PhantomData))
+    }
+
+    /// A horizon's samples (times, states).
+    pub fn samples<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+        d: D,
+    ) -> Result<Vec<T>, D::Error> {
+        d.deserialize_seq(Reserved::<T>(16, PhantomData))
+    }
+
+    struct Reserved<T>(usize, PhantomData<T>);
+
+    impl<'de, T: Deserialize<'de>> Visitor<'de> for Reserved<T> {
+        type Value = Vec<T>;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an array")
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<T>, A::Error> {
+            // A length the source knows (a parsed value) is trusted up to a
+            // bound, as serde's own `Vec` does.
+            let hint = seq.size_hint().unwrap_or(0).min(4096);
+            let mut v = Vec::with_capacity(hint.max(self.0));
+            while let Some(x) = seq.next_element()? {
+                v.push(x);
+            }
+            Ok(v)
+        }
+    }
+}
+
 /// Kind of horizon the planner publishes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -34,8 +77,10 @@ pub struct Horizon {
     pub goal_id: u64,
     pub kind: HorizonKind,
     /// `t_{k,0} < t_{k,1} < … < t_{k,N}`, N+1 values.
+    #[serde(deserialize_with = "reserve::samples")]
     pub t: Vec<f64>,
     /// `x_{k,i}`, N+1 states.
+    #[serde(deserialize_with = "reserve::samples")]
     pub x: Vec<CartState>,
     /// The orientation plan, when the goal has an orientation (absent
     /// otherwise: the selector then holds the orientation it has).
@@ -55,6 +100,7 @@ pub struct RotationPlan {
     pub origin_xyzw: [f64; 4],
     /// `[φx, φ̇x, φ̈x, φy, φ̇y, φ̈y, φz, φ̇z, φ̈z]` at each `t_{k,i}` (rad, rad/s,
     /// rad/s²); as many as `t`.
+    #[serde(deserialize_with = "reserve::samples")]
     pub x: Vec<CartState>,
 }
 
@@ -182,9 +228,12 @@ pub struct JointState {
     pub t: f64,
     /// Step counter of the simulator; a torque command answers one `seq`.
     pub seq: u64,
+    #[serde(deserialize_with = "reserve::joints")]
     pub q: Vec<f64>,
+    #[serde(deserialize_with = "reserve::joints")]
     pub qd: Vec<f64>,
     /// Torque applied during the last step (after saturation).
+    #[serde(deserialize_with = "reserve::joints")]
     pub tau: Vec<f64>,
     /// Force the environment (holder, pusher) applies on the tip, base frame, N.
     pub interaction_force: [f64; 3],
@@ -200,6 +249,7 @@ pub struct TorqueCommand {
     pub t: f64,
     /// The `JointState::seq` this command was computed from.
     pub seq: u64,
+    #[serde(deserialize_with = "reserve::joints")]
     pub tau: Vec<f64>,
 }
 
