@@ -28,6 +28,26 @@ pub fn dtp_exe() -> PathBuf {
     p
 }
 
+/// Runs `dtp up ARGS --quiet --no-plots --stall-timeout 60 --out DIR` to
+/// its end and returns the summary it printed; panics with its stderr if it
+/// failed.
+pub fn up(args: &[&str], dir: &Path) -> dtp_scenario::Summary {
+    let out = std::process::Command::new(dtp_exe())
+        .arg("up")
+        .args(args)
+        .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--out"])
+        .arg(dir)
+        .output()
+        .expect("run dtp up");
+    assert!(
+        out.status.success(),
+        "dtp up {args:?} failed ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("summary on stdout")
+}
+
 /// A scratch directory under the target dir, fresh for each test.
 pub fn scratch(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("current_exe");

@@ -25,27 +25,7 @@ fn in_process(sc: &Scenario) -> (Summary, dtp_scenario::Trace) {
 #[test]
 fn up_matches_in_process_interrupted() {
     let dir = harness::scratch("up-interrupted");
-    let out = Command::new(harness::dtp_exe())
-        .args([
-            "up",
-            "--scenario",
-            "interrupted",
-            "--quiet",
-            "--no-plots",
-            "--stall-timeout",
-            "60",
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .expect("run dtp up");
-    assert!(
-        out.status.success(),
-        "dtp up failed ({}):\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let up: Summary = serde_json::from_slice(&out.stdout).expect("summary on stdout");
+    let up = harness::up(&["--scenario", "interrupted"], &dir);
     let file: Summary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(up, file);
@@ -257,28 +237,7 @@ fn up_matches_in_process_future_work_scenarios_and_planner_rates() {
 #[test]
 fn realtime_peers_close_the_loop() {
     let dir = harness::scratch("up-realtime");
-    let out = Command::new(harness::dtp_exe())
-        .args([
-            "up",
-            "--scenario",
-            "free",
-            "--realtime",
-            "--until",
-            "4",
-            "--quiet",
-            "--no-plots",
-        ])
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .expect("run dtp up");
-    assert!(
-        out.status.success(),
-        "dtp up --realtime failed ({}):\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+    let s = harness::up(&["--scenario", "free", "--realtime", "--until", "4"], &dir);
     let d0: f64 = (0..3)
         .map(|i| (s.target[i] - s.start[i]).powi(2))
         .sum::<f64>()
@@ -297,32 +256,14 @@ fn realtime_peers_close_the_loop() {
 /// states the selector and the planner act on): in lockstep the four
 /// processes give the default in-process run bit for bit with 320 EE states
 /// per simulated second on the wire (counted in the recording); on the wall
-/// clock the loop closes as well, and no tick goes without a fresh state.
+/// clock the loop closes as well, on about a third of the EE states.
 #[test]
 fn up_with_ee_states_when_used() {
     let up = |name: &str, extra: &[&str]| {
         let dir = harness::scratch(name);
-        let out = Command::new(harness::dtp_exe())
-            .args([
-                "up",
-                "--ee-state",
-                "when-used",
-                "--record",
-                "--quiet",
-                "--no-plots",
-            ])
-            .args(extra)
-            .args(["--stall-timeout", "60", "--out"])
-            .arg(&dir)
-            .output()
-            .expect("run dtp up");
-        assert!(
-            out.status.success(),
-            "dtp up {extra:?} failed ({}):\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let s: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+        let mut args = vec!["--ee-state", "when-used", "--record"];
+        args.extend(extra);
+        let s = harness::up(&args, &dir);
         let rec = dtp_record::read(&dir.join("run.mcap")).unwrap();
         let n = |k: &str| {
             rec.counts
@@ -365,26 +306,7 @@ fn up_with_ee_states_when_used() {
 fn up_matches_in_process_quicker_and_baseline() {
     for (name, scheme) in [("quicker", "proposed"), ("interrupted", "baseline")] {
         let dir = harness::scratch(&format!("up-{name}-{scheme}"));
-        let out = Command::new(harness::dtp_exe())
-            .args([
-                "up",
-                "--scenario",
-                name,
-                "--scheme",
-                scheme,
-                "--quiet",
-                "--no-plots",
-            ])
-            .args(["--stall-timeout", "60", "--out"])
-            .arg(&dir)
-            .output()
-            .expect("run dtp up");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let up: Summary = serde_json::from_slice(&out.stdout).expect("summary");
+        let up = harness::up(&["--scenario", name, "--scheme", scheme], &dir);
         let mut sc = Scenario::builtin(name).unwrap();
         if scheme == "baseline" {
             sc.scheme = dtp_planner::Scheme::Baseline;
