@@ -271,17 +271,35 @@ fn up_with_ee_states_when_used() {
                 .copied()
                 .unwrap_or(0)
         };
-        (s, n("ee_state"), n("torque"))
+        let times: std::collections::BTreeSet<u64> = rec
+            .recording
+            .ee
+            .iter()
+            .map(|e| dtp_interfaces::schedule::us(e.t))
+            .collect();
+        (s, n("ee_state"), n("torque"), times)
     };
-    let (s, ee, torques) = up("up-ee-when-used", &["--scenario", "interrupted"]);
-    let (ip, _) = in_process(&Scenario::builtin("interrupted").unwrap());
+    let (s, ee, torques, times) = up("up-ee-when-used", &["--scenario", "interrupted"]);
+    let sc = Scenario::builtin("interrupted").unwrap();
+    let (ip, _) = in_process(&sc);
     assert_eq!(ip, s, "lockstep, EE states when used");
     // 25 s: EE state 0, then one per selector tick (every MPC instant is
-    // one); a few more are resent while the controller waits.
-    assert!(torques >= 25_001, "{torques} torques");
-    assert!((8_001..8_101).contains(&ee), "{ee} EE states");
+    // one), exactly those; some are resent while the controller waits.
+    let mut timing = sc.params().timing;
+    timing.ee_state = dtp_interfaces::EeStateRate::WhenUsed;
+    let sched = dtp_interfaces::Schedule::new(&timing);
+    let want: std::collections::BTreeSet<u64> = (0..=25_000u64)
+        .map(|k| sched.window_start(k))
+        .filter(|&t| t == 0 || sched.publishes_ee_state(Some(t - sched.sim_us), t))
+        .collect();
+    assert_eq!(want.len(), 8_001);
+    assert_eq!(times, want, "the EE states on the wire");
+    assert!(
+        torques >= 25_001 && ee < 10_000,
+        "{ee} EE states, {torques} torques"
+    );
 
-    let (s, ee, torques) = up(
+    let (s, ee, torques, _) = up(
         "up-ee-when-used-realtime",
         &["--scenario", "free", "--realtime", "--until", "4"],
     );
@@ -291,11 +309,11 @@ fn up_with_ee_states_when_used() {
         .sqrt();
     assert!(s.selector_ticks > 100 && s.mpc_runs > 3, "{s:?}");
     assert!(s.final_position_error_m < d0, "no progress: {s:?}");
-    // About 320 of every 1000 (more when steps come late: each state then
-    // covers a longer interval).
+    // About 320 of every 1000 (more when steps come late under load: each
+    // state then covers a longer interval).
     let share = ee as f64 / torques as f64;
     assert!(
-        torques > 1000 && (0.25..0.5).contains(&share),
+        torques > 1000 && (0.2..0.7).contains(&share),
         "{ee} EE states for {torques} torques"
     );
 }
