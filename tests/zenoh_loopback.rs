@@ -289,8 +289,8 @@ fn up_with_ee_states_when_used() {
     timing.ee_state = dtp_interfaces::EeStateRate::WhenUsed;
     let sched = dtp_interfaces::Schedule::new(&timing);
     let want: std::collections::BTreeSet<u64> = (0..=25_000u64)
+        .filter(|&k| sched.publishes_step(k))
         .map(|k| sched.window_start(k))
-        .filter(|&t| t == 0 || sched.publishes_ee_state(Some(t - sched.sim_us), t))
         .collect();
     assert_eq!(want.len(), 8_001);
     assert_eq!(times, want, "the EE states on the wire");

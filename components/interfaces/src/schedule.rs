@@ -441,7 +441,7 @@ impl Schedule {
 
     /// Lockstep: whether EE state `k` is published (the previous being
     /// `k − 1`).
-    fn publishes_step(&self, k: u64) -> bool {
+    pub fn publishes_step(&self, k: u64) -> bool {
         k == 0 || self.publishes_ee_state(Some(self.window_start(k - 1)), self.window_start(k))
     }
 

@@ -5,7 +5,6 @@
 //! instead of 1000.
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
-use dtp_interfaces::schedule::us;
 use dtp_interfaces::{EeStateRate, Schedule};
 use dtp_scenario::runner::{scenario_machines, Bus};
 use dtp_scenario::{trace_from_lockstep, PlantKind, Recording, Scenario};
@@ -50,11 +49,7 @@ fn ee_states_when_used_leave_the_lockstep_run_unchanged_bit_for_bit() {
         let named: Vec<_> = every
             .ee
             .iter()
-            .filter(|e| {
-                let t = us(e.t);
-                let prev = t.checked_sub(sched.sim_us);
-                sched_used.publishes_ee_state(prev, t)
-            })
+            .filter(|e| sched_used.publishes_step(sched.step_of(e.t)))
             .copied()
             .collect();
         assert_eq!(used.ee, named, "{what}: the EE states when used");

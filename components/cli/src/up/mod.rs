@@ -105,8 +105,8 @@ pub struct Args {
     /// Which EE states the controller publishes: every plant step (1 kHz,
     /// the default) or only those the selector and the planner act on (320
     /// per second; a fifth less CPU for the arm, README, Performance).
-    /// Overrides the scenario's `rates.ee_state` (and `--params`'
-    /// `timing.ee_state`).
+    /// Overrides the scenario's `rates.ee_state` (`timing.ee_state` of the
+    /// peers' parameters, also with `--params`).
     #[arg(long, value_name = "RATE")]
     pub ee_state: Option<EeStateArg>,
 }
@@ -172,9 +172,6 @@ fn up(a: &Args) -> anyhow::Result<()> {
     }
     if a.planner_hz.is_some() || a.planner_delay.is_some() {
         sc = crate::scenario_cmd::with_rates(&sc, a.planner_hz, a.planner_delay).map_err(bad)?;
-    }
-    if let Some(e) = a.ee_state {
-        sc.rates.ee_state = e.into();
     }
     let mut params = match &a.params {
         Some(p) => Params::load(p).map_err(|e| bad(e.to_string()))?,
