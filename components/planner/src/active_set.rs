@@ -303,8 +303,24 @@ impl DualActiveSet {
             return Outcome::Singular;
         }
         // Optimum on the working set; drop rows until it is dual feasible.
+        let mut first = true;
         loop {
             self.optimum_on_working_set(qp);
+            let guessed = qp.neq..self.act.len();
+            if first && !guessed.is_empty() && guessed.clone().all(|k| self.mult[k] < 0.0) {
+                // Every guessed row has the wrong sign: the guess (another
+                // motion's active set, after a new goal) says nothing about
+                // this problem. Start from the equalities, as a new solver
+                // would, rather than drop the rows one at a time.
+                self.jt.copy_from_slice(&self.jt0);
+                if !self.start(qp, std::iter::empty()) {
+                    return Outcome::Singular;
+                }
+                self.steps += 1;
+                first = false;
+                continue;
+            }
+            first = false;
             let worst = (qp.neq..self.act.len())
                 .filter(|&k| self.mult[k] < 0.0)
                 .min_by(|&a, &b| self.mult[a].total_cmp(&self.mult[b]));

@@ -253,6 +253,35 @@ fn warm_starts_give_the_cold_answer_bit_for_bit() {
     }
 }
 
+#[test]
+fn a_new_motion_after_the_last_horizon_costs_a_cold_solve() {
+    // After a set's last horizon, its first (as after a new goal: another
+    // motion's active set is the guess). Where every guessed row has the
+    // wrong sign the method starts from the equalities: the cold answer bit
+    // for bit, in the cold steps plus at most one restart per axis. (Dropping
+    // the rows one at a time took 19 steps on jerk_limited, 10 on
+    // acceleration_limited, against 4 cold.)
+    for set in cases::all() {
+        let cold = answer(
+            &mut solver(set.limits, Methods::default()),
+            &set.problems[0],
+        );
+        let mut s = solver(set.limits, Methods::default());
+        for pb in &set.problems {
+            answer(&mut s, pb);
+        }
+        let again = answer(&mut s, &set.problems[0]);
+        assert_eq!(again.0.status, SolveStatus::Solved);
+        assert!(again.1 == cold.1, "{}: not the cold answer", set.name);
+        let (warm_steps, cold_steps) = (again.0.active_set_steps, cold.0.active_set_steps);
+        assert!(
+            warm_steps <= cold_steps + 3,
+            "{}: {warm_steps} steps against {cold_steps} cold",
+            set.name
+        );
+    }
+}
+
 /// Peak |p|, |v|, |a| over i = 1…N−1 and |u| of each axis at the optimum
 /// without bounds.
 fn natural_peaks(pb: &HorizonProblem) -> [[f64; 4]; 3] {
