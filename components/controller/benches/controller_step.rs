@@ -1,5 +1,5 @@
 //! Controller step (FK, J, M, Λ⁻¹, double diagonalisation, h(q, q̇)) and
-//! measurement alone, on the shipped arm near home.
+//! measurement alone, on the shipped arm moving near home.
 use criterion::{criterion_group, criterion_main, Criterion};
 use dtp_controller::{Controller, ControllerConfig, MomentumObserver, ObserverConfig};
 use dtp_interfaces::{JointState, Reference};
@@ -24,6 +24,22 @@ fn latency_report(name: &str, mut f: impl FnMut()) {
         ns[n * 99 / 100] as f64 / 1e3,
         ns[n - 1] as f64 / 1e3
     );
+}
+
+/// The next millisecond's joint state: the arm moves at `qd` and turns back
+/// every second, so the forward kinematics (cached for the same q) and the
+/// damping's warm-started decomposition see a moving arm, as in a run.
+fn advance(js: &mut JointState) {
+    js.t += 0.001;
+    js.seq += 1;
+    if js.seq.is_multiple_of(1000) {
+        for v in js.qd.iter_mut() {
+            *v = -*v;
+        }
+    }
+    for (q, v) in js.q.iter_mut().zip(&js.qd) {
+        *q += v * 0.001;
+    }
 }
 
 const ARM_URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../urdf/dtp_arm6.urdf");
@@ -56,14 +72,14 @@ fn bench(c: &mut Criterion) {
     let mut tau = [0.0; 6];
     c.bench_function("controller_step", |b| {
         b.iter(|| {
-            js.t += 0.001;
+            advance(&mut js);
             ctl.step(black_box(&js), black_box(&reference), &mut tau)
                 .map(|e| e.position[0])
                 .ok()
         })
     });
     latency_report("controller_step", || {
-        js.t += 0.001;
+        advance(&mut js);
         black_box(
             ctl.step(black_box(&js), black_box(&reference), &mut tau)
                 .ok(),
@@ -71,7 +87,7 @@ fn bench(c: &mut Criterion) {
     });
     c.bench_function("controller_measure", |b| {
         b.iter(|| {
-            js.t += 0.001;
+            advance(&mut js);
             ctl.measure(black_box(&js)).map(|e| e.position[0]).ok()
         })
     });
@@ -88,7 +104,7 @@ fn bench(c: &mut Criterion) {
     };
     c.bench_function("controller_step_feed_forward", |b| {
         b.iter(|| {
-            js.t += 0.001;
+            advance(&mut js);
             ctl_ff
                 .step(black_box(&js), black_box(&moving), &mut tau)
                 .map(|e| e.position[0])
@@ -96,7 +112,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     latency_report("controller_step_feed_forward", || {
-        js.t += 0.001;
+        advance(&mut js);
         black_box(
             ctl_ff
                 .step(black_box(&js), black_box(&moving), &mut tau)
