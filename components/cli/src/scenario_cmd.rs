@@ -218,9 +218,10 @@ pub fn run(a: Args) -> i32 {
         }
     };
     if !quiet {
+        let w = wall.elapsed().as_secs_f64();
         eprintln!(
-            "\r  done: {total:.1} s simulated in {:.2} s wall",
-            wall.elapsed().as_secs_f64()
+            "\r  done: {total:.1} s simulated in {w:.3} s wall ({:.0}x real time)",
+            total / w
         );
     }
     match dtp_scenario::report(&out, &trace, !a.no_plots) {

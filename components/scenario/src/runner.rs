@@ -51,6 +51,10 @@ pub struct Bus {
     /// Every log line, in order.
     pub log: Vec<LogLine>,
     next_query: u64,
+    /// Emptied action buffers, reused (a delivery inside a delivery takes
+    /// another), and the recipients of the message being delivered.
+    spare: Vec<Vec<Action>>,
+    to: Vec<usize>,
 }
 
 impl Bus {
@@ -68,18 +72,21 @@ impl Bus {
             recording: Recording::default(),
             log: Vec::new(),
             next_query: 1,
+            spare: Vec::new(),
+            to: Vec::new(),
         }
     }
 
     /// Delivers `ev` to node `i` and performs its actions.
     fn deliver(&mut self, i: usize, ev: Event) {
-        let mut out = Vec::new();
+        let mut out = self.spare.pop().unwrap_or_default();
         self.nodes[i].handle(0.0, ev, &mut out);
-        self.perform(i, out);
+        self.perform(i, &mut out);
+        self.spare.push(out);
     }
 
-    fn perform(&mut self, i: usize, out: Vec<Action>) {
-        for a in out {
+    fn perform(&mut self, i: usize, out: &mut Vec<Action>) {
+        for a in out.drain(..) {
             match a {
                 Action::Publish(m) => {
                     self.recording.record(&m);
@@ -126,7 +133,7 @@ impl Bus {
                     other => rest.push(other),
                 }
             }
-            self.perform(j, rest);
+            self.perform(j, &mut rest);
         }
         replies
     }
@@ -141,14 +148,18 @@ impl Bus {
             if let Msg::JointState(js) = &m {
                 on_joint(js.t);
             }
-            let t = m.topic().index();
-            for k in 0..self.subs[t].len() {
-                let j = self.subs[t][k];
-                // As on zenoh: a machine never hears its own messages.
-                if j != from {
+            // As on zenoh: a machine never hears its own messages.
+            let mut to = std::mem::take(&mut self.to);
+            to.clear();
+            to.extend(self.subs[m.topic().index()].iter().filter(|j| **j != from));
+            // Copies for all but the last recipient, which takes the message.
+            if let Some((&last, rest)) = to.split_last() {
+                for &j in rest {
                     self.deliver(j, Event::Message(m.clone()));
                 }
+                self.deliver(last, Event::Message(m));
             }
+            self.to = to;
         }
     }
 }
