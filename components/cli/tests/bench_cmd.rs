@@ -107,6 +107,7 @@ fn quick_bench_writes_a_complete_table() {
         "cpu.controller",
         "cpu.sim",
         "cpu.observer",
+        "scenario.in_process",
     ] {
         want.push(id.into());
     }
@@ -132,9 +133,23 @@ fn quick_bench_writes_a_complete_table() {
         "codec.JointState.decode",
         "loop.rtt",
         "cpu.arm",
+        "scenario.in_process",
     ] {
         assert!(row(id)["stats"].is_object(), "{id}: {}", row(id)["skipped"]);
     }
+    // The in-process run's real-time factor is its simulated time over the
+    // median wall time (3 runs in --quick).
+    let sc = row("scenario.in_process");
+    let (p50, n) = (
+        sc["stats"]["p50"].as_f64().unwrap(),
+        sc["stats"]["n"].as_u64().unwrap(),
+    );
+    assert_eq!(n, 3);
+    let factor = sc["extra"]["real_time_factor_at_p50"].as_f64().unwrap();
+    assert!(
+        (factor - 25.0 / p50).abs() <= 1e-9 * factor,
+        "{factor} vs 25 / {p50}"
+    );
     assert!(row("codec.JointState.decode")["extra"]["allocations_per_message"].is_number());
     // A comparison whose both rows have numbers has its ratio.
     for (id, against) in [

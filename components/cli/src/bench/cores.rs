@@ -2,7 +2,9 @@
 //! mass matrix, each call timed inside one closed loop of the shipped arm
 //! (sim at 1 kHz, controller at 1 kHz, selector at 320 Hz on the paper's
 //! free motion), so the states are the ones the peers see. The same states
-//! go to Pinocchio (`pin.aba`, `pin.crba`) for the anchors.
+//! go to Pinocchio (`pin.aba`, `pin.crba`) for the anchors. And the whole
+//! arm scenario in one process ([`in_process`]), the four machines in
+//! simulated time, as `dtp scenario interrupted` runs it.
 
 use anyhow::Context;
 use dtp_controller::Controller;
@@ -208,4 +210,34 @@ pub fn anchor_rows(m: &Measured, answer: Result<&Value, &str>) -> Vec<Row> {
         });
     }
     out
+}
+
+/// `interrupted` on the arm in one process, `runs` times: the wall time of
+/// each run (what `dtp scenario` prints: the machines and the trace, not the
+/// report), and the real-time factor at the median.
+pub fn in_process(runs: usize) -> Row {
+    let row = Row::new(
+        "scenario.in_process",
+        "cores",
+        "in-process arm scenario (interrupted, 25 s simulated): wall time",
+    )
+    .unit("s");
+    let Some(sc) = dtp_scenario::Scenario::builtin("interrupted") else {
+        return row.skip("no built-in interrupted scenario");
+    };
+    let mut wall = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = std::time::Instant::now();
+        if let Err(e) = dtp_scenario::run(&sc, dtp_scenario::PlantKind::Arm, |_| {}) {
+            return row.skip(format!("the run failed: {e}"));
+        }
+        wall.push(t.elapsed().as_secs_f64());
+    }
+    let mut sorted = wall.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    row.samples(wall).extra(json!({
+        "simulated_s": sc.run_time,
+        "real_time_factor_at_p50": sc.run_time / median,
+    }))
 }

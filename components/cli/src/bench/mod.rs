@@ -9,7 +9,7 @@
 //!   same QPs through Clarabel's and cvxpy's Python APIs;
 //! - `cores` ([`cores`]): selector tick, controller step, sim step, ABA and
 //!   CRBA in one closed loop, and Pinocchio's `aba`/`crba` on the same URDF
-//!   and states;
+//!   and states; the in-process arm scenario's wall time;
 //! - `codec` ([`codec`]): encode/decode per message type with allocations;
 //! - `loop` ([`net`]): the 1 kHz loop over zenoh against a bare ping-pong;
 //! - `cpu` ([`cpu`]): CPU per peer and for the observer of `dtp up --realtime`;
@@ -232,6 +232,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
             let ans = anchors(&py, &work, &job);
             rows.extend(m.rows.iter().cloned());
             rows.extend(cores::anchor_rows(&m, ans.as_ref().map_err(String::as_str)));
+            rows.push(cores::in_process(if q { 3 } else { 9 }));
         }
         msgs = m.msgs;
     }
@@ -385,6 +386,9 @@ fn extra_note(r: &Row) -> String {
         if let Some(n) = e["unsolved"].as_u64().filter(|n| *n > 0) {
             v.push(format!("{n} unsolved"));
         }
+    }
+    if let Some(x) = e["real_time_factor_at_p50"].as_f64() {
+        v.push(format!("{x:.0}× real time at the p50"));
     }
     if let Some(d) = e["max_abs_qdd_difference_to_dtp"].as_f64() {
         v.push(format!("|qdd − dtp's| ≤ {d:.1e}"));
