@@ -349,6 +349,16 @@ fn mtls_between_two_hosts() {
     .unwrap();
     assert_eq!(last.seq, 4000);
     drop(procs);
+    // EE states lost between the hosts (the planner bridges them, see
+    // planner/src/peer.rs): said, so a difference below has its cause.
+    let planner_log = std::fs::read_to_string(dir.join("planner.log")).unwrap_or_default();
+    let lost: Vec<&str> = planner_log
+        .lines()
+        .filter(|l| l.contains("never arrived"))
+        .collect();
+    if !lost.is_empty() {
+        eprintln!("EE states lost between the hosts:\n{}", lost.join("\n"));
+    }
 
     // The same run on loopback, plain tcp, ends in the same state, bit for bit.
     let ldir = harness::scratch("tls-netns-loopback");
@@ -360,6 +370,6 @@ fn mtls_between_two_hosts() {
     run.wait_until(4.0, Duration::from_secs(120));
     let rec = run.finish_at(4.0);
     let here = rec.joints.get(&4000).expect("joint state 4000");
-    assert_eq!(here.q, last.q);
-    assert_eq!(here.qd, last.qd);
+    assert_eq!(here.q, last.q, "lost on the way: {lost:?}");
+    assert_eq!(here.qd, last.qd, "lost on the way: {lost:?}");
 }

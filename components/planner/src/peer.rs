@@ -24,9 +24,17 @@
 //! - **Safety** (wall clock): the planner never plans from a stale EE state
 //!   (older than `ee_timeout`) or lock state (older than `lock_timeout`):
 //!   the run is reported `skipped` and the last horizon stays in force.
-//! - **Lockstep hygiene**: an EE state off the step grid or more than one
-//!   window ahead of the newest, a lock state off the selector's grid or far
-//!   ahead: dropped and counted, never waited for.
+//! - **Lost EE states** (lockstep): the chain only ever resends its newest
+//!   EE state, so a state lost on a link would stall the run behind it.
+//!   States more than one window ahead of the newest are kept (in order, up
+//!   to 1 s ahead), not used; when the chain stalls on a run of ours and
+//!   repeats its step, the lost windows are bridged (logged, each MPC
+//!   instant in them reported `missed`) and the kept states processed: the
+//!   very same run when the lost windows hold no instant. Not over a
+//!   scripted goal due in them.
+//! - **Lockstep hygiene**: an EE state off the step grid or further ahead
+//!   than that, a lock state off the selector's grid or far ahead: dropped
+//!   and counted, never waited for.
 //! - **Restart**: at start the machine asks the selector for its newest
 //!   lock state and the active goal. Horizon ids then continue after the
 //!   selector's newest one, and the active goal is resumed with its final
@@ -189,11 +197,30 @@ pub struct PlannerMachine {
     lock_at: Option<f64>,
     /// Lockstep: the newest window seen.
     max_k: Option<u64>,
+    /// Lockstep: EE states that arrived ahead of the next window, in order
+    /// ([`Self::on_ee_ahead`]; room for [`MAX_GAP_S`] of them, allocated up
+    /// front).
+    ahead: VecDeque<EeState>,
     health: HealthMonitor,
 }
 
 /// Lock states kept for the runs to come (only recent ticks are needed).
 const LOCKS_KEPT: usize = 256;
+/// Lockstep: how far ahead of the next window an EE state is kept (for a
+/// run of states lost on the way: `PlannerMachine::on_ee_ahead`), s; a state
+/// further ahead is refused as out of step.
+const MAX_GAP_S: f64 = 1.0;
+
+/// EE states in [`MAX_GAP_S`] at the plant's rate, at most 2048 (400 kB;
+/// a faster plant keeps less than a second).
+fn ahead_room(timing: &Timing) -> usize {
+    let n = (MAX_GAP_S / timing.dt).ceil();
+    if n.is_finite() && n >= 0.0 {
+        (n as usize + 2).min(2048)
+    } else {
+        2048
+    }
+}
 
 impl PlannerMachine {
     /// A machine around `core`; scripted goals are sorted by time.
@@ -234,6 +261,7 @@ impl PlannerMachine {
             ee_at: 0.0,
             lock_at: None,
             max_k: None,
+            ahead: VecDeque::with_capacity(ahead_room(timing)),
             health: HealthMonitor::new("planner", safety.health_period),
         }
     }
@@ -464,13 +492,27 @@ impl PlannerMachine {
         }
         let k = self.sched.step_of(ee.t);
         let on_grid = (ee.t - k as f64 * self.sched.dt()).abs() <= 1e-9 && ee.t >= 0.0;
-        if !on_grid
-            || self
-                .max_k
-                .is_some_and(|m| k > self.sched.next_ee_state_after(m))
-        {
+        if !on_grid {
             self.health.dropped(DropReason::OutOfStep);
             return;
+        }
+        let gap = self
+            .max_k
+            .map(|m| self.sched.next_ee_state_after(m))
+            .filter(|next| k > *next);
+        if let Some(next) = gap {
+            self.on_ee_ahead(now, next, ee, k, out);
+            return;
+        }
+        // States kept from ahead of a gap that has filled since: the ones
+        // that arrived in order win.
+        while self
+            .ahead
+            .front()
+            .is_some_and(|e| self.sched.step_of(e.t) <= k)
+        {
+            self.ahead.pop_front();
+            self.health.dropped(DropReason::OutOfStep);
         }
         self.max_k = Some(self.max_k.map_or(k, |m| m.max(k)));
         self.latest_ee = Some(ee);
@@ -538,6 +580,86 @@ impl PlannerMachine {
             out: Vec::new(),
         });
         self.advance(now, out);
+    }
+
+    /// Lockstep: EE state `k` is ahead of the next window `next` — a
+    /// stranger's message, or the chain's newest state after some were lost
+    /// on the way here (the chain only ever resends its newest state, so
+    /// waiting for them would stall the run). It is kept, in order, up to
+    /// [`MAX_GAP_S`] ahead. Seen again, it is the stalled chain repeating
+    /// its step: the windows before the first kept state are bridged and the
+    /// kept states processed in order.
+    fn on_ee_ahead(&mut self, now: f64, next: u64, ee: EeState, k: u64, out: &mut Vec<Action>) {
+        if secs(self.sched.window_start(k) - self.sched.window_start(next)) > MAX_GAP_S {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        }
+        // Kept states newer than this one were not the chain's (it sends in
+        // order): dropped.
+        while self
+            .ahead
+            .back()
+            .is_some_and(|e| self.sched.step_of(e.t) > k)
+        {
+            self.ahead.pop_back();
+            self.health.dropped(DropReason::OutOfStep);
+        }
+        let newest = self.ahead.back().map(|e| self.sched.step_of(e.t));
+        if newest != Some(k) {
+            if self.ahead.len() < self.ahead.capacity() {
+                self.ahead.push_back(ee);
+            } else {
+                self.health.dropped(DropReason::OutOfStep);
+            }
+            return;
+        }
+        // The chain repeats its step: bridge every hole, oldest first.
+        while let Some(e) = self.ahead.pop_front() {
+            let j = self.sched.step_of(e.t);
+            let next = self.max_k.map_or(j, |m| self.sched.next_ee_state_after(m));
+            if j > next && !self.bridge_gap(next, j, out) {
+                self.health.dropped(DropReason::OutOfStep);
+                continue;
+            }
+            self.on_ee(now, e, out);
+        }
+    }
+
+    /// Lockstep: the EE states of windows `from..k` never arrived and state
+    /// `k` is here (from [`Self::on_ee_ahead`]). Their MPC instants are
+    /// reported missed, as a late join does, so the selector does not wait
+    /// for them, and `k` becomes the next window. Refused (`false`) over a
+    /// scripted goal due in them.
+    fn bridge_gap(&mut self, from: u64, k: u64, out: &mut Vec<Action>) -> bool {
+        let lo = self.sched.window_start(k);
+        let goal_skipped = self
+            .goals
+            .iter()
+            .zip(&self.goal_done)
+            .any(|(g, done)| !done && us(g.t) <= lo);
+        if goal_skipped {
+            return false;
+        }
+        let mut missed = Vec::new();
+        for j in from..k {
+            self.sched.each_planner_instant(j, |p| missed.push(p));
+        }
+        out.push(Action::warn(format!(
+            "the EE states of t = {} to {} s never arrived: continuing with t = {} s \
+             ({} MPC instants reported missed)",
+            secs(self.sched.window_start(from)),
+            secs(self.sched.window_start(k - 1)),
+            secs(lo),
+            missed.len()
+        )));
+        for p in missed {
+            Self::publish(
+                out,
+                Msg::PlannerStatus(self.status(secs(p), RunStatus::Missed)),
+            );
+        }
+        self.max_k = Some(k - 1);
+        true
     }
 
     fn on_lock(&mut self, now: f64, l: LockState, out: &mut Vec<Action>) {
