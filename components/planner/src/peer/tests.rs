@@ -440,17 +440,22 @@ fn lockstep_drops_messages_that_cannot_belong_to_the_current_step() {
 
 /// Lockstep EE states 0..=`last` but `lost`, with the selector's lock states
 /// (320 Hz ticks and the instants), as the chain delivers them, state
-/// `repeat` twice (a stalled chain repeating its step): what the planner
-/// published, and its drops.
+/// `repeat` twice (a stalled chain repeating its step) and a stranger's
+/// state `s` just before state `k` for each `(k, s)` of `strangers`: what
+/// the planner published, and its drops.
 fn lockstep_run(
     goals: &[ScheduledGoal],
     last: u64,
     lost: std::ops::Range<u64>,
     repeat: Option<u64>,
+    strangers: &[(u64, u64)],
 ) -> (Vec<Msg>, dtp_interfaces::Drops) {
     let mut m = machine(TimeMode::Sim, goals);
     let mut all = Vec::new();
     for k in 0..=last {
+        for (_, s) in strangers.iter().filter(|(at, _)| *at == k) {
+            feed(&mut m, Msg::EeState(ee(*s)));
+        }
         if !lost.contains(&k) {
             all.extend(feed(&mut m, Msg::EeState(ee(k))));
             if repeat == Some(k) {
@@ -476,77 +481,46 @@ fn outcome_at(out: &[Msg], t_us: u64) -> Option<RunStatus> {
 
 #[test]
 fn lockstep_bridges_lost_ee_states_once_the_chain_repeats_and_reports_the_instants_missed() {
-    let (clean, drops) = lockstep_run(&[GOAL], 450, 0..0, None);
+    let (clean, drops) = lockstep_run(&[GOAL], 450, 0..0, None, &[]);
     assert_eq!(drops.total(), 0);
     assert_eq!(horizons(&clean).len(), 3, "runs at 0, 0.2 and 0.4 s");
     // States lost: the later ones are kept, not used (a state ahead of the
     // next window, seen once, may be a stranger's), so nothing more is
     // planned.
-    let (got, _) = lockstep_run(&[GOAL], 450, 150..153, None);
+    let (got, _) = lockstep_run(&[GOAL], 450, 150..153, None, &[]);
     assert_eq!(horizons(&got).len(), 1);
     // The chain stalls where the selector waits on the planner (at the
     // instant 0.2 s plus the latency) and repeats its step: the lost windows
     // hold no instant, so the kept states give the very same run.
-    let (got, drops) = lockstep_run(&[GOAL], 450, 150..153, Some(215));
+    let (got, drops) = lockstep_run(&[GOAL], 450, 150..153, Some(215), &[]);
     assert_eq!(got, clean);
     assert_eq!(drops.total(), 0);
     // The state of the window holding the instant 0.2 s lost too: that
     // instant is reported missed, the run goes on and plans at 0.4 s.
-    let (got, drops) = lockstep_run(&[GOAL], 450, 150..200, Some(215));
+    let (got, drops) = lockstep_run(&[GOAL], 450, 150..200, Some(215), &[]);
     assert_eq!(outcome_at(&clean, 200_000), Some(RunStatus::Solved));
     assert_eq!(outcome_at(&got, 200_000), Some(RunStatus::Missed));
     assert_eq!(outcome_at(&got, 400_000), Some(RunStatus::Solved));
     assert_eq!(drops.total(), 0);
     // More than a second of states lost: refused however often seen (a
     // state from another run, not a gap).
-    let (got, drops) = lockstep_run(&[GOAL], 1250, 100..1150, Some(1150));
+    let (got, drops) = lockstep_run(&[GOAL], 1250, 100..1150, Some(1150), &[]);
     assert_eq!(outcome_at(&got, 200_000), None);
     assert!(drops.out_of_step >= 102, "{drops:?}");
     // A scripted goal falls in the lost windows: refused, not planned from
     // elsewhere.
     let late = ScheduledGoal { t: 0.151, ..GOAL };
-    let (got, drops) = lockstep_run(&[late], 450, 150..153, Some(215));
+    let (got, drops) = lockstep_run(&[late], 450, 150..153, Some(215), &[]);
     assert!(horizons(&got).is_empty());
     assert!(drops.out_of_step > 0);
     // A stranger's state ahead, seen once, then the chain's own: dropped and
     // counted, the same run.
-    let mut m = machine(TimeMode::Sim, &[GOAL]);
-    let mut all = Vec::new();
-    for k in 0..=450u64 {
-        if k == 100 {
-            feed(&mut m, Msg::EeState(ee(130)));
-        }
-        all.extend(feed(&mut m, Msg::EeState(ee(k))));
-        let t_us = k * 1000;
-        for tick in [t_us, t_us + 1000] {
-            if tick % 3125 == 0 || tick % 200_000 == 0 {
-                all.extend(feed(&mut m, Msg::Lock(lock(tick, 1))));
-            }
-        }
-    }
-    assert_eq!(all, clean);
-    assert_eq!(m.health.report(0.0).dropped.out_of_step, 1);
+    let (got, drops) = lockstep_run(&[GOAL], 450, 0..0, None, &[(100, 130)]);
+    assert_eq!(got, clean);
+    assert_eq!(drops.out_of_step, 1);
     // A stranger's state far ahead, then states lost and the chain stalled:
     // the chain's kept states replace the stranger's, and the run recovers.
-    let mut m = machine(TimeMode::Sim, &[GOAL]);
-    let mut all = Vec::new();
-    for k in 0..=450u64 {
-        if k == 100 {
-            feed(&mut m, Msg::EeState(ee(600)));
-        }
-        if !(150..153).contains(&k) {
-            all.extend(feed(&mut m, Msg::EeState(ee(k))));
-            if k == 215 {
-                all.extend(feed(&mut m, Msg::EeState(ee(k))));
-            }
-        }
-        let t_us = k * 1000;
-        for tick in [t_us, t_us + 1000] {
-            if tick % 3125 == 0 || tick % 200_000 == 0 {
-                all.extend(feed(&mut m, Msg::Lock(lock(tick, 1))));
-            }
-        }
-    }
-    assert_eq!(all, clean);
-    assert_eq!(m.health.report(0.0).dropped.out_of_step, 1);
+    let (got, drops) = lockstep_run(&[GOAL], 450, 150..153, Some(215), &[(100, 600)]);
+    assert_eq!(got, clean);
+    assert_eq!(drops.out_of_step, 1);
 }
