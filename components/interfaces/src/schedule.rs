@@ -520,8 +520,21 @@ impl Schedule {
 
     /// Calls `f` with each planner instant of the window of EE state `k`, in order.
     pub fn each_planner_instant(&self, k: u64, f: impl FnMut(u64)) {
-        let lo = k * self.sim_us;
-        multiples_in(self.mpc_us, lo, lo + self.sim_us, k == 0, f)
+        self.each_planner_instant_in(k, k + 1, f)
+    }
+
+    /// Calls `f` with each planner instant of the windows `from..to` (of EE
+    /// states `from` to `to − 1`), in order.
+    pub fn each_planner_instant_in(&self, from: u64, to: u64, f: impl FnMut(u64)) {
+        if from < to {
+            multiples_in(
+                self.mpc_us,
+                from * self.sim_us,
+                to * self.sim_us,
+                from == 0,
+                f,
+            )
+        }
     }
 
     /// The window `k` an instant belongs to.
@@ -642,6 +655,24 @@ mod tests {
         let expect: Vec<u64> = (0..=640).map(|j| j * 3125).collect();
         assert_eq!(all, expect);
         assert_eq!(runs, (0..=10).map(|j| j * 200_000).collect::<Vec<_>>());
+        // Over a run of windows: the same instants; the one at 1 s belongs
+        // to the window of EE state 999, (0.999, 1] s.
+        let between = |from, to| {
+            let mut v = Vec::new();
+            s.each_planner_instant_in(from, to, |p| v.push(p));
+            v
+        };
+        assert_eq!(between(0, 2000), runs);
+        assert_eq!(
+            between(0, 1000),
+            (0..=5).map(|j| j * 200_000).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            between(1000, 2000),
+            (6..=10).map(|j| j * 200_000).collect::<Vec<_>>()
+        );
+        assert_eq!(between(999, 1000), vec![1_000_000]);
+        assert!(between(5, 5).is_empty() && between(1, 199).is_empty());
         assert_eq!(ticks(&s, 0), vec![0]);
         assert_eq!(ticks(&s, 3), vec![3125]);
     }

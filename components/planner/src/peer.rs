@@ -521,16 +521,8 @@ impl PlannerMachine {
         let hi = lo + self.sched.sim_us;
         if self.joined.is_none() && k > 0 {
             // We missed the first windows (started late, restarted, or lost
-            // EE state 0): say so for every MPC instant before us, so the
-            // selector does not wait for their outcomes.
-            let mut p = 0;
-            while p < lo {
-                Self::publish(
-                    out,
-                    Msg::PlannerStatus(self.status(secs(p), RunStatus::Missed)),
-                );
-                p += self.sched.mpc_us;
-            }
+            // EE state 0).
+            self.report_missed(0, k, out);
         }
         self.joined.get_or_insert(lo);
         if let Some((d, outcomes)) = &self.done {
@@ -627,9 +619,8 @@ impl PlannerMachine {
 
     /// Lockstep: the EE states of windows `from..k` never arrived and state
     /// `k` is here (from [`Self::on_ee_ahead`]). Their MPC instants are
-    /// reported missed, as a late join does, so the selector does not wait
-    /// for them, and `k` becomes the next window. Refused (`false`) over a
-    /// scripted goal due in them.
+    /// reported missed, as on a late join, and `k` becomes the next window.
+    /// Refused (`false`) over a scripted goal due in them.
     fn bridge_gap(&mut self, from: u64, k: u64, out: &mut Vec<Action>) -> bool {
         let lo = self.sched.window_start(k);
         let goal_skipped = self
@@ -640,26 +631,32 @@ impl PlannerMachine {
         if goal_skipped {
             return false;
         }
-        let mut missed = Vec::new();
-        for j in from..k {
-            self.sched.each_planner_instant(j, |p| missed.push(p));
-        }
+        let missed = self.report_missed(from, k, out);
         out.push(Action::warn(format!(
             "the EE states of t = {} to {} s never arrived: continuing with t = {} s \
-             ({} MPC instants reported missed)",
+             ({missed} MPC instants reported missed)",
             secs(self.sched.window_start(from)),
             secs(self.sched.window_start(k - 1)),
             secs(lo),
-            missed.len()
         )));
-        for p in missed {
+        self.max_k = Some(k - 1);
+        true
+    }
+
+    /// Lockstep: reports every MPC instant of the windows `from..k` (whose
+    /// EE states never reached us: a late join, or states lost on the way)
+    /// missed, so the selector does not wait for their outcomes; returns how
+    /// many.
+    fn report_missed(&self, from: u64, k: u64, out: &mut Vec<Action>) -> usize {
+        let mut n = 0;
+        self.sched.each_planner_instant_in(from, k, |p| {
             Self::publish(
                 out,
                 Msg::PlannerStatus(self.status(secs(p), RunStatus::Missed)),
             );
-        }
-        self.max_k = Some(k - 1);
-        true
+            n += 1;
+        });
+        n
     }
 
     fn on_lock(&mut self, now: f64, l: LockState, out: &mut Vec<Action>) {

@@ -20,7 +20,7 @@ use dtp_selector::Selector;
 use dtp_sim::Sim;
 use serde_json::{json, Value};
 
-use super::stats::Row;
+use super::stats::{Row, Stats};
 
 /// What the loop measured, and the states for the anchors.
 pub struct Measured {
@@ -233,11 +233,10 @@ pub fn in_process(runs: usize) -> Row {
         }
         wall.push(t.elapsed().as_secs_f64());
     }
-    let mut sorted = wall.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    row.samples(wall).extra(json!({
+    let stats = Stats::of(wall);
+    let factor = stats.map(|s| sc.run_time / s.p50);
+    row.stats(stats, "no finite wall times").extra(json!({
         "simulated_s": sc.run_time,
-        "real_time_factor_at_p50": sc.run_time / median,
+        "real_time_factor_at_p50": factor,
     }))
 }

@@ -165,14 +165,39 @@ fn later_windows_wait_behind_a_run_and_are_processed_in_order() {
 
 #[test]
 fn a_planner_that_joins_late_reports_the_instants_it_missed() {
-    let mut m = machine(TimeMode::Sim, &[]);
-    let st = statuses(&feed(&mut m, Msg::EeState(ee(1000))));
-    let missed: Vec<u64> = st
-        .iter()
-        .filter(|s| s.status == RunStatus::Missed)
-        .map(|s| us(s.t))
-        .collect();
-    assert_eq!(missed, vec![0, 200_000, 400_000, 600_000, 800_000]);
+    // Every MPC instant gets exactly one status: joining with the EE state
+    // of t = 1 s (whose window is (1, 1.001] s), the instants up to 1 s
+    // inclusive are missed (the one at 1 s belongs to the window before),
+    // the later ones run.
+    for join in [1000, 1001] {
+        let mut m = machine(TimeMode::Sim, &[]);
+        let mut all = Vec::new();
+        for k in join..=1250u64 {
+            all.extend(feed(&mut m, Msg::EeState(ee(k))));
+            let t_us = k * 1000;
+            for tick in [t_us, t_us + 1000] {
+                if tick % 3125 == 0 {
+                    all.extend(feed(&mut m, Msg::Lock(lock(tick, 0))));
+                }
+            }
+        }
+        let got: Vec<(u64, RunStatus)> =
+            statuses(&all).iter().map(|s| (us(s.t), s.status)).collect();
+        let want: Vec<(u64, RunStatus)> = (0..=6u64)
+            .map(|j| {
+                let p = j * 200_000;
+                (
+                    p,
+                    if p <= 1_000_000 {
+                        RunStatus::Missed
+                    } else {
+                        RunStatus::NoGoal
+                    },
+                )
+            })
+            .collect();
+        assert_eq!(got, want, "joined at EE state {join}");
+    }
 }
 
 #[test]
