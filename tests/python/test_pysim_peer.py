@@ -432,20 +432,25 @@ def test_swap_in_runs_in_real_time(tmp_path):
     active clock (since the launch). Checks semantics only (no speed):
     selector ticks stamped on the active clock, the arm moving toward the
     goal until the hold, and the holder pushing back from its start."""
-    hold_at = 3.0
+    hold_at = 3.5
     params = harness.interrupted_params()
     params["disturbances"][0]["t_start"] = hold_at
     # The Python runtime's own jitter (the GIL, 1 kHz paced by sleep) makes
-    # late commands common on a loaded host, and the sim's deadline monitor
-    # would stop the arm (tests/python/test_pysim_safety.py and
-    # tests/safety_faults.rs test that): loosened here, this test is about
-    # the clocks and the loop.
-    params.setdefault("safety", {}).setdefault("sim", {}).update(command_deadline=0.01, max_late=30)
+    # late commands common on a loaded host, and the sim's deadline and
+    # silence monitors would stop the arm, each stop holding the reference
+    # for 0.5 s after it (tests/python/test_pysim_safety.py and
+    # tests/safety_faults.rs test those): loosened here, this test is about
+    # the clocks and the loop. (Seen in CI: four 20 ms silences between the
+    # first tick at 2.0 s and a hold at 3.0 s, the arm never moved.)
+    params.setdefault("safety", {}).setdefault("sim", {}).update(
+        command_deadline=0.01, max_late=30, torque_timeout=0.1
+    )
     # Its loop holds each torque a few ms: a softer wrist than Table I's
     # 150 N·m/rad, or the tool axis goes unstable (components/pysim/README.md).
     params["controller"]["stiffness"][3:] = [25.0] * 3
-    run = harness.up("python", tmp_path / "up", realtime=True, until=5.0, params=params, timeout=180.0)
+    run = harness.up("python", tmp_path / "up", realtime=True, until=hold_at + 2.0, params=params, timeout=180.0)
     rows, summary = run.rows, run.summary
+    stops = [line for line in (run.out / "sim.log").read_text(errors="replace").splitlines() if "stopped:" in line]
     assert len(rows) > 500, len(rows)  # 320 Hz for ~5 s
     ts = [r["t"] for r in rows]
     assert all(b > a for a, b in zip(ts, ts[1:]))  # strictly increasing active time
@@ -455,7 +460,8 @@ def test_swap_in_runs_in_real_time(tmp_path):
     toward = [t - s for t, s in zip(summary["target"], summary["start"])]
     p = [r for r in rows if r["t"] <= hold_at][-1]["p"]
     along = sum((a - b) * t for a, b, t in zip(p, start, toward)) / sum(t * t for t in toward) ** 0.5
-    assert along > 1e-3, along  # ~1 cm per second of motion: the controller's torques arrive
+    # ~1 cm per second of motion: the controller's torques arrive.
+    assert along > 1e-3, f"{along} m toward the goal from {ts[0]:.3f} s to the hold; the sim's stops: {stops}"
     norm = lambda v: sum(x * x for x in v) ** 0.5  # noqa: E731
     assert all(r["force"] == [0.0, 0.0, 0.0] for r in rows if r["t"] < hold_at - 1e-9)
     assert max(norm(r["force"]) for r in rows if r["t"] >= hold_at + 0.01) > 1.0
