@@ -4,6 +4,10 @@
 //! For every joint state it publishes the torque answering its `seq`, then
 //! the measured EE state (with `timing.ee_state = when_used`, only the EE
 //! states the selector and the planner act on: [`Schedule::publishes_ee_state`]).
+//! It answers a query on the EE state key with its newest EE state (the
+//! wall-clock planner polls it at each of its ticks); on the wall clock only
+//! while its joint states are fresh (the last within `joint_state_timeout`),
+//! so a planner is never answered with the measurement of a lost arm.
 //! - **Lockstep**: joint state `k` waits (without blocking anything) until
 //!   the reference of the last selector tick at or before `k·dt` has arrived
 //!   ([`Schedule`]). EE state 0 is measured and published before the first
@@ -53,8 +57,8 @@ use std::collections::BTreeMap;
 use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
 use dtp_interfaces::schedule::us;
 use dtp_interfaces::{
-    Action, EeState, Event, FaultKind, JointState, Machine, Msg, PeerState, Reference, Schedule,
-    TimeMode, Timing, Topic, TorqueCommand,
+    Action, EeState, Event, FaultKind, JointState, Machine, Msg, PeerState, Query, Reference,
+    Reply, Schedule, Service, TimeMode, Timing, Topic, TorqueCommand,
 };
 use serde::{Deserialize, Serialize};
 
@@ -273,6 +277,15 @@ impl ControllerMachine {
 
     fn lockstep(&self) -> bool {
         self.mode.lockstep()
+    }
+
+    /// Whether `last_ee` is a current measurement: always in lockstep; on
+    /// the wall clock while joint states arrive (`joint_state_timeout`).
+    fn measuring(&self, now: f64) -> bool {
+        self.lockstep()
+            || self
+                .last_joint
+                .is_some_and(|at| now - at <= self.safety.joint_state_timeout)
     }
 
     fn on_joint(&mut self, now: f64, js: JointState, out: &mut Vec<Action>) {
@@ -599,6 +612,10 @@ impl Machine for ControllerMachine {
         &[Topic::Torque, Topic::EeState, Topic::Health]
     }
 
+    fn services(&self) -> &'static [Service] {
+        &[Service::NewestEe]
+    }
+
     fn drop_when_congested(&self) -> bool {
         !self.lockstep()
     }
@@ -623,6 +640,14 @@ impl Machine for ControllerMachine {
             }
             Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
             Event::Tick => self.on_tick(now, out),
+            // The wall-clock planner polls the EE state at its ticks.
+            Event::Query { id, query } => out.push(Action::Reply {
+                to: id,
+                reply: match query {
+                    Query::NewestEe if self.measuring(now) => self.last_ee.map(Reply::Ee),
+                    _ => None,
+                },
+            }),
             _ => {}
         }
     }

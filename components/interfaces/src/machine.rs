@@ -198,6 +198,10 @@ pub enum Service {
     NewestLock,
     /// `…/goal/active`: the goal being driven to. The selector.
     ActiveGoal,
+    /// `…/ee_state`: the newest measured EE state. The controller (the
+    /// wall-clock planner asks it at each of its ticks instead of
+    /// receiving all of them).
+    NewestEe,
 }
 
 impl Service {
@@ -207,6 +211,7 @@ impl Service {
             Service::NewestHorizon => keys.horizon(),
             Service::NewestLock => keys.lock(),
             Service::ActiveGoal => keys.goal_active(),
+            Service::NewestEe => keys.ee_state(),
         }
     }
 }
@@ -221,6 +226,7 @@ pub enum Query {
     NewestHorizon,
     NewestLock,
     ActiveGoal,
+    NewestEe,
 }
 
 impl Query {
@@ -231,6 +237,7 @@ impl Query {
             Service::NewestHorizon => Query::NewestHorizon,
             Service::NewestLock => Query::NewestLock,
             Service::ActiveGoal => Query::ActiveGoal,
+            Service::NewestEe => Query::NewestEe,
         }
     }
 }
@@ -242,6 +249,7 @@ pub enum Reply {
     Horizon(Horizon),
     Lock(LockState),
     ActiveGoal(ActiveGoal),
+    Ee(EeState),
 }
 
 /// Identifies a query in flight (chosen by the shell).
@@ -256,8 +264,11 @@ pub enum Event {
     Message(Msg),
     /// A query on one of [`Machine::services`]; answer with `Action::Reply`.
     Query { id: QueryId, query: Query },
-    /// An answer to this machine's `Action::Ask`.
+    /// An answer to this machine's `Action::Ask` or `Action::Poll`.
     Answer(Reply),
+    /// The `Action::Poll` of `service` is over: every answer it got came
+    /// before this (none if nobody answered within its timeout).
+    Polled(Service),
     /// The periodic timer ([`Machine::tick_period`]).
     Tick,
     /// A payload on `topic` did not decode (the shell logged it); counted
@@ -285,6 +296,13 @@ pub enum Action {
     /// Ask a service (only while handling `Event::Start`); every answer
     /// comes back as `Event::Answer` before the next event.
     Ask(Service),
+    /// Ask a service now, at any time after start, without waiting: its
+    /// answers come back later as `Event::Answer`s, then `Event::Polled`
+    /// once every answer is in or `timeout` (s) has passed.
+    Poll {
+        service: Service,
+        timeout: f64,
+    },
     Log {
         level: Level,
         text: String,
@@ -351,9 +369,10 @@ pub trait Machine: Send {
     }
     /// Handles one event; appends the actions to perform to `out`.
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>);
-    /// Called right after the actions of a `Tick` were performed, with the
-    /// shell's clock then (the planner measures its computation time, eq.
-    /// 15, as the time from the tick until its horizon was out).
+    /// Called right after the actions of a `Tick` or of an `Event::Polled`
+    /// were performed, with the shell's clock then (the planner measures its
+    /// computation time, eq. 15, as the time from the tick until its horizon
+    /// was out; on the wall clock it plans once its tick's polls are over).
     fn after_tick(&mut self, _now: f64, _out: &mut Vec<Action>) {}
 }
 

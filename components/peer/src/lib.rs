@@ -59,6 +59,8 @@ pub enum PeerError {
     Encode(#[from] dtp_interfaces::CodecError),
     #[error("internal state poisoned by a panic")]
     Poisoned,
+    #[error("cannot start the {0} thread: {1}")]
+    Thread(&'static str, std::io::Error),
 }
 
 impl PeerError {

@@ -8,13 +8,16 @@
 //! peers are alive and linked; then `Event::Start`, whose `Ask`s are answered
 //! by `get`s on the services (before any other event is delivered); then the
 //! kept events. After that, messages and queries are handled in zenoh's
-//! callbacks (the fastest path: no thread hop on the 1 kHz loop) and timer
-//! ticks in this thread, with absolute deadlines. Every event is handled
-//! with the machine locked, and its actions performed in order before the
-//! next event.
+//! callbacks (the fastest path: no thread hop on the 1 kHz loop), timer
+//! ticks in this thread, with absolute deadlines, and `Poll`s in a poller
+//! thread of their own (the `get`s of the polls queued together go out
+//! together; their answers, then `Event::Polled`, are handled as they come
+//! back). Every event is handled with the machine locked, and its actions
+//! performed in order before the next event.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -109,6 +112,8 @@ struct Core<M> {
     out: Vec<Action>,
     exit: Option<i32>,
     clock: Clock,
+    /// To the poller thread: the polls to send.
+    polls: mpsc::Sender<(Service, Duration)>,
 }
 
 impl<M: Machine> Core<M> {
@@ -124,9 +129,10 @@ impl<M: Machine> Core<M> {
         self.out = out;
     }
 
-    fn tick(&mut self) {
+    /// A tick or a poll's end: the event, then `after_tick`.
+    fn tick(&mut self, event: Event) {
         let mut out = std::mem::take(&mut self.out);
-        self.machine.handle(self.clock.now(), Event::Tick, &mut out);
+        self.machine.handle(self.clock.now(), event, &mut out);
         self.perform(&mut out);
         self.machine.after_tick(self.clock.now(), &mut out);
         self.perform(&mut out);
@@ -155,6 +161,12 @@ impl<M: Machine> Core<M> {
                 Action::Ask(s) => {
                     tracing::warn!("{}: ask for {s:?} outside start ignored", self.name)
                 }
+                Action::Poll { service, timeout } => {
+                    let t = Duration::from_secs_f64(timeout.clamp(0.0, 60.0));
+                    if self.polls.send((service, t)).is_err() {
+                        tracing::warn!("{}: poll of {service:?} after the poller ended", self.name)
+                    }
+                }
                 Action::Log { level, text } => match level {
                     Level::Info => tracing::info!("{}: {text}", self.name),
                     Level::Warn => tracing::warn!("{}: {text}", self.name),
@@ -176,6 +188,7 @@ fn send_reply(q: &zenoh::query::Query, r: &Reply) {
         Reply::Horizon(m) => codec::encode(m),
         Reply::Lock(m) => codec::encode(m),
         Reply::ActiveGoal(m) => codec::encode(m),
+        Reply::Ee(m) => codec::encode(m),
     };
     match bytes {
         Ok(b) => {
@@ -201,29 +214,69 @@ fn parse_query(service: Service, q: &zenoh::query::Query) -> Query {
     }
 }
 
-/// One `get` on a service: its decoded answers.
-fn ask(session: &zenoh::Session, keys: &Keys, s: Service, timeout: Duration) -> Vec<Reply> {
-    let key = s.key(keys);
-    let Ok(replies) = session.get(&key).timeout(timeout).wait() else {
-        return Vec::new();
+/// The replies of a `get` in flight.
+type Replies = zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>;
+
+/// Sends one `get` on a service (`None` if zenoh refused it).
+fn send_get(
+    session: &zenoh::Session,
+    keys: &Keys,
+    s: Service,
+    timeout: Duration,
+) -> Option<Replies> {
+    session.get(s.key(keys)).timeout(timeout).wait().ok()
+}
+
+/// The decoded answers of a `get`, once it is over.
+fn answers(s: Service, replies: Replies) -> Vec<Reply> {
+    let topic = match s {
+        Service::NewestHorizon => Topic::Horizon,
+        Service::NewestLock => Topic::Lock,
+        Service::ActiveGoal => Topic::GoalActive,
+        Service::NewestEe => Topic::EeState,
+        Service::Goal => return Vec::new(), // never asked by a machine
     };
     let mut out = Vec::new();
     while let Ok(r) = replies.recv() {
         let Ok(sample) = r.result() else { continue };
-        let topic = match s {
-            Service::NewestHorizon => Topic::Horizon,
-            Service::NewestLock => Topic::Lock,
-            Service::ActiveGoal => Topic::GoalActive,
-            Service::Goal => continue, // never asked by a machine
-        };
         match decode_sample(topic, sample) {
             Some(Msg::Horizon(h)) => out.push(Reply::Horizon(h)),
             Some(Msg::Lock(l)) => out.push(Reply::Lock(l)),
             Some(Msg::GoalActive(g)) => out.push(Reply::ActiveGoal(g)),
+            Some(Msg::EeState(e)) => out.push(Reply::Ee(e)),
             _ => {}
         }
     }
     out
+}
+
+/// One `get` on a service: its decoded answers.
+fn ask(session: &zenoh::Session, keys: &Keys, s: Service, timeout: Duration) -> Vec<Reply> {
+    send_get(session, keys, s, timeout).map_or_else(Vec::new, |r| answers(s, r))
+}
+
+/// The poller thread: sends the queued polls' `get`s together, then hands
+/// each one's answers and its `Event::Polled` to the machine, in order.
+fn poller<M: Machine + 'static>(
+    session: zenoh::Session,
+    keys: Keys,
+    core: Arc<Mutex<Core<M>>>,
+    polls: mpsc::Receiver<(Service, Duration)>,
+) {
+    while let Ok(first) = polls.recv() {
+        let queued = std::iter::once(first).chain(polls.try_iter());
+        let sent: Vec<(Service, Option<Replies>)> = queued
+            .map(|(s, t)| (s, send_get(&session, &keys, s, t)))
+            .collect();
+        for (s, replies) in sent {
+            let got = replies.map_or_else(Vec::new, |r| answers(s, r));
+            let Ok(mut c) = core.lock() else { return };
+            for reply in got {
+                c.handle(Event::Answer(reply));
+            }
+            c.tick(Event::Polled(s));
+        }
+    }
 }
 
 fn wait_for_peers(session: &zenoh::Session, keys: &Keys, wait_for: &[String], stop: &Stop) {
@@ -266,6 +319,7 @@ pub fn run<M: Machine + 'static>(
     let subscriptions = machine.subscriptions();
     let services = machine.services();
     let period = machine.tick_period();
+    let (polls, polled) = mpsc::channel();
     let core = Arc::new(Mutex::new(Core {
         machine,
         name,
@@ -276,6 +330,7 @@ pub fn run<M: Machine + 'static>(
         out: Vec::with_capacity(64),
         exit: None,
         clock,
+        polls,
     }));
     let mut subscribers = Vec::new();
     for &topic in subscriptions {
@@ -357,6 +412,13 @@ pub fn run<M: Machine + 'static>(
             }
         }
     }
+    {
+        let (session, keys, core) = (session.clone(), keys.clone(), core.clone());
+        std::thread::Builder::new()
+            .name(format!("{name}-poller"))
+            .spawn(move || poller(session, keys, core, polled))
+            .map_err(|e| PeerError::Thread("poller", e))?;
+    }
     let exit_code = |core: &Arc<Mutex<Core<M>>>| core.lock().ok().and_then(|c| c.exit);
     match period {
         Some(p) => {
@@ -364,7 +426,7 @@ pub fn run<M: Machine + 'static>(
             let mut next = Instant::now();
             while !stop.is_set() {
                 if let Ok(mut c) = core.lock() {
-                    c.tick();
+                    c.tick(Event::Tick);
                 }
                 if let Some(code) = exit_code(&core) {
                     return Ok(code);

@@ -18,12 +18,25 @@
 //!   ([`Schedule::run_latency`]: `timing.planner_latency`, or the seeded
 //!   sequence of `timing.computation_time = random`), and the selector
 //!   adopts its horizon from then on.
-//! - **Wall clock**: at each tick (`planner_hz`) one run on the newest EE and
-//!   lock states; its computation time is measured from the tick to the
-//!   moment its horizon is out ([`Machine::after_tick`]).
+//! - **Wall clock**: the machine subscribes to nothing. At each tick
+//!   (`planner_hz`) it polls the controller for its newest EE state and the
+//!   selector for its newest lock state (`Action::Poll`: 4 messages a run
+//!   instead of ~1300 a second it would otherwise be woken by, for 5 runs),
+//!   and runs once both polls are over, with the tick's time; its
+//!   computation time is measured from the tick to the moment its horizon
+//!   is out ([`Machine::after_tick`]), so it includes the polls' round trip.
+//!   A tick that comes while the last tick's polls are still out is
+//!   skipped. Scripted goals are adopted at the first polled EE state at or
+//!   after their time, and a goal query is answered from an EE state polled
+//!   for it (the newest one known if the controller does not answer).
 //! - **Safety** (wall clock): the planner never plans from a stale EE state
-//!   (older than `ee_timeout`) or lock state (older than `lock_timeout`):
-//!   the run is reported `skipped` and the last horizon stays in force.
+//!   or lock state: the run is reported `skipped` and the last horizon stays
+//!   in force when the controller did not answer the EE poll within
+//!   `ee_timeout` (it answers only while its own joint states are fresh:
+//!   `safety.controller.joint_state_timeout`), or the selector the lock
+//!   poll within `lock_timeout`. Freshness is judged by arrival, as it was
+//!   before the polls, not by the stamps: the sim's time is its step count,
+//!   which falls behind the wall clock on a loaded host.
 //! - **Lost EE states** (lockstep): the chain only ever resends its newest
 //!   EE state, so a state lost on a link would stall the run behind it.
 //!   States more than one window ahead of the newest are kept (in order, up
@@ -192,9 +205,8 @@ pub struct PlannerMachine {
     /// Wall clock: when the last tick came.
     last_tick: Option<f64>,
     safety: PlannerSafety,
-    /// Wall clock: when the newest EE and lock states arrived.
-    ee_at: f64,
-    lock_at: Option<f64>,
+    /// Wall clock: the polls out (a tick's, or a goal query's).
+    poll: Option<WallPoll>,
     /// Lockstep: the newest window seen.
     max_k: Option<u64>,
     /// Lockstep: EE states that arrived ahead of the next window, in order
@@ -202,6 +214,19 @@ pub struct PlannerMachine {
     /// front).
     ahead: VecDeque<EeState>,
     health: HealthMonitor,
+}
+
+/// Wall clock: the polls of one tick, or of a goal query, and what they
+/// brought back so far.
+#[derive(Debug, Clone, Copy)]
+struct WallPoll {
+    /// The tick whose run waits for them; `None`: a goal query's poll of
+    /// the EE state alone.
+    tick: Option<f64>,
+    /// Polls not over yet.
+    open: u8,
+    ee: Option<EeState>,
+    lock: Option<LockState>,
 }
 
 /// Lock states kept for the runs to come (only recent ticks are needed).
@@ -258,8 +283,7 @@ impl PlannerMachine {
             pending: None,
             last_tick: None,
             safety: *safety,
-            ee_at: 0.0,
-            lock_at: None,
+            poll: None,
             max_k: None,
             ahead: VecDeque::with_capacity(ahead_room(timing)),
             health: HealthMonitor::new("planner", safety.health_period),
@@ -293,6 +317,8 @@ impl PlannerMachine {
                 self.sched.window_start(self.sched.step_of(t)) + self.sched.sim_us + 1
             };
             secs(from.div_ceil(period) * period)
+        } else if let Some(tick) = self.poll.and_then(|p| p.tick) {
+            tick.max(t) // this tick's run, once its polls are over
         } else {
             self.last_tick.map_or(t, |lt| lt.max(t - secs(period))) + secs(period)
         }
@@ -353,7 +379,7 @@ impl PlannerMachine {
         }
     }
 
-    fn on_query(&mut self, now: f64, id: QueryId, q: Query, out: &mut Vec<Action>) {
+    fn on_query(&mut self, id: QueryId, q: Query, out: &mut Vec<Action>) {
         let reply = match q {
             Query::SubmitGoal(Err(e)) => Some(Reply::Goal(GoalReply {
                 accepted: false,
@@ -361,11 +387,22 @@ impl PlannerMachine {
                 reason: format!("malformed: {e}"),
                 goal: None,
             })),
-            Query::SubmitGoal(Ok(g)) => match self.latest_ee {
-                Some(ee) => {
-                    let t = if self.lockstep() { ee.t } else { now };
-                    Some(Reply::Goal(self.set_goal(t, &g, &ee, out)))
+            Query::SubmitGoal(Ok(g)) if !self.lockstep() => {
+                // Answered from an EE state polled for it (`on_polled`).
+                self.waiting.push((g, id));
+                if self.poll.is_none() {
+                    self.poll = Some(WallPoll {
+                        tick: None,
+                        open: 1,
+                        ee: None,
+                        lock: None,
+                    });
+                    out.push(self.poll_of(Service::NewestEe));
                 }
+                return;
+            }
+            Query::SubmitGoal(Ok(g)) => match self.latest_ee {
+                Some(ee) => Some(Reply::Goal(self.set_goal(ee.t, &g, &ee, out))),
                 None => {
                     self.waiting.push((g, id));
                     return;
@@ -390,13 +427,16 @@ impl PlannerMachine {
                 Some(Reply::Goal(r))
             }
             Query::NewestHorizon => self.newest.clone().map(Reply::Horizon),
-            Query::NewestLock | Query::ActiveGoal => None,
+            Query::NewestLock | Query::ActiveGoal | Query::NewestEe => None,
         };
         out.push(Action::Reply { to: id, reply });
     }
 
-    fn on_answer(&mut self, r: Reply, out: &mut Vec<Action>) {
+    fn on_answer(&mut self, now: f64, r: Reply, out: &mut Vec<Action>) {
         match r {
+            Reply::Ee(ee) => self.on_polled_ee(now, ee, out),
+            Reply::Lock(l) if self.poll.is_some() => self.on_polled_lock(now, l),
+            // At start (no poll is out yet): continue the horizon ids.
             Reply::Lock(l) => self.id_offset = self.id_offset.max(l.horizon_id),
             Reply::ActiveGoal(a) => {
                 if self.resume.is_none_or(|r| a.goal_id > r.goal_id) {
@@ -470,26 +510,8 @@ impl PlannerMachine {
         }
     }
 
+    /// Lockstep: EE state `k` releases window `k`.
     fn on_ee(&mut self, now: f64, ee: EeState, out: &mut Vec<Action>) {
-        if !self.lockstep() {
-            match self.latest_ee {
-                Some(old) if ee.t < old.t => {
-                    self.health.dropped(DropReason::OutOfOrder);
-                    return;
-                }
-                _ if ee.t > now + 1.0 => {
-                    self.health.dropped(DropReason::OutOfStep);
-                    return;
-                }
-                _ => {}
-            }
-            self.latest_ee = Some(ee);
-            self.ee_at = now;
-            self.resume_goal(now, 0, &ee, out);
-            self.wall_goals(now, &ee, out);
-            self.answer_waiting(now, &ee, out);
-            return;
-        }
         let k = self.sched.step_of(ee.t);
         let on_grid = (ee.t - k as f64 * self.sched.dt()).abs() <= 1e-9 && ee.t >= 0.0;
         if !on_grid {
@@ -659,18 +681,8 @@ impl PlannerMachine {
         n
     }
 
+    /// Lockstep: a selector tick's lock state.
     fn on_lock(&mut self, now: f64, l: LockState, out: &mut Vec<Action>) {
-        if !self.lockstep() {
-            if l.t < self.latest_lock.t {
-                self.health.dropped(DropReason::OutOfOrder);
-            } else if l.t > now + 1.0 {
-                self.health.dropped(DropReason::OutOfStep);
-            } else {
-                self.latest_lock = l;
-                self.lock_at = Some(now);
-            }
-            return;
-        }
         let t_us = us(l.t);
         let on_grid = (l.t - secs(t_us)).abs() <= 1e-9 && t_us.is_multiple_of(self.sched.sel_us);
         let ahead = self.latest_ee.is_some_and(|e| l.t > e.t + 1.0);
@@ -775,8 +787,8 @@ impl PlannerMachine {
 }
 
 impl PlannerMachine {
-    /// Wall clock: one MPC run, unless its inputs are stale (then a
-    /// `skipped` status); lockstep: health reports only.
+    /// Wall clock: the polls of a run (the run comes once they are over:
+    /// [`Self::on_polled`]); lockstep: health reports only.
     fn on_tick(&mut self, now: f64, out: &mut Vec<Action>) {
         if self.lockstep() {
             let t = self.latest_ee.map_or(0.0, |e| e.t);
@@ -784,49 +796,139 @@ impl PlannerMachine {
             return;
         }
         self.last_tick = Some(now);
-        if let Some(ee) = self.latest_ee {
-            let stale = if now - self.ee_at > self.safety.ee_timeout {
-                Some((FaultKind::EeStale, self.safety.ee_timeout, "EE"))
-            } else if self
-                .lock_at
-                .is_none_or(|at| now - at > self.safety.lock_timeout)
-            {
-                Some((FaultKind::LockStale, self.safety.lock_timeout, "lock"))
-            } else {
-                None
-            };
-            match stale {
-                Some((kind, timeout, what)) if self.goal_sent => {
-                    self.health.enter(
-                        PeerState::Holding,
-                        kind,
-                        now,
-                        || format!("no {what} state for {} ms: runs skipped", timeout * 1e3),
-                        out,
-                    );
-                    let st = PlannerStatus {
-                        goal_id: self.core.goal_id().map_or(0, |g| g + self.goal_offset),
-                        ..self.status(now, RunStatus::Skipped)
-                    };
-                    self.pending = Some(Pending {
-                        t: now,
-                        status: st,
-                        solved: false,
-                    });
-                }
-                _ => {
-                    self.health.ok(now, out);
-                    let lock = self.latest_lock;
-                    let (_, status, solved) = self.run(now, &ee, &lock, out);
-                    self.pending = Some(Pending {
-                        t: now,
-                        status,
-                        solved,
-                    });
-                }
+        match &mut self.poll {
+            // A goal query's EE poll is out: this tick's run takes it.
+            Some(p) if p.tick.is_none() => {
+                p.tick = Some(now);
+                p.open += 1;
+                out.push(self.poll_of(Service::NewestLock));
+            }
+            // The last tick's polls are not over: this tick is skipped.
+            Some(_) => {}
+            None => {
+                self.poll = Some(WallPoll {
+                    tick: Some(now),
+                    open: 2,
+                    ee: None,
+                    lock: None,
+                });
+                out.push(self.poll_of(Service::NewestEe));
+                out.push(self.poll_of(Service::NewestLock));
             }
         }
         self.health.publish_if_due(now, now, out);
+    }
+
+    /// Wall clock: a poll of `service`, waiting as long as its state may be old.
+    fn poll_of(&self, service: Service) -> Action {
+        let timeout = match service {
+            Service::NewestLock => self.safety.lock_timeout,
+            _ => self.safety.ee_timeout,
+        };
+        Action::Poll { service, timeout }
+    }
+
+    /// Wall clock: an EE state answering a poll. Goals waiting for one are
+    /// adopted (at the poll's tick, whose run follows).
+    fn on_polled_ee(&mut self, now: f64, ee: EeState, out: &mut Vec<Action>) {
+        let Some(tick) = self.poll.map(|p| p.tick) else {
+            self.health.dropped(DropReason::OutOfOrder); // no poll of ours is out
+            return;
+        };
+        if self.latest_ee.is_some_and(|old| ee.t < old.t) {
+            self.health.dropped(DropReason::OutOfOrder);
+            return;
+        }
+        if ee.t > now + 1.0 {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        }
+        if let Some(p) = &mut self.poll {
+            p.ee = Some(ee);
+        }
+        self.latest_ee = Some(ee);
+        let t = tick.unwrap_or(now);
+        self.resume_goal(t, 0, &ee, out);
+        self.wall_goals(t, &ee, out);
+        self.answer_waiting(t, &ee, out);
+    }
+
+    /// Wall clock: a lock state answering a poll.
+    fn on_polled_lock(&mut self, now: f64, l: LockState) {
+        if l.t < self.latest_lock.t {
+            self.health.dropped(DropReason::OutOfOrder);
+        } else if l.t > now + 1.0 {
+            self.health.dropped(DropReason::OutOfStep);
+        } else if let Some(p) = &mut self.poll {
+            p.lock = Some(l);
+            self.latest_lock = l;
+        }
+    }
+
+    /// Wall clock: a poll is over; once all of them are, the tick's run (a
+    /// `skipped` status if an input is missing or stale).
+    fn on_polled(&mut self, now: f64, out: &mut Vec<Action>) {
+        let Some(p) = &mut self.poll else {
+            return;
+        };
+        p.open = p.open.saturating_sub(1);
+        if p.open > 0 {
+            return;
+        }
+        let p = *p;
+        self.poll = None;
+        if p.ee.is_none() && !self.waiting.is_empty() {
+            // The controller did not answer: the newest state known, if any
+            // (otherwise the goals wait for the next poll).
+            if let Some(ee) = self.latest_ee {
+                self.answer_waiting(p.tick.unwrap_or(now), &ee, out);
+            }
+        }
+        let (Some(tick), Some(ee)) = (p.tick, p.ee.or(self.latest_ee)) else {
+            return; // a goal query's poll, or no EE state ever
+        };
+        let stale = if p.ee.is_none() {
+            Some((FaultKind::EeStale, self.safety.ee_timeout, "EE"))
+        } else if p.lock.is_none() {
+            Some((FaultKind::LockStale, self.safety.lock_timeout, "lock"))
+        } else {
+            None
+        };
+        match stale {
+            Some((kind, timeout, what)) if self.goal_sent => {
+                self.health.enter(
+                    PeerState::Holding,
+                    kind,
+                    now,
+                    || {
+                        format!(
+                            "no {what} state answered within {} ms: runs skipped",
+                            timeout * 1e3
+                        )
+                    },
+                    out,
+                );
+                let st = PlannerStatus {
+                    goal_id: self.core.goal_id().map_or(0, |g| g + self.goal_offset),
+                    ..self.status(tick, RunStatus::Skipped)
+                };
+                self.pending = Some(Pending {
+                    t: tick,
+                    status: st,
+                    solved: false,
+                });
+            }
+            _ => {
+                self.health.ok(now, out);
+                let lock = p.lock.unwrap_or(self.latest_lock);
+                let (_, status, solved) = self.run(tick, &ee, &lock, out);
+                self.pending = Some(Pending {
+                    t: tick,
+                    status,
+                    solved,
+                });
+            }
+        }
     }
 }
 
@@ -846,7 +948,11 @@ impl Machine for PlannerMachine {
     }
 
     fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::EeState, Topic::Lock]
+        if self.lockstep() {
+            &[Topic::EeState, Topic::Lock]
+        } else {
+            &[] // polled at each tick (`on_tick`)
+        }
     }
 
     fn publications(&self) -> &'static [Topic] {
@@ -880,11 +986,12 @@ impl Machine for PlannerMachine {
                 out.push(Action::Ask(Service::NewestLock));
                 out.push(Action::Ask(Service::ActiveGoal));
             }
-            Event::Message(Msg::EeState(ee)) => self.on_ee(now, ee, out),
-            Event::Message(Msg::Lock(l)) => self.on_lock(now, l, out),
+            Event::Message(Msg::EeState(ee)) if self.lockstep() => self.on_ee(now, ee, out),
+            Event::Message(Msg::Lock(l)) if self.lockstep() => self.on_lock(now, l, out),
             Event::Message(_) => {}
-            Event::Query { id, query } => self.on_query(now, id, query, out),
-            Event::Answer(r) => self.on_answer(r, out),
+            Event::Query { id, query } => self.on_query(id, query, out),
+            Event::Answer(r) => self.on_answer(now, r, out),
+            Event::Polled(_) => self.on_polled(now, out),
             Event::Tick => self.on_tick(now, out),
             Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
         }

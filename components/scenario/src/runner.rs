@@ -97,6 +97,13 @@ impl Bus {
                         self.deliver(i, Event::Answer(reply));
                     }
                 }
+                // Answered at once here (no machine polls in lockstep).
+                Action::Poll { service, .. } => {
+                    for reply in self.ask(i, service) {
+                        self.deliver(i, Event::Answer(reply));
+                    }
+                    self.deliver(i, Event::Polled(service));
+                }
                 Action::Log { level, text } => self.log.push(LogLine {
                     peer: self.nodes[i].name(),
                     level,

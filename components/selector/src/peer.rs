@@ -474,7 +474,7 @@ impl Machine for SelectorMachine {
                 )));
                 self.adopt(&h, out);
             }
-            Event::Answer(_) => {}
+            Event::Answer(_) | Event::Polled(_) => {}
             Event::Message(Msg::Horizon(h)) => self.on_horizon(now, h, out),
             Event::Message(Msg::PlannerStatus(st)) => self.on_status(now, st, out),
             Event::Message(Msg::EeState(ee)) => self.on_ee(now, ee, out),

@@ -97,6 +97,7 @@ impl User {
         match self {
             User::Planner => &[Service::Goal, Service::NewestHorizon],
             User::Selector => &[Service::NewestLock, Service::ActiveGoal],
+            User::Controller => &[Service::NewestEe],
             _ => &[],
         }
     }
@@ -104,7 +105,7 @@ impl User {
     /// Queries this user sends.
     pub fn asks(self) -> &'static [Service] {
         match self {
-            User::Planner => &[Service::ActiveGoal, Service::NewestLock],
+            User::Planner => &[Service::ActiveGoal, Service::NewestLock, Service::NewestEe],
             User::Selector => &[Service::NewestHorizon],
             User::Operator => &[Service::Goal],
             _ => &[],

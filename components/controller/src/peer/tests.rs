@@ -3,7 +3,9 @@
 //! order the outputs go out.
 
 use super::*;
-use dtp_interfaces::{Action, Event, FaultKind, Machine, Msg, PeerState, TimeMode, Timing};
+use dtp_interfaces::{
+    Action, Event, FaultKind, Machine, Msg, PeerState, QueryId, TimeMode, Timing,
+};
 use dtp_robot::arm6;
 
 fn machine(mode: TimeMode) -> ControllerMachine {
@@ -522,4 +524,73 @@ fn at_320_hz_every_joint_state_is_answered_and_the_torque_held_between_ticks() {
         }
         assert_eq!(computed, vec![0, 3, 6, 9, 12], "{mode:?}");
     }
+}
+
+/// A query on the EE state key (the wall-clock planner's poll) is answered
+/// with the newest EE state measured, also with `ee_state = when_used`
+/// where that state was not published; before any, or once the joint
+/// states stopped for `joint_state_timeout`, with nothing.
+#[test]
+fn a_query_for_the_ee_state_is_answered_with_the_newest_one_measured() {
+    let timing = Timing {
+        ee_state: dtp_interfaces::EeStateRate::WhenUsed,
+        ..Timing::default()
+    };
+    let model = arm6::load().expect("arm");
+    let core = Controller::new(&crate::ControllerConfig::default(), model).expect("core");
+    let mut m = ControllerMachine::new(
+        core,
+        &timing,
+        TimeMode::Wall,
+        &ControllerSafety::default(),
+        0.05,
+    );
+    assert_eq!(m.services(), [Service::NewestEe]);
+    let ask = |m: &mut ControllerMachine, id: QueryId| {
+        let mut out = Vec::new();
+        m.handle(
+            0.0,
+            Event::Query {
+                id,
+                query: Query::NewestEe,
+            },
+            &mut out,
+        );
+        out
+    };
+    assert_eq!(ask(&mut m, 1), [Action::Reply { to: 1, reply: None }]);
+    let mut truth = truth();
+    feed_at(&mut m, 0.0, Msg::JointState(js(0)));
+    // No selector tick (0, 3.125 ms, …) in (1, 2] ms: EE state 1 is not published.
+    let out = published(&feed_at(&mut m, 1e-3, Msg::JointState(js(1))));
+    assert!(
+        !out.iter().any(|msg| matches!(msg, Msg::EeState(_))),
+        "with when_used, EE state 1 is not published: {out:?}"
+    );
+    let newest = truth.measure(&js(1)).expect("measure");
+    match ask(&mut m, 2).as_slice() {
+        [Action::Reply {
+            to: 2,
+            reply: Some(Reply::Ee(e)),
+        }] => {
+            assert_eq!(
+                (e.t, e.position, e.velocity),
+                (newest.t, newest.position, newest.velocity)
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    // On the wall clock, no joint state for longer than joint_state_timeout:
+    // no answer (the arm is not being measured).
+    let late = 1e-3 + ControllerSafety::default().joint_state_timeout + 1e-3;
+    let mut out = Vec::new();
+    m.handle(
+        late,
+        Event::Query {
+            id: 3,
+            query: Query::NewestEe,
+        },
+        &mut out,
+    );
+    assert_eq!(out, [Action::Reply { to: 3, reply: None }]);
 }

@@ -332,45 +332,98 @@ fn a_time_optimal_goal_is_answered_with_the_duration_chosen() {
     assert!((h[0].t[11] - d).abs() < 1e-12);
 }
 
-fn feed_at(m: &mut PlannerMachine, now: f64, msg: Msg) -> Vec<Msg> {
-    handle(m, now, Event::Message(msg))
-        .iter()
-        .filter_map(|a| a.published().cloned())
-        .collect()
-}
-
 fn published(out: &[Action]) -> Vec<Msg> {
     out.iter().filter_map(|a| a.published().cloned()).collect()
 }
 
+/// Wall clock: the polls a tick at `now` sends (asserted: the EE state
+/// and the lock state, each waiting as long as its state may be old).
+fn tick_polls(m: &mut PlannerMachine, now: f64) -> Vec<Msg> {
+    let out = handle(m, now, Event::Tick);
+    let polls: Vec<&Action> = out
+        .iter()
+        .filter(|a| matches!(a, Action::Poll { .. }))
+        .collect();
+    let safety = PlannerSafety::default();
+    assert_eq!(
+        polls,
+        [
+            &Action::Poll {
+                service: Service::NewestEe,
+                timeout: safety.ee_timeout
+            },
+            &Action::Poll {
+                service: Service::NewestLock,
+                timeout: safety.lock_timeout
+            }
+        ]
+    );
+    published(&out)
+}
+
+/// Wall clock: the tick's polls answered (`None`: nobody answered) and over
+/// at `done`; what that published (the run's horizon), then what
+/// `after_tick` at `after` published (the run's status).
+fn polls_over(
+    m: &mut PlannerMachine,
+    done: f64,
+    ee: Option<EeState>,
+    lock: Option<LockState>,
+    after: f64,
+) -> (Vec<Msg>, Vec<Msg>) {
+    let mut out = Vec::new();
+    if let Some(e) = ee {
+        out.extend(handle(m, done, Event::Answer(Reply::Ee(e))));
+    }
+    out.extend(handle(m, done, Event::Polled(Service::NewestEe)));
+    assert!(
+        horizons(&published(&out)).is_empty(),
+        "the run waits for both polls"
+    );
+    if let Some(l) = lock {
+        out.extend(handle(m, done, Event::Answer(Reply::Lock(l))));
+    }
+    out.extend(handle(m, done, Event::Polled(Service::NewestLock)));
+    let mut status = Vec::new();
+    m.after_tick(after, &mut status);
+    (published(&out), published(&status))
+}
+
 #[test]
-fn wall_clock_measures_the_computation_time_from_tick_to_horizon() {
+fn wall_clock_polls_its_inputs_at_each_tick_and_measures_the_computation_time_from_tick_to_horizon()
+{
     let mut m = machine(TimeMode::Wall, &[GOAL]);
     assert_eq!(m.tick_period(), Some(0.2));
-    feed_at(&mut m, 0.09, Msg::EeState(ee(0)));
-    feed_at(&mut m, 0.09, Msg::Lock(lock(90_000, 0)));
-    let out = published(&handle(&mut m, 0.1, Event::Tick));
-    assert_eq!(horizons(&out).len(), 1);
+    assert!(m.subscriptions().is_empty(), "woken by its ticks only");
+    assert!(statuses(&tick_polls(&mut m, 0.1)).is_empty());
+    // The polls come back 1 ms after the tick; the horizon is out at 4 ms.
+    let (out, status) = polls_over(&mut m, 0.101, Some(ee(100)), Some(lock(98_000, 0)), 0.104);
+    let h = horizons(&out);
+    assert_eq!(
+        h.len(),
+        1,
+        "the scripted goal, adopted at the first polled state, is planned at once"
+    );
     assert!(
         statuses(&out).is_empty(),
         "the status waits for the computation time"
     );
-    let mut out = Vec::new();
-    m.after_tick(0.104, &mut out);
-    match out.as_slice() {
-        [Action::Publish(Msg::PlannerStatus(s))] => {
-            assert!((s.computation_time - 0.004).abs() < 1e-9);
+    match status.as_slice() {
+        [Msg::PlannerStatus(s)] => {
+            assert_eq!(s.status, RunStatus::Solved);
+            assert!((s.t - 0.1).abs() < 1e-12, "the run is the tick's");
+            assert!(
+                (s.computation_time - 0.004).abs() < 1e-9,
+                "from the tick, polls included"
+            );
             assert_eq!(s.estimated_ct, 0.03, "the run assumed the initial estimate");
         }
         other => panic!("{other:?}"),
     }
-    feed_at(&mut m, 0.29, Msg::EeState(ee(290)));
-    feed_at(&mut m, 0.29, Msg::Lock(lock(290_000, 1)));
-    handle(&mut m, 0.3, Event::Tick);
-    let mut out = Vec::new();
-    m.after_tick(0.3, &mut out);
-    match out.as_slice() {
-        [Action::Publish(Msg::PlannerStatus(s))] => {
+    tick_polls(&mut m, 0.3);
+    let (_, status) = polls_over(&mut m, 0.3005, Some(ee(300)), Some(lock(298_000, 1)), 0.301);
+    match status.as_slice() {
+        [Msg::PlannerStatus(s)] => {
             assert!(
                 (s.estimated_ct - 0.004).abs() < 1e-9,
                 "the estimate learnt it"
@@ -378,45 +431,140 @@ fn wall_clock_measures_the_computation_time_from_tick_to_horizon() {
         }
         other => panic!("{other:?}"),
     }
+    // A tick while the last tick's polls are out is skipped; the run, when
+    // they are over, is the earlier tick's.
+    tick_polls(&mut m, 0.5);
+    let out = handle(&mut m, 0.7, Event::Tick);
+    assert!(
+        !out.iter().any(|a| matches!(a, Action::Poll { .. })),
+        "{out:?}"
+    );
+    let (_, status) = polls_over(&mut m, 0.701, Some(ee(700)), Some(lock(698_000, 1)), 0.702);
+    match status.as_slice() {
+        [Msg::PlannerStatus(s)] => assert!((s.t - 0.5).abs() < 1e-12),
+        other => panic!("{other:?}"),
+    }
+    // An answer with no poll of ours out is dropped and counted.
+    let before = m.health.report(0.8).dropped.out_of_order;
+    handle(&mut m, 0.8, Event::Answer(Reply::Ee(ee(800))));
+    assert_eq!(m.health.report(0.8).dropped.out_of_order, before + 1);
 }
 
-/// The planner never plans from a stale EE or lock state: the run is
-/// reported `skipped`, the health says why, and planning resumes when the
-/// inputs are fresh again.
+/// The planner never plans from a stale EE or lock state: nobody answered
+/// its poll (the controller answers only while its joint states are fresh).
+/// The run is reported `skipped`, the health says why, and planning resumes
+/// when the inputs are back. An answer's stamp does not make it stale (the
+/// sim's time is its step count, behind the wall clock on a loaded host).
 #[test]
 fn wall_clock_skips_runs_on_stale_inputs() {
-    for stale_lock in [false, true] {
+    let cases = [
+        (None, Some(lock(200_000, 0)), FaultKind::EeStale),
+        (Some(ee(200)), None, FaultKind::LockStale),
+        (None, None, FaultKind::EeStale),
+    ];
+    for (i, (e, l, kind)) in cases.into_iter().enumerate() {
         let mut m = machine(TimeMode::Wall, &[GOAL]);
-        feed_at(&mut m, 0.0, Msg::EeState(ee(0)));
-        feed_at(&mut m, 0.0, Msg::Lock(lock(0, 0)));
-        // 0.2 s later only one of them is fresh.
-        if stale_lock {
-            feed_at(&mut m, 0.19, Msg::EeState(ee(190)));
-        } else {
-            feed_at(&mut m, 0.19, Msg::Lock(lock(190_000, 0)));
-        }
-        let out = published(&handle(&mut m, 0.2, Event::Tick));
-        assert!(horizons(&out).is_empty(), "no plan from a stale state");
-        let mut after = Vec::new();
-        m.after_tick(0.201, &mut after);
-        let st = statuses(&published(&after));
-        assert_eq!(st[0].status, RunStatus::Skipped);
+        tick_polls(&mut m, 0.0);
+        let (out, _) = polls_over(&mut m, 0.001, Some(ee(0)), Some(lock(0, 0)), 0.002);
+        assert_eq!(
+            horizons(&out).len(),
+            1,
+            "case {i}: planned from fresh inputs"
+        );
+        tick_polls(&mut m, 0.2);
+        let (out, status) = polls_over(&mut m, 0.25, e, l, 0.251);
+        assert!(
+            horizons(&out).is_empty(),
+            "case {i}: no plan from a stale state"
+        );
+        let st = statuses(&status);
+        assert_eq!(st[0].status, RunStatus::Skipped, "case {i}");
         assert_eq!(st[0].computation_time, 0.0);
-        let h = m.health.report(0.2);
-        assert_eq!(h.state, PeerState::Holding);
-        let kind = if stale_lock {
-            FaultKind::LockStale
-        } else {
-            FaultKind::EeStale
-        };
-        assert_eq!(h.last_fault.map(|f| f.kind), Some(kind));
-        // Fresh again: it plans.
-        feed_at(&mut m, 0.39, Msg::EeState(ee(390)));
-        feed_at(&mut m, 0.39, Msg::Lock(lock(390_000, 0)));
-        let out = published(&handle(&mut m, 0.4, Event::Tick));
-        assert_eq!(horizons(&out).len(), 1);
+        let h = m.health.report(0.25);
+        assert_eq!(h.state, PeerState::Holding, "case {i}");
+        assert_eq!(h.last_fault.map(|f| f.kind), Some(kind), "case {i}");
+        // Back: it plans, from states stamped 0.1 s behind the clock too.
+        tick_polls(&mut m, 0.4);
+        let (out, _) = polls_over(&mut m, 0.401, Some(ee(300)), Some(lock(300_000, 0)), 0.402);
+        assert_eq!(horizons(&out).len(), 1, "case {i}");
         assert_eq!(m.state(), PeerState::Ok);
     }
+}
+
+/// On the wall clock a goal query polls an EE state of its own and is
+/// answered from it; if the controller does not answer, from the newest
+/// state known, and with none known it waits for the next poll.
+#[test]
+fn wall_clock_goal_queries_are_answered_from_a_polled_state() {
+    let goal = Goal {
+        target: [0.1, 0.0, 0.0],
+        duration: Some(5.0),
+        orientation: None,
+    };
+    let submit = |m: &mut PlannerMachine, now: f64, id: QueryId| {
+        let out = handle(
+            m,
+            now,
+            Event::Query {
+                id,
+                query: Query::SubmitGoal(Ok(goal)),
+            },
+        );
+        assert_eq!(
+            out,
+            [Action::Poll {
+                service: Service::NewestEe,
+                timeout: PlannerSafety::default().ee_timeout
+            }],
+            "no answer before a state is polled"
+        );
+    };
+    let accepted = |out: &[Action], id: QueryId| {
+        out.iter().any(|a| {
+            matches!(a, Action::Reply { to, reply: Some(Reply::Goal(r)) } if *to == id && r.accepted)
+        })
+    };
+    let mut m = machine(TimeMode::Wall, &[]);
+    // Nobody answers and no state is known: it waits.
+    submit(&mut m, 0.05, 1);
+    let out = handle(&mut m, 0.1, Event::Polled(Service::NewestEe));
+    assert!(
+        !out.iter().any(|a| matches!(a, Action::Reply { .. })),
+        "{out:?}"
+    );
+    // The next tick's poll brings one: answered, and that tick plans it.
+    tick_polls(&mut m, 0.2);
+    let mut out = handle(&mut m, 0.201, Event::Answer(Reply::Ee(ee(200))));
+    assert!(accepted(&out, 1), "{out:?}");
+    out.extend(handle(&mut m, 0.201, Event::Polled(Service::NewestEe)));
+    out.extend(handle(
+        &mut m,
+        0.201,
+        Event::Answer(Reply::Lock(lock(199_000, 0))),
+    ));
+    out.extend(handle(&mut m, 0.201, Event::Polled(Service::NewestLock)));
+    assert_eq!(horizons(&published(&out)).len(), 1);
+    // A state is known; the controller does not answer: answered from it.
+    m.after_tick(0.202, &mut Vec::new());
+    submit(&mut m, 0.25, 2);
+    let out = handle(&mut m, 0.3, Event::Polled(Service::NewestEe));
+    assert!(accepted(&out, 2), "{out:?}");
+    // A tick during a goal query's poll takes it over: one run, with the
+    // lock state polled as well.
+    submit(&mut m, 0.35, 3);
+    let out = handle(&mut m, 0.4, Event::Tick);
+    assert_eq!(
+        out.iter()
+            .filter(|a| matches!(a, Action::Poll { .. }))
+            .collect::<Vec<_>>(),
+        [&Action::Poll {
+            service: Service::NewestLock,
+            timeout: PlannerSafety::default().lock_timeout
+        }]
+    );
+    let (out, status) = polls_over(&mut m, 0.401, Some(ee(400)), Some(lock(399_000, 1)), 0.402);
+    assert_eq!(horizons(&out).len(), 1);
+    assert_eq!(statuses(&status)[0].t, 0.4);
 }
 
 /// Hostile-but-well-formed messages in lockstep (an EE state stamped far
