@@ -40,9 +40,9 @@ fn hostile(t: f64) -> Vec<Msg> {
     let js = |t: f64, seq: u64| JointState {
         t,
         seq,
-        q: dtp_robot::arm6::HOME_Q.to_vec(),
-        qd: vec![0.0; 6],
-        tau: vec![0.0; 6],
+        q: dtp_robot::arm6::HOME_Q.to_vec().into(),
+        qd: vec![0.0; 6].into(),
+        tau: vec![0.0; 6].into(),
         interaction_force: [0.0; 3],
         interaction_torque: [0.0; 3],
     };
@@ -83,12 +83,12 @@ fn hostile(t: f64) -> Vec<Msg> {
         Msg::Torque(TorqueCommand {
             t: 1e6,
             seq: 1_000_000_000,
-            tau: vec![40.0; 6],
+            tau: vec![40.0; 6].into(),
         }),
         Msg::Torque(TorqueCommand {
             t: 0.0,
             seq: 0,
-            tau: vec![40.0; 6],
+            tau: vec![40.0; 6].into(),
         }),
         Msg::EeState(ee(1e6)),
         Msg::EeState(ee(0.0005)),
@@ -312,7 +312,7 @@ fn wall_clock_survives_hostile_and_malformed_messages_and_keeps_torques_in_limit
     let mut worst: f64 = 0.0;
     for (_, m) in &msgs {
         let tau = match m {
-            Msg::Torque(t) if t.seq < 1_000_000 && t.tau != vec![40.0; 6] => &t.tau,
+            Msg::Torque(t) if t.seq < 1_000_000 && t.tau[..] != [40.0; 6] => &t.tau,
             Msg::JointState(j) => &j.tau,
             _ => continue,
         };

@@ -151,6 +151,11 @@ fn quick_bench_writes_a_complete_table() {
         "{factor} vs 25 / {p50}"
     );
     assert!(row("codec.JointState.decode")["extra"]["allocations_per_message"].is_number());
+    // The 1 kHz path decodes without allocating (joint vectors inline).
+    for t in ["TorqueCommand", "JointState", "EeState"] {
+        let id = format!("codec.{t}.decode");
+        assert_eq!(row(&id)["extra"]["allocations_per_message"], 0.0, "{id}");
+    }
     // A comparison whose both rows have numbers has its ratio.
     for (id, against) in [
         ("horizon.free.warm", "horizon.free.warm.clarabel_py"),

@@ -50,9 +50,9 @@ fn bench(c: &mut Criterion) {
     let mut js = JointState {
         t: 0.0,
         seq: 0,
-        q: arm6::HOME_Q.to_vec(),
-        qd: vec![0.1, -0.2, 0.3, 0.1, 0.2, -0.1],
-        tau: vec![0.0; 6],
+        q: arm6::HOME_Q.to_vec().into(),
+        qd: vec![0.1, -0.2, 0.3, 0.1, 0.2, -0.1].into(),
+        tau: vec![0.0; 6].into(),
         interaction_force: [0.0; 3],
         interaction_torque: [0.0; 3],
     };

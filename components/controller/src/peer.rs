@@ -57,8 +57,8 @@ use std::collections::BTreeMap;
 use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
 use dtp_interfaces::schedule::us;
 use dtp_interfaces::{
-    Action, EeState, Event, FaultKind, JointState, Machine, Msg, PeerState, Query, Reference,
-    Reply, Schedule, Service, TimeMode, Timing, Topic, TorqueCommand,
+    Action, EeState, Event, FaultKind, JointState, JointVec, Machine, Msg, PeerState, Query,
+    Reference, Reply, Schedule, Service, TimeMode, Timing, Topic, TorqueCommand,
 };
 use serde::{Deserialize, Serialize};
 
@@ -509,7 +509,7 @@ impl ControllerMachine {
                 let cmd = TorqueCommand {
                     t: js.t,
                     seq: js.seq,
-                    tau: self.tau.clone(),
+                    tau: JointVec::from_slice(&self.tau),
                 };
                 out.push(Action::Publish(Msg::Torque(cmd.clone())));
                 // In lockstep EE state 0 went out before the step; with

@@ -11,19 +11,20 @@ pub const STATE_DIM: usize = 9;
 /// Cartesian state in the paper's order.
 pub type CartState = [f64; STATE_DIM];
 
+/// A joint vector (`q`, `qd`, `tau` of the 1 kHz messages): a `Vec` whose
+/// first 8 entries live inline, so decoding, cloning or building one for an
+/// arm of up to 8 joints allocates nothing (a longer one moves to the heap).
+/// Derefs to `[f64]`; `vec.into()` and `JointVec::from_slice` build one.
+pub type JointVec = smallvec::SmallVec<[f64; 8]>;
+
 /// Reading a `Vec` field with room reserved first: a JSON array gives
 /// serde no length, so a plain `Vec` grows 4 → 8 → 16 elements, one
-/// allocation each. Joint vectors reserve 8 (one allocation up to 8 joints),
-/// a horizon's samples 16 (N = 11 gives 12). Writing is unchanged.
+/// allocation each. A horizon's samples reserve 16 (N = 11 gives 12).
+/// Writing is unchanged.
 mod reserve {
     use std::marker::PhantomData;
 
     use serde::de::{Deserialize, Deserializer, SeqAccess, Visitor};
-
-    /// Joint vectors (`q`, `qd`, `tau`).
-    pub fn joints<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
-        d.deserialize_seq(Reserved::<f64>(8, PhantomData))
-    }
 
     /// A horizon's samples (times, states).
     pub fn samples<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
@@ -228,13 +229,10 @@ pub struct JointState {
     pub t: f64,
     /// Step counter of the simulator; a torque command answers one `seq`.
     pub seq: u64,
-    #[serde(deserialize_with = "reserve::joints")]
-    pub q: Vec<f64>,
-    #[serde(deserialize_with = "reserve::joints")]
-    pub qd: Vec<f64>,
+    pub q: JointVec,
+    pub qd: JointVec,
     /// Torque applied during the last step (after saturation).
-    #[serde(deserialize_with = "reserve::joints")]
-    pub tau: Vec<f64>,
+    pub tau: JointVec,
     /// Force the environment (holder, pusher) applies on the tip, base frame, N.
     pub interaction_force: [f64; 3],
     /// Moment the environment applies on the tip (about the tip origin),
@@ -249,8 +247,7 @@ pub struct TorqueCommand {
     pub t: f64,
     /// The `JointState::seq` this command was computed from.
     pub seq: u64,
-    #[serde(deserialize_with = "reserve::joints")]
-    pub tau: Vec<f64>,
+    pub tau: JointVec,
 }
 
 /// What a disturbance does to the tip.

@@ -96,9 +96,9 @@ fn joint_state() -> impl Strategy<Value = JointState> {
                 |(t, seq, q, qd, tau, interaction_force, interaction_torque)| JointState {
                     t,
                     seq,
-                    q,
-                    qd,
-                    tau,
+                    q: q.into(),
+                    qd: qd.into(),
+                    tau: tau.into(),
                     interaction_force,
                     interaction_torque,
                 },
@@ -250,7 +250,7 @@ proptest! {
 
     #[test]
     fn torque_roundtrip(t in num(), seq in any::<u64>(), tau in proptest::collection::vec(num(), 1..9)) {
-        roundtrip(&TorqueCommand { t, seq, tau });
+        roundtrip(&TorqueCommand { t, seq, tau: tau.into() });
     }
 
     #[test]

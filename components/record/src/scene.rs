@@ -277,9 +277,9 @@ mod tests {
         Msg::JointState(JointState {
             t,
             seq: 0,
-            q: q.to_vec(),
-            qd: vec![0.0; q.len()],
-            tau: vec![],
+            q: q.to_vec().into(),
+            qd: vec![0.0; q.len()].into(),
+            tau: vec![].into(),
             interaction_force: f,
             interaction_torque: [0.0; 3],
         })

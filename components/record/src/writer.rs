@@ -529,9 +529,9 @@ mod tests {
         let js = Msg::JointState(JointState {
             t: 0.5,
             seq: 500,
-            q: dtp_robot::arm6::HOME_Q.to_vec(),
-            qd: vec![0.0; 6],
-            tau: vec![],
+            q: dtp_robot::arm6::HOME_Q.to_vec().into(),
+            qd: vec![0.0; 6].into(),
+            tau: vec![].into(),
             interaction_force: [0.0; 3],
             interaction_torque: [0.0; 3],
         });

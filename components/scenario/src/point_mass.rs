@@ -16,8 +16,8 @@ use std::collections::BTreeMap;
 
 use dtp_interfaces::schedule::us;
 use dtp_interfaces::{
-    Action, Disturbance, DisturbanceKind, EeState, Event, JointState, Machine, Msg, Reference,
-    Schedule, Timing, Topic,
+    Action, Disturbance, DisturbanceKind, EeState, Event, JointState, JointVec, Machine, Msg,
+    Reference, Schedule, Timing, Topic,
 };
 
 use crate::spec::PointMassConfig;
@@ -143,9 +143,9 @@ impl PointMass {
         JointState {
             t: self.t,
             seq: self.seq,
-            q: self.p.to_vec(),
-            qd: self.v.to_vec(),
-            tau: Vec::new(),
+            q: JointVec::from_slice(&self.p),
+            qd: JointVec::from_slice(&self.v),
+            tau: JointVec::new(),
             interaction_force: self.force,
             interaction_torque: [0.0; 3],
         }

@@ -106,7 +106,7 @@
 // Index loops mirror the matrix formulas of the docs; keep them.
 #![allow(clippy::needless_range_loop)]
 
-use dtp_interfaces::{Disturbance, DisturbanceKind, JointState};
+use dtp_interfaces::{Disturbance, DisturbanceKind, JointState, JointVec};
 use dtp_robot::linalg::{cholesky_in_place, cholesky_substitute};
 use dtp_robot::{na, Inertial, JointKind, RobotData, RobotError, RobotModel};
 use serde::{Deserialize, Serialize};
@@ -482,9 +482,9 @@ impl Sim {
             state: JointState {
                 t: 0.0,
                 seq: 0,
-                q: q0,
-                qd: qd0,
-                tau: vec![0.0; n],
+                q: q0.into(),
+                qd: qd0.into(),
+                tau: JointVec::from_elem(0.0, n),
                 interaction_force: [0.0; 3],
                 interaction_torque: [0.0; 3],
             },

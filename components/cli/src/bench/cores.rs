@@ -116,7 +116,7 @@ pub fn measure(steps: usize) -> anyhow::Result<Measured> {
         Msg::Torque(TorqueCommand {
             t: js.t,
             seq: js.seq,
-            tau: tau.clone(),
+            tau: tau[..].into(),
         }),
         Msg::JointState(js.clone()),
         Msg::EeState(ee),

@@ -35,9 +35,9 @@ fn js(seq: u64) -> JointState {
     JointState {
         t: seq as f64 * 1e-3,
         seq,
-        q,
-        qd: vec![0.01; 6],
-        tau: vec![0.0; 6],
+        q: q.into(),
+        qd: vec![0.01; 6].into(),
+        tau: vec![0.0; 6].into(),
         interaction_force: [0.0; 3],
         interaction_torque: [0.0; 3],
     }
@@ -88,7 +88,7 @@ fn lockstep_step_zero_publishes_the_ee_state_first_then_waits_for_its_reference(
     match out.as_slice() {
         [Msg::Torque(t)] => {
             assert_eq!(t.seq, 0);
-            assert_eq!(t.tau, expected_tau(&[0], 0, &r0));
+            assert_eq!(t.tau[..], expected_tau(&[0], 0, &r0)[..]);
         }
         other => panic!("{other:?}"),
     }
@@ -113,7 +113,7 @@ fn lockstep_uses_the_reference_of_the_last_tick_at_or_before_the_step_whatever_t
     match out.as_slice() {
         [Msg::Torque(t), Msg::EeState(e)] => {
             assert_eq!(t.seq, 4);
-            assert_eq!(t.tau, expected_tau(&[0, 0, 1, 2, 3], 4, &right));
+            assert_eq!(t.tau[..], expected_tau(&[0, 0, 1, 2, 3], 4, &right)[..]);
             assert_eq!(e.t, js(4).t);
         }
         other => panic!("{other:?}"),
@@ -156,7 +156,7 @@ fn wall_clock_holds_the_measured_pose_until_a_reference_arrives() {
     let out = published(&feed(&mut m, Msg::JointState(js(0))));
     let hold = Reference::holding(&truth().measure(&js(0)).expect("measure"));
     match out.as_slice() {
-        [Msg::Torque(t), Msg::EeState(_)] => assert_eq!(t.tau, expected_tau(&[], 0, &hold)),
+        [Msg::Torque(t), Msg::EeState(_)] => assert_eq!(t.tau[..], expected_tau(&[], 0, &hold)[..]),
         other => panic!("{other:?}"),
     }
     // A reference is followed; an older one (but for the initial hold) is not.
@@ -166,7 +166,7 @@ fn wall_clock_holds_the_measured_pose_until_a_reference_arrives() {
     feed(&mut m, Msg::Reference(older));
     let out = published(&feed(&mut m, Msg::JointState(js(1))));
     match out.as_slice() {
-        [Msg::Torque(t), Msg::EeState(_)] => assert_eq!(t.tau, expected_tau(&[0], 1, &r)),
+        [Msg::Torque(t), Msg::EeState(_)] => assert_eq!(t.tau[..], expected_tau(&[0], 1, &r)[..]),
         other => panic!("{other:?}"),
     }
 }
@@ -196,7 +196,7 @@ fn torque_of(out: &[Action]) -> Vec<f64> {
     published(out)
         .into_iter()
         .find_map(|m| match m {
-            Msg::Torque(t) => Some(t.tau),
+            Msg::Torque(t) => Some(t.tau.to_vec()),
             _ => None,
         })
         .expect("a torque")
@@ -400,7 +400,7 @@ fn the_ee_state_carries_the_observer_estimate_of_the_sims_true_force() {
         feed(&mut m, Msg::Reference(r));
     }
     // Step 0 was released by the reference of tick 0.
-    let mut tau = m.answered.as_ref().expect("torque 0").tau.clone();
+    let mut tau = m.answered.as_ref().expect("torque 0").tau.to_vec();
     own.update(sim.state(), &tau, 1e-3).expect("init");
     let mut worst_settled: f64 = 0.0;
     let mut t_prev = 0.0;
@@ -512,7 +512,7 @@ fn at_320_hz_every_joint_state_is_answered_and_the_torque_held_between_ticks() {
             assert!(msgs
                 .iter()
                 .any(|m| matches!(m, Msg::EeState(e) if e.t == js(k).t)));
-            let tau = torques[0].tau.clone();
+            let tau = torques[0].tau.to_vec();
             let computes = k == 0 || (k * 1000).div_ceil(3125) * 3125 < (k + 1) * 1000;
             if computes {
                 assert_ne!(held.as_ref(), Some(&tau), "{mode:?} step {k} computes");

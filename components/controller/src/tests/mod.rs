@@ -65,9 +65,9 @@ fn js(q: &[f64], qd: &[f64], t: f64) -> JointState {
     JointState {
         t,
         seq: 0,
-        q: q.to_vec(),
-        qd: qd.to_vec(),
-        tau: vec![0.0; q.len()],
+        q: q.to_vec().into(),
+        qd: qd.to_vec().into(),
+        tau: vec![0.0; q.len()].into(),
         interaction_force: [0.0; 3],
         interaction_torque: [0.0; 3],
     }

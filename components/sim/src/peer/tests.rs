@@ -45,7 +45,7 @@ fn torque(seq: u64, tau: f64) -> Msg {
     Msg::Torque(TorqueCommand {
         t: seq as f64 * 1e-3,
         seq,
-        tau: vec![tau; 6],
+        tau: vec![tau; 6].into(),
     })
 }
 
@@ -164,7 +164,7 @@ impl Rig {
         let cmd = TorqueCommand {
             t: js.t,
             seq: js.seq,
-            tau,
+            tau: tau.into(),
         };
         handle(&mut self.m, self.now, Event::Message(Msg::Torque(cmd)))
     }
@@ -362,7 +362,7 @@ fn late_commands_are_refused_and_stop_the_arm_after_the_deadline_window() {
             let cmd = TorqueCommand {
                 t: old.t,
                 seq: old.seq,
-                tau,
+                tau: tau.into(),
             };
             handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));
         }
@@ -443,12 +443,12 @@ fn a_strangers_torque_is_refused() {
                     TorqueCommand {
                         t: r.js.t,
                         seq: r.js.seq + 7,
-                        tau: vec![40.0; 6],
+                        tau: vec![40.0; 6].into(),
                     },
                     TorqueCommand {
                         t: r.js.t + 0.5,
                         seq: r.js.seq,
-                        tau: vec![40.0; 6],
+                        tau: vec![40.0; 6].into(),
                     },
                 ] {
                     handle(&mut r.m, r.now, Event::Message(Msg::Torque(cmd)));

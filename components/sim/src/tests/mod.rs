@@ -512,7 +512,7 @@ fn torque_saturates_at_effort_limits() {
     model.set_gravity([0.0; 3]);
     let mut sim = Sim::new(&frictionless(&[0.0; 6]), model).expect("sim");
     let s = sim.step(&[1e6, -1e6, 20.0, 1e3, -1e3, 5.0]).expect("step");
-    assert_eq!(s.tau, vec![50.0, -50.0, 20.0, 10.0, -10.0, 5.0]);
+    assert_eq!(s.tau[..], [50.0, -50.0, 20.0, 10.0, -10.0, 5.0]);
     // x accelerated by exactly the saturated force.
     assert!((s.qd[0] - 0.001 * 50.0 / 7.7).abs() < 1e-12);
 }
@@ -777,7 +777,7 @@ fn hanging_equilibrium(model: &RobotModel) -> Vec<f64> {
         "not settled: {:?}",
         s.qd
     );
-    s.q.clone()
+    s.q.to_vec()
 }
 
 #[test]
