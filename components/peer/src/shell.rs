@@ -18,7 +18,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, Weak};
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{
@@ -256,11 +256,13 @@ fn ask(session: &zenoh::Session, keys: &Keys, s: Service, timeout: Duration) -> 
 }
 
 /// The poller thread: sends the queued polls' `get`s together, then hands
-/// each one's answers and its `Event::Polled` to the machine, in order.
+/// each one's answers and its `Event::Polled` to the machine, in order. It
+/// holds the core weakly: once the shell is done, the core (and with it the
+/// polls' sender) goes, and so does this thread, with its session handle.
 fn poller<M: Machine + 'static>(
     session: zenoh::Session,
     keys: Keys,
-    core: Arc<Mutex<Core<M>>>,
+    core: Weak<Mutex<Core<M>>>,
     polls: mpsc::Receiver<(Service, Duration)>,
 ) {
     while let Ok(first) = polls.recv() {
@@ -270,7 +272,8 @@ fn poller<M: Machine + 'static>(
             .collect();
         for (s, replies) in sent {
             let got = replies.map_or_else(Vec::new, |r| answers(s, r));
-            let Ok(mut c) = core.lock() else { return };
+            let Some(strong) = core.upgrade() else { return };
+            let Ok(mut c) = strong.lock() else { return };
             for reply in got {
                 c.handle(Event::Answer(reply));
             }
@@ -413,7 +416,7 @@ pub fn run<M: Machine + 'static>(
         }
     }
     {
-        let (session, keys, core) = (session.clone(), keys.clone(), core.clone());
+        let (session, keys, core) = (session.clone(), keys.clone(), Arc::downgrade(&core));
         std::thread::Builder::new()
             .name(format!("{name}-poller"))
             .spawn(move || poller(session, keys, core, polled))
