@@ -25,6 +25,7 @@ use dtp_interfaces::{
     codec, Action, Event, Goal, Keys, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic,
 };
 use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 use crate::link::{decode_sample, peers_alive, publisher, put, ready_token};
@@ -217,14 +218,26 @@ fn parse_query(service: Service, q: &zenoh::query::Query) -> Query {
 /// The replies of a `get` in flight.
 type Replies = zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>;
 
-/// Sends one `get` on a service (`None` if zenoh refused it).
+/// Sends one `get` on a service (`None` if zenoh refused it). A `poll`
+/// (the loop's, on the wall clock) is express and dropped rather than
+/// queued on a congested link, and so is its reply, which takes the
+/// query's congestion control: the answering peer (the controller) never
+/// blocks in its callback on a cut link.
 fn send_get(
     session: &zenoh::Session,
     keys: &Keys,
     s: Service,
     timeout: Duration,
+    poll: bool,
 ) -> Option<Replies> {
-    session.get(s.key(keys)).timeout(timeout).wait().ok()
+    let get = session.get(s.key(keys)).timeout(timeout);
+    let get = if poll {
+        get.congestion_control(CongestionControl::Drop)
+            .express(true)
+    } else {
+        get
+    };
+    get.wait().ok()
 }
 
 /// The decoded answers of a `get`, once it is over.
@@ -252,7 +265,7 @@ fn answers(s: Service, replies: Replies) -> Vec<Reply> {
 
 /// One `get` on a service: its decoded answers.
 fn ask(session: &zenoh::Session, keys: &Keys, s: Service, timeout: Duration) -> Vec<Reply> {
-    send_get(session, keys, s, timeout).map_or_else(Vec::new, |r| answers(s, r))
+    send_get(session, keys, s, timeout, false).map_or_else(Vec::new, |r| answers(s, r))
 }
 
 /// The poller thread: sends the queued polls' `get`s together, then hands
@@ -268,7 +281,7 @@ fn poller<M: Machine + 'static>(
     while let Ok(first) = polls.recv() {
         let queued = std::iter::once(first).chain(polls.try_iter());
         let sent: Vec<(Service, Option<Replies>)> = queued
-            .map(|(s, t)| (s, send_get(&session, &keys, s, t)))
+            .map(|(s, t)| (s, send_get(&session, &keys, s, t, true)))
             .collect();
         for (s, replies) in sent {
             let got = replies.map_or_else(Vec::new, |r| answers(s, r));
