@@ -92,17 +92,15 @@ impl Bus {
                     self.recording.record(&m);
                     self.queue.push_back((i, m));
                 }
-                Action::Ask(service) => {
+                // Answered at once here (no machine polls in lockstep, but a
+                // poll would end with its `Polled`).
+                Action::Ask(service) | Action::Poll { service, .. } => {
                     for reply in self.ask(i, service) {
                         self.deliver(i, Event::Answer(reply));
                     }
-                }
-                // Answered at once here (no machine polls in lockstep).
-                Action::Poll { service, .. } => {
-                    for reply in self.ask(i, service) {
-                        self.deliver(i, Event::Answer(reply));
+                    if matches!(a, Action::Poll { .. }) {
+                        self.deliver(i, Event::Polled(service));
                     }
-                    self.deliver(i, Event::Polled(service));
                 }
                 Action::Log { level, text } => self.log.push(LogLine {
                     peer: self.nodes[i].name(),
