@@ -3,7 +3,9 @@
 //! on this machine, each arm under its own `--robot`, until deadlines are
 //! missed. Every run either completes or stops safely, and none pushes the
 //! holder with more than 60 N or moves the tip faster than 0.25 m/s.
-//! `DTP_OVERLOAD_RUNS` sets how many (default 4: two arms per core). The
+//! `DTP_OVERLOAD_RUNS` sets how many (default 4: two arms per core; and 8,
+//! four per core, of `dtp up --one-process`, whose four peers share one
+//! process and one session, in a second test that runs after the first). The
 //! runs start 3 s apart, so the first arm is moving when the load rises
 //! under it: a run that never starts (the sim starts stopped until an
 //! on-time stream of commands) would prove nothing, and the first one must
@@ -19,13 +21,31 @@ use std::process::{Command, Stdio};
 use dtp_interfaces::PeerState;
 use dtp_scenario::Summary;
 
-#[test]
-fn arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
-    let n: usize = std::env::var("DTP_OVERLOAD_RUNS")
+/// The two tests load the machine one after the other.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn runs(default: usize) -> usize {
+    std::env::var("DTP_OVERLOAD_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(4);
-    let dir = harness::scratch("overload");
+        .unwrap_or(default)
+}
+
+#[test]
+fn arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    overload("overload", runs(4), &[]);
+}
+
+#[test]
+fn one_process_arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    overload("overload-one-process", runs(8), &["--one-process"]);
+}
+
+/// `n` arms of `dtp up --realtime … <extra>`, 3 s apart.
+fn overload(name: &str, n: usize, extra: &[&str]) {
+    let dir = harness::scratch(name);
     let children: Vec<_> = (0..n)
         .map(|k| {
             if k > 0 {
@@ -40,6 +60,7 @@ fn arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
                     "--until",
                     "25",
                 ])
+                .args(extra)
                 .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--robot"])
                 .arg(format!("arm{k}"))
                 .arg("--out")

@@ -239,11 +239,17 @@ impl Stream {
         for &t in topics {
             let m = msgs.clone();
             subs.push(
-                dtp_peer::link::subscribe(session, &Keys::default(), t, move |msg| {
-                    if let Some(msg) = msg {
-                        m.lock().unwrap().push((Instant::now(), msg));
-                    }
-                })
+                dtp_peer::link::subscribe(
+                    session,
+                    &Keys::default(),
+                    t,
+                    dtp_peer::zenoh::sample::Locality::Remote,
+                    move |msg| {
+                        if let Some(msg) = msg {
+                            m.lock().unwrap().push((Instant::now(), msg));
+                        }
+                    },
+                )
                 .expect("subscribe"),
             );
         }

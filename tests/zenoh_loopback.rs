@@ -377,3 +377,144 @@ fn up_with_the_python_sim_matches_within_tolerance() {
     let (fa, fb) = (ip.max_interaction_force_n, up.max_interaction_force_n);
     assert!((fa - fb).abs() <= 1e-6 * fa, "peak force {fa} vs {fb}");
 }
+
+/// `dtp up --one-process`: the four peers in one `dtp arm` process, on one
+/// zenoh session, handing messages to each other inside the publisher's
+/// `put`. In lockstep the outcome is the in-process run's bit for bit (the
+/// summary and every trace row), and the traffic is still on the wire: the
+/// observer's recording holds every joint state and torque. On the wall
+/// clock the loop closes. The flag refuses what one session cannot be.
+#[test]
+fn up_in_one_process() {
+    let dir = harness::scratch("up-one-process");
+    let up = harness::up(
+        &["--scenario", "interrupted", "--one-process", "--record"],
+        &dir,
+    );
+    let sc = Scenario::builtin("interrupted").unwrap();
+    let (ip, tr) = in_process(&sc);
+    assert!(ip.reached);
+    assert_eq!(ip, up, "one process, lockstep");
+    let ip_dir = dir.join("in-process");
+    dtp_scenario::report(&ip_dir, &tr, false).expect("report");
+    let a = std::fs::read(ip_dir.join("trace.csv")).unwrap();
+    let b = std::fs::read(dir.join("trace.csv")).unwrap();
+    assert!(a == b, "one process: trace.csv differs");
+    let rec = dtp_record::read(&dir.join("run.mcap")).unwrap();
+    let n = |k: &str| {
+        rec.counts
+            .get(&format!("dtp/arm6/{k}"))
+            .copied()
+            .unwrap_or(0)
+    };
+    assert!(
+        n("joint_state") >= 25_001 && n("torque") >= 25_001 && n("ee_state") >= 25_001,
+        "on the wire: {:?}",
+        rec.counts
+    );
+    assert!(dir.join("arm.log").exists(), "its log is arm.log");
+
+    let dir = harness::scratch("up-one-process-realtime");
+    let s = harness::up(
+        &[
+            "--scenario",
+            "free",
+            "--realtime",
+            "--until",
+            "4",
+            "--one-process",
+        ],
+        &dir,
+    );
+    let d0: f64 = (0..3)
+        .map(|i| (s.target[i] - s.start[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(s.selector_ticks > 100 && s.mpc_runs > 3, "{s:?}");
+    assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
+    assert!(s.final_position_error_m < d0, "no progress: {s:?}");
+
+    for other in [&["--secure"][..], &["--sim", "python"]] {
+        let out = Command::new(harness::dtp_exe())
+            .args(["up", "--one-process"])
+            .args(other)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "--one-process {other:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--one-process"), "{other:?}: {err}");
+    }
+}
+
+/// `dtp arm --peers planner,selector,controller` next to a separate
+/// `dtp sim --wait-for planner+selector+controller` (one session, one
+/// link; as next to a robot's own driver) runs the lockstep motion to
+/// the very joint state that all four in one `dtp arm` reach (the final
+/// state each prints at `--until`, byte for byte; `up_in_one_process` holds
+/// the full arm to the in-process run).
+#[test]
+fn arm_split_across_processes_matches_the_whole_arm() {
+    let params =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/params/interrupted.json");
+    let ports = dtp::up::free_ports(2);
+    let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
+    let common = |cmd: &mut Command| {
+        cmd.arg("--params")
+            .arg(&params)
+            .args(["--time", "sim", "--no-multicast-scouting"]);
+    };
+    let mut whole = Command::new(harness::dtp_exe());
+    whole.args(["arm", "--listen", &endpoint(ports[0])]);
+    common(&mut whole);
+    let out = whole
+        .args(["--until", "25", "--exit-at-until"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let whole = String::from_utf8(out.stdout).unwrap();
+
+    let mut three = Command::new(harness::dtp_exe());
+    three
+        .args(["arm", "--peers", "planner,selector,controller"])
+        .args([
+            "--listen",
+            &endpoint(ports[0]),
+            "--connect",
+            &endpoint(ports[1]),
+        ]);
+    common(&mut three);
+    let mut three = three
+        .stdin(std::process::Stdio::piped())
+        .arg("--exit-on-stdin-close")
+        .spawn()
+        .unwrap();
+    let mut sim = Command::new(harness::dtp_exe());
+    sim.args([
+        "sim",
+        "--listen",
+        &endpoint(ports[1]),
+        "--connect",
+        &endpoint(ports[0]),
+    ])
+    .args(["--wait-for", "planner+selector+controller"]);
+    common(&mut sim);
+    let out = sim
+        .args(["--until", "25", "--exit-at-until"])
+        .output()
+        .unwrap();
+    drop(three.stdin.take());
+    let status = three.wait().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(status.success(), "the three peers' process: {status}");
+    let split = String::from_utf8(out.stdout).unwrap();
+    assert!(whole.contains("\"t\":25.0"), "{whole}");
+    assert_eq!(whole, split);
+}

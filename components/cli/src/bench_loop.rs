@@ -13,6 +13,7 @@ use anyhow::{bail, Context};
 use dtp_interfaces::{Keys, Msg, Topic, TorqueCommand};
 use dtp_peer::link::{peers_alive, publisher, put, subscribe};
 use dtp_peer::session::ZenohArgs;
+use dtp_peer::zenoh::sample::Locality;
 use dtp_planner::peer::ScheduledGoal;
 use dtp_scenario::Params;
 use dtp_sim::Sim;
@@ -155,7 +156,7 @@ pub fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let mut sim = Sim::new(&params.sim_config(dof), model)?;
     let js_out = publisher(&session, &keys, Topic::JointState, "sim", false)?;
     let (tx, rx) = mpsc::channel::<(TorqueCommand, Instant)>();
-    let _sub = subscribe(&session, &keys, Topic::Torque, move |m| {
+    let _sub = subscribe(&session, &keys, Topic::Torque, Locality::Remote, move |m| {
         if let Some(Msg::Torque(m)) = m {
             let _ = tx.send((m, Instant::now()));
         }

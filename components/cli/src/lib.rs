@@ -46,6 +46,9 @@ pub enum Command {
     Controller(dtp_peer::controller::Args),
     /// Zenoh peer: the URDF arm simulator.
     Sim(dtp_peer::sim::Args),
+    /// Zenoh peers: one arm's four (planner, selector, controller, sim) in
+    /// one process on one session.
+    Arm(dtp_peer::arm::Args),
     /// Start the four peers on loopback, run a scenario, print the summary.
     Up(crate::up::Args),
     /// Send a goal to the running planner.
@@ -78,6 +81,7 @@ pub fn dispatch(cli: Cli) -> i32 {
         Command::Selector(a) => dtp_peer::selector::run(a),
         Command::Controller(a) => dtp_peer::controller::run(a),
         Command::Sim(a) => dtp_peer::sim::run(a),
+        Command::Arm(a) => dtp_peer::arm::run(a),
         Command::Up(a) => up::run(a),
         Command::Goal(a) => goal::run(a),
         Command::Interfaces(a) => interfaces_cmd::run(a),

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use dtp_interfaces::{Health, Msg, PeerState, Topic};
 use dtp_peer::link::{peers_alive, subscribe};
 use dtp_peer::session::ZenohArgs;
+use dtp_peer::zenoh::sample::Locality;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -122,7 +123,7 @@ pub fn run(a: Args) -> i32 {
     };
     let seen = std::sync::Arc::new(std::sync::Mutex::new(BTreeMap::<String, Health>::new()));
     let s2 = seen.clone();
-    let sub = subscribe(&session, &keys, Topic::Health, move |m| {
+    let sub = subscribe(&session, &keys, Topic::Health, Locality::Remote, move |m| {
         if let (Some(Msg::Health(h)), Ok(mut s)) = (m, s2.lock()) {
             s.insert(h.peer.clone(), h);
         }

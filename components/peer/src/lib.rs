@@ -4,7 +4,9 @@
 //! - [`session`]: zenoh session flags as zenoh's own examples have them;
 //! - [`link`]: typed publishing, decoding, liveliness, queries;
 //! - [`shell`]: the one loop that feeds a machine (messages, queries, timer
-//!   ticks on the wall clock) and performs its actions;
+//!   ticks on the wall clock) and performs its actions, the machine behind
+//!   a [`gate`];
+//! - [`arm`]: one arm's four shells in one process on one session;
 //! - [`planner`], [`selector`], [`controller`], [`sim`]: each peer's flags
 //!   and glue;
 //! - [`observe`]: an observer session recording a run's traffic.
@@ -13,7 +15,9 @@
 //! hosts assumed synchronised) and `sim` (lockstep with the simulator: every
 //! peer takes `t` from the messages, see `dtp_interfaces::schedule`).
 
+pub mod arm;
 pub mod controller;
+pub mod gate;
 pub mod link;
 pub mod observe;
 pub mod planner;

@@ -75,13 +75,15 @@ pub fn decode_sample(topic: Topic, sample: &Sample) -> Option<Msg> {
 }
 
 /// Declares a subscriber on `topic` calling `f` with every decoded message,
-/// or `None` for a payload that did not decode (already logged). Only other
-/// sessions' puts are received: a peer never hears itself (its callbacks run
-/// with its machine locked, so hearing its own put would deadlock).
+/// or `None` for a payload that did not decode (already logged), from the
+/// puts of `origin`: `Remote` (other sessions only) for a peer alone on its
+/// session, `Any` for peers sharing one (`dtp arm`; the shell's gate lets a
+/// callback run inside the put that reaches it).
 pub fn subscribe<F>(
     session: &zenoh::Session,
     keys: &Keys,
     topic: Topic,
+    origin: zenoh::sample::Locality,
     f: F,
 ) -> Result<zenoh::pubsub::Subscriber<()>, PeerError>
 where
@@ -90,7 +92,7 @@ where
     let key = topic.key(keys);
     session
         .declare_subscriber(key.clone())
-        .allowed_origin(zenoh::sample::Locality::Remote)
+        .allowed_origin(origin)
         .callback(move |sample| f(decode_sample(topic, &sample)))
         .wait()
         .map_err(|source| PeerError::Declare {

@@ -9,6 +9,7 @@ use dtp_scenario::Recording;
 
 use crate::link::{peers_alive, ready_token, subscribe};
 use crate::PeerError;
+use zenoh::sample::Locality;
 
 /// The topics a trace is rebuilt from.
 pub const RECORDED: [Topic; 7] = [
@@ -34,7 +35,7 @@ impl Observer {
         let mut subs = Vec::new();
         for t in RECORDED {
             let r = recording.clone();
-            subs.push(subscribe(session, keys, t, move |m| {
+            subs.push(subscribe(session, keys, t, Locality::Remote, move |m| {
                 if let (Some(m), Ok(mut r)) = (m, r.lock()) {
                     r.record(&m);
                 }
@@ -83,6 +84,21 @@ pub fn wait_then_announce(
     peers: &[&str],
     name: &str,
     timeout: Duration,
+    keep_waiting: impl FnMut() -> bool,
+) -> Result<zenoh::liveliness::LivelinessToken, WaitError> {
+    let links = peers.len();
+    wait_then_announce_linked(session, keys, peers, links, name, timeout, keep_waiting)
+}
+
+/// [`wait_then_announce`] for peers on `links` sessions (`dtp arm`: four
+/// peers, one session).
+pub fn wait_then_announce_linked(
+    session: &zenoh::Session,
+    keys: &Keys,
+    peers: &[&str],
+    links: usize,
+    name: &str,
+    timeout: Duration,
     mut keep_waiting: impl FnMut() -> bool,
 ) -> Result<zenoh::liveliness::LivelinessToken, WaitError> {
     use zenoh::Wait;
@@ -93,7 +109,7 @@ pub fn wait_then_announce(
         }
         let alive = peers_alive(session, keys, Duration::from_millis(300));
         let linked = session.info().peers_zid().wait().count();
-        if peers.iter().all(|p| alive.iter().any(|a| a == p)) && linked >= peers.len() {
+        if peers.iter().all(|p| alive.iter().any(|a| a == p)) && linked >= links {
             break;
         }
         if start.elapsed() > timeout {

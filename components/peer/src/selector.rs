@@ -24,10 +24,15 @@ pub fn run(a: Args) -> i32 {
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
     let machine = dtp_scenario::machines::selector(&params, a.peer.time)?;
-    let opts = Options {
+    a.peer.serve(&keys, machine, &options())
+}
+
+/// Its start-up ask for the newest horizon waits up to 3 s for the planner
+/// and 1 s for the answer.
+pub fn options() -> Options {
+    Options {
         ask_timeout: Some(std::time::Duration::from_secs(1)),
         ask_owner: Some(("planner", std::time::Duration::from_secs(3))),
         ..Options::default()
-    };
-    a.peer.serve(&keys, machine, &opts)
+    }
 }

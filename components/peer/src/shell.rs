@@ -12,13 +12,16 @@
 //! ticks in this thread, with absolute deadlines, and `Poll`s in a poller
 //! thread of their own (the `get`s of the polls queued together go out
 //! together; their answers, then `Event::Polled`, are handled as they come
-//! back). Every event is handled with the machine locked, and its actions
-//! performed in order before the next event.
+//! back). Every event is handled, and its actions performed in order, before
+//! the next one, by one thread at a time: the machine sits behind a gate
+//! ([`crate::gate`]), where an event that comes meanwhile waits for the
+//! holder, so a callback never blocks on a machine and peers sharing one
+//! session (`dtp arm`) hand messages to each other without deadlock.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex, Weak};
+use std::sync::{Arc, Weak};
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{
@@ -26,8 +29,10 @@ use dtp_interfaces::{
 };
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
+use zenoh::sample::Locality;
 use zenoh::Wait;
 
+use crate::gate::{Gated, Inputs};
 use crate::link::{decode_sample, peers_alive, publisher, put, ready_token};
 use crate::{PeerError, TimeMode};
 
@@ -90,7 +95,8 @@ impl Stop {
 #[derive(Debug, Clone, Default)]
 pub struct Options {
     /// Peers whose liveliness tokens must be up (and linked) before
-    /// `Event::Start` (the lockstep sim waits for everyone it steps with).
+    /// `Event::Start` (the lockstep sim waits for everyone it steps with);
+    /// `a+b` names peers that share one session (one `dtp arm`: one link).
     pub wait_for: Vec<String>,
     /// How long `Ask`s wait for answers.
     pub ask_timeout: Option<Duration>,
@@ -99,9 +105,24 @@ pub struct Options {
     /// `--secure` is dialled by the planner, which takes a moment to find
     /// it back, and a query before that finds no one.
     pub ask_owner: Option<(&'static str, Duration)>,
+    /// The other peers on this zenoh session (`dtp arm`): this one hears
+    /// their publications (a subscriber takes local samples too, never its
+    /// own health), and needs no link to those of them it waits for.
+    pub shared_with: Vec<String>,
 }
 
-/// What the callbacks and the timer share.
+/// Everything that reaches the machine from zenoh, in arrival order.
+enum Input {
+    /// A message (or a sample that did not decode).
+    Event(Event),
+    /// A query on one of its services, with the zenoh query to reply on.
+    Query(zenoh::query::Query, Query),
+}
+
+/// The machine behind its gate ([`crate::gate`]).
+type Shared<M> = Gated<Core<M>>;
+
+/// The machine and what its actions need.
 struct Core<M> {
     machine: M,
     name: &'static str,
@@ -115,6 +136,21 @@ struct Core<M> {
     clock: Clock,
     /// To the poller thread: the polls to send.
     polls: mpsc::Sender<(Service, Duration)>,
+}
+
+impl<M: Machine> Inputs for Core<M> {
+    type Input = Input;
+    fn input(&mut self, input: Input) {
+        match input {
+            Input::Event(e) => self.handle(e),
+            Input::Query(q, query) => {
+                let id = self.next_query;
+                self.next_query += 1;
+                self.queries.insert(id, q);
+                self.handle(Event::Query { id, query });
+            }
+        }
+    }
 }
 
 impl<M: Machine> Core<M> {
@@ -275,7 +311,7 @@ fn ask(session: &zenoh::Session, keys: &Keys, s: Service, timeout: Duration) -> 
 fn poller<M: Machine + 'static>(
     session: zenoh::Session,
     keys: Keys,
-    core: Weak<Mutex<Core<M>>>,
+    shared: Weak<Shared<M>>,
     polls: mpsc::Receiver<(Service, Duration)>,
 ) {
     while let Ok(first) = polls.recv() {
@@ -285,27 +321,48 @@ fn poller<M: Machine + 'static>(
             .collect();
         for (s, replies) in sent {
             let got = replies.map_or_else(Vec::new, |r| answers(s, r));
-            let Some(strong) = core.upgrade() else { return };
-            let Ok(mut c) = strong.lock() else { return };
-            for reply in got {
-                c.handle(Event::Answer(reply));
+            let Some(strong) = shared.upgrade() else {
+                return;
+            };
+            let handled = strong.exclusive(|c| {
+                for reply in got {
+                    c.handle(Event::Answer(reply));
+                }
+                c.tick(Event::Polled(s));
+            });
+            if handled.is_none() {
+                return;
             }
-            c.tick(Event::Polled(s));
         }
     }
 }
 
-fn wait_for_peers(session: &zenoh::Session, keys: &Keys, wait_for: &[String], stop: &Stop) {
+fn wait_for_peers(session: &zenoh::Session, keys: &Keys, opts: &Options, stop: &Stop) {
+    // An entry is one session: `planner+selector+controller` is one
+    // `dtp arm`, and needs one link; the peers on this session none.
+    let names: Vec<&str> = opts.wait_for.iter().flat_map(|e| e.split('+')).collect();
+    let remote = opts
+        .wait_for
+        .iter()
+        .filter(|e| {
+            e.split('+')
+                .any(|p| !opts.shared_with.iter().any(|s| s == p))
+        })
+        .count();
     let mut last_log = Instant::now();
     while !stop.is_set() {
         let alive = peers_alive(session, keys, Duration::from_millis(500));
-        let missing: Vec<&String> = wait_for.iter().filter(|p| !alive.contains(p)).collect();
+        let missing: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|p| !alive.iter().any(|a| a == p))
+            .collect();
         // Direct links too, so the first message finds every subscriber (a
         // lost one is re-sent anyway); behind a router, the router is the
         // one link that matters.
         let linked = session.info().peers_zid().wait().count();
         let routed = session.info().routers_zid().wait().count() > 0;
-        if missing.is_empty() && (routed || linked >= wait_for.len()) {
+        if missing.is_empty() && (routed || linked >= remote) {
             return;
         }
         if last_log.elapsed() > Duration::from_secs(2) {
@@ -336,44 +393,53 @@ pub fn run<M: Machine + 'static>(
     let services = machine.services();
     let period = machine.tick_period();
     let (polls, polled) = mpsc::channel();
-    let core = Arc::new(Mutex::new(Core {
-        machine,
-        name,
-        publishers,
-        queries: HashMap::new(),
-        next_query: 1,
-        early: Some(VecDeque::new()),
-        out: Vec::with_capacity(64),
-        exit: None,
-        clock,
-        polls,
-    }));
+    let shared = Arc::new(Gated::new(
+        Core {
+            machine,
+            name,
+            publishers,
+            queries: HashMap::new(),
+            next_query: 1,
+            early: Some(VecDeque::new()),
+            out: Vec::with_capacity(64),
+            exit: None,
+            clock,
+            polls,
+        },
+        64,
+    ));
+    let local = if opts.shared_with.is_empty() {
+        Locality::Remote
+    } else {
+        Locality::Any
+    };
     let mut subscribers = Vec::new();
     for &topic in subscriptions {
-        let c = core.clone();
-        subscribers.push(crate::link::subscribe(session, keys, topic, move |m| {
-            if let Ok(mut c) = c.lock() {
-                c.handle(match m {
+        let sh = shared.clone();
+        subscribers.push(crate::link::subscribe(
+            session,
+            keys,
+            topic,
+            local,
+            move |m| {
+                sh.deliver(Input::Event(match m {
+                    // Its own health, heard on a shared session.
+                    Some(Msg::Health(h)) if h.peer == name => return,
                     Some(m) => Event::Message(m),
                     None => Event::Malformed(topic),
-                })
-            }
-        })?);
+                }))
+            },
+        )?);
     }
     let mut queryables = Vec::new();
     for &service in services {
-        let c = core.clone();
+        let sh = shared.clone();
         let key = service.key(keys);
         let q = session
             .declare_queryable(key.clone())
             .callback(move |q| {
                 let query = parse_query(service, &q);
-                if let Ok(mut c) = c.lock() {
-                    let id = c.next_query;
-                    c.next_query += 1;
-                    c.queries.insert(id, q);
-                    c.handle(Event::Query { id, query });
-                }
+                sh.deliver(Input::Query(q, query));
             })
             .wait()
             .map_err(|source| PeerError::Declare {
@@ -385,18 +451,19 @@ pub fn run<M: Machine + 'static>(
     }
     let _token = ready_token(session, keys, name)?;
     if !opts.wait_for.is_empty() {
-        wait_for_peers(session, keys, &opts.wait_for, stop);
+        wait_for_peers(session, keys, opts, stop);
     }
     // Start: the machine's asks are answered before anything else reaches it.
-    let asks = {
-        let mut c = core.lock().map_err(|_| poisoned())?;
-        let mut out = Vec::new();
-        c.machine.handle(clock.now(), Event::Start, &mut out);
-        let (asks, mut rest): (Vec<Action>, Vec<Action>) =
-            out.into_iter().partition(|a| matches!(a, Action::Ask(_)));
-        c.perform(&mut rest);
-        asks
-    };
+    let asks = shared
+        .exclusive(|c| {
+            let mut out = Vec::new();
+            c.machine.handle(clock.now(), Event::Start, &mut out);
+            let (asks, mut rest): (Vec<Action>, Vec<Action>) =
+                out.into_iter().partition(|a| matches!(a, Action::Ask(_)));
+            c.perform(&mut rest);
+            asks
+        })
+        .ok_or_else(poisoned)?;
     let timeout = opts.ask_timeout.unwrap_or(Duration::from_millis(500));
     if let (Some((owner, wait)), false) = (opts.ask_owner, asks.is_empty()) {
         let since = Instant::now();
@@ -412,39 +479,40 @@ pub fn run<M: Machine + 'static>(
     for a in asks {
         if let Action::Ask(s) = a {
             for reply in ask(session, keys, s, timeout) {
-                let mut c = core.lock().map_err(|_| poisoned())?;
-                let mut out = Vec::new();
-                c.machine
-                    .handle(clock.now(), Event::Answer(reply), &mut out);
-                c.perform(&mut out);
+                shared
+                    .exclusive(|c| {
+                        let mut out = Vec::new();
+                        c.machine
+                            .handle(clock.now(), Event::Answer(reply), &mut out);
+                        c.perform(&mut out);
+                    })
+                    .ok_or_else(poisoned)?;
             }
         }
     }
-    {
-        let mut c = core.lock().map_err(|_| poisoned())?;
-        if let Some(early) = c.early.take() {
-            for ev in early {
-                c.handle(ev);
+    shared
+        .exclusive(|c| {
+            if let Some(early) = c.early.take() {
+                for ev in early {
+                    c.handle(ev);
+                }
             }
-        }
-    }
+        })
+        .ok_or_else(poisoned)?;
     {
-        let (session, keys, core) = (session.clone(), keys.clone(), Arc::downgrade(&core));
+        let (session, keys, weak) = (session.clone(), keys.clone(), Arc::downgrade(&shared));
         std::thread::Builder::new()
             .name(format!("{name}-poller"))
-            .spawn(move || poller(session, keys, core, polled))
+            .spawn(move || poller(session, keys, weak, polled))
             .map_err(|e| PeerError::Thread("poller", e))?;
     }
-    let exit_code = |core: &Arc<Mutex<Core<M>>>| core.lock().ok().and_then(|c| c.exit);
     match period {
         Some(p) => {
             let period = Duration::from_secs_f64(p);
             let mut next = Instant::now();
             while !stop.is_set() {
-                if let Ok(mut c) = core.lock() {
-                    c.tick(Event::Tick);
-                }
-                if let Some(code) = exit_code(&core) {
+                shared.exclusive(|c| c.tick(Event::Tick));
+                if let Some(code) = shared.peek(|c| c.exit).flatten() {
                     return Ok(code);
                 }
                 next += period;
@@ -458,7 +526,7 @@ pub fn run<M: Machine + 'static>(
         }
         None => {
             while !stop.is_set() {
-                if let Some(code) = exit_code(&core) {
+                if let Some(code) = shared.peek(|c| c.exit).flatten() {
                     return Ok(code);
                 }
                 std::thread::sleep(Duration::from_millis(20));

@@ -8,16 +8,25 @@
 //! wall clock it steps every `dt` with the newest torque.
 
 use crate::shell::Options;
-use crate::{exit, PeerArgs, PeerError};
-use dtp_sim::peer::SimPeerConfig;
+use crate::{exit, PeerArgs, PeerError, TimeMode};
+use dtp_scenario::Params;
+use dtp_sim::peer::{SimMachine, SimPeerConfig};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub peer: PeerArgs,
+    #[command(flatten)]
+    pub sim: SimFlags,
+}
+
+/// The simulator's own flags (`dtp sim`, `dtp arm`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimFlags {
     /// Peers to wait for before the first step (comma separated; `none` to
-    /// start at once). Default: controller,selector,planner in lockstep,
-    /// controller in real time.
+    /// start at once; `a+b` for peers in one process, such as
+    /// `planner+selector+controller` for one `dtp arm`). Default:
+    /// controller,selector,planner in lockstep, controller in real time.
     #[arg(long, value_delimiter = ',')]
     pub wait_for: Option<Vec<String>>,
     /// Lockstep: re-publish the current joint state after this long without
@@ -33,33 +42,45 @@ pub struct Args {
     pub exit_at_until: bool,
 }
 
+impl SimFlags {
+    /// The machine and its shell options for these flags.
+    pub fn machine(
+        &self,
+        params: &Params,
+        time: TimeMode,
+    ) -> Result<(SimMachine, Options), PeerError> {
+        if self.until.is_some_and(|u| !u.is_finite()) {
+            return Err(PeerError::flag("--until", "must be finite"));
+        }
+        let lockstep = time.lockstep();
+        let cfg = SimPeerConfig {
+            mode: time,
+            until: self.until.unwrap_or(f64::INFINITY),
+            exit_at_until: self.exit_at_until,
+            resend: self.resend_ms.max(1) as f64 * 1e-3,
+            safety: params.safety.sim,
+        };
+        let machine = dtp_scenario::machines::sim(params, cfg)?;
+        let wait_for = match &self.wait_for {
+            Some(v) if v.iter().any(|s| s == "none") => Vec::new(),
+            Some(v) => v.clone(),
+            None if lockstep => vec!["controller".into(), "selector".into(), "planner".into()],
+            None => vec!["controller".into()],
+        };
+        let opts = Options {
+            wait_for,
+            ..Options::default()
+        };
+        Ok((machine, opts))
+    }
+}
+
 pub fn run(a: Args) -> i32 {
     exit("sim", serve(&a))
 }
 
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
-    if a.until.is_some_and(|u| !u.is_finite()) {
-        return Err(PeerError::flag("--until", "must be finite"));
-    }
-    let lockstep = a.peer.time.lockstep();
-    let cfg = SimPeerConfig {
-        mode: a.peer.time,
-        until: a.until.unwrap_or(f64::INFINITY),
-        exit_at_until: a.exit_at_until,
-        resend: a.resend_ms.max(1) as f64 * 1e-3,
-        safety: params.safety.sim,
-    };
-    let machine = dtp_scenario::machines::sim(&params, cfg)?;
-    let wait_for = match &a.wait_for {
-        Some(v) if v.iter().any(|s| s == "none") => Vec::new(),
-        Some(v) => v.clone(),
-        None if lockstep => vec!["controller".into(), "selector".into(), "planner".into()],
-        None => vec!["controller".into()],
-    };
-    let opts = Options {
-        wait_for,
-        ..Options::default()
-    };
+    let (machine, opts) = a.sim.machine(&params, a.peer.time)?;
     a.peer.serve(&keys, machine, &opts)
 }

@@ -13,7 +13,7 @@ use anyhow::Context;
 use serde_json::json;
 
 use super::stats::{Row, Stats};
-use crate::up::PEERS;
+use crate::up::{ARM, PEERS};
 
 /// USER_HZ; 100 on Linux.
 const TICKS: f64 = 100.0;
@@ -36,7 +36,7 @@ fn role(pid: u32) -> Option<String> {
         .map(|a| String::from_utf8_lossy(a).into_owned())
         .collect();
     let sub = args.get(1)?;
-    Some(if PEERS.contains(&sub.as_str()) {
+    Some(if PEERS.contains(&sub.as_str()) || sub == ARM {
         sub.clone()
     } else {
         args[0].rsplit('/').next().unwrap_or("?").to_string()
@@ -53,14 +53,30 @@ fn children(parent: u32) -> Vec<u32> {
         .collect()
 }
 
+/// How an arm runs: `dtp up`'s knobs that the CPU and arms rows compare.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Knobs {
+    /// `--cpu N`.
+    pub cpu: Option<usize>,
+    /// `--ee-state when-used`.
+    pub ee_when_used: bool,
+    /// `--one-process`.
+    pub one_process: bool,
+}
+
+impl Knobs {
+    /// The processes of the arm, by role.
+    fn roles(&self) -> &'static [&'static str] {
+        if self.one_process {
+            &[ARM]
+        } else {
+            &PEERS
+        }
+    }
+}
+
 /// `dtp up` arguments of one arm on the wall clock.
-fn up_args(
-    robot: &str,
-    out: &Path,
-    seconds: f64,
-    cpu: Option<usize>,
-    ee_when_used: bool,
-) -> Vec<String> {
+fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
     let mut v: Vec<String> = [
         "up",
         "--realtime",
@@ -82,32 +98,71 @@ fn up_args(
         "--out".into(),
         out.display().to_string(),
     ]);
-    if let Some(c) = cpu {
+    if let Some(c) = k.cpu {
         v.extend(["--cpu".into(), c.to_string()]);
     }
-    if ee_when_used {
+    if k.ee_when_used {
         v.extend(["--ee-state".into(), "when-used".into()]);
+    }
+    if k.one_process {
+        v.push("--one-process".into());
     }
     v
 }
 
 /// The CPU rows, then against them the same arm with `dtp up --cpu 1`
 /// (every peer and the observer on one core), with `--ee-state when-used`
-/// (the controller publishes 320 EE states a second, not 1000), and with
-/// both.
+/// (the controller publishes 320 EE states a second, not 1000), with both,
+/// and with `--one-process` (the four peers on one session), alone and with
+/// `--ee-state when-used`.
 pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
-    let mut rows = rows_for(out, seconds, None, false);
-    for (cpu, ee_when_used, id_part, what) in [
-        (Some(1), false, "pinned", "dtp up --cpu 1"),
-        (None, true, "ee_when_used", "dtp up --ee-state when-used"),
+    let mut rows = rows_for(out, seconds, Knobs::default());
+    let (pinned, when_used, one) = (Some(1), true, true);
+    for (k, id_part, what) in [
         (
-            Some(1),
-            true,
+            Knobs {
+                cpu: pinned,
+                ..Knobs::default()
+            },
+            "pinned",
+            "dtp up --cpu 1",
+        ),
+        (
+            Knobs {
+                ee_when_used: when_used,
+                ..Knobs::default()
+            },
+            "ee_when_used",
+            "dtp up --ee-state when-used",
+        ),
+        (
+            Knobs {
+                cpu: pinned,
+                ee_when_used: when_used,
+                ..Knobs::default()
+            },
             "pinned_ee_when_used",
             "dtp up --cpu 1 --ee-state when-used",
         ),
+        (
+            Knobs {
+                one_process: one,
+                ..Knobs::default()
+            },
+            "one_process",
+            "dtp up --one-process",
+        ),
+        (
+            Knobs {
+                one_process: one,
+                ee_when_used: when_used,
+                ..Knobs::default()
+            },
+            "one_process_ee_when_used",
+            "dtp up --one-process --ee-state when-used",
+        ),
     ] {
-        for r in rows_for(out, seconds, cpu, ee_when_used) {
+        for r in rows_for(out, seconds, k) {
             let Some(id) = ["cpu.arm", "cpu.observer"]
                 .into_iter()
                 .find(|id| r.id == *id)
@@ -124,8 +179,8 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
 }
 
 /// CPU share of one core per peer and for the observer.
-fn rows_for(out: &Path, seconds: f64, cpu: Option<usize>, ee_when_used: bool) -> Vec<Row> {
-    match measure(out, seconds, cpu, ee_when_used) {
+fn rows_for(out: &Path, seconds: f64, k: Knobs) -> Vec<Row> {
+    match measure(out, seconds, k) {
         Ok(r) => r,
         Err(e) => ["cpu.arm", "cpu.observer"]
             .iter()
@@ -134,21 +189,11 @@ fn rows_for(out: &Path, seconds: f64, cpu: Option<usize>, ee_when_used: bool) ->
     }
 }
 
-fn measure(
-    out: &Path,
-    seconds: f64,
-    cpu: Option<usize>,
-    ee_when_used: bool,
-) -> anyhow::Result<Vec<Row>> {
+fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
     let exe = std::env::current_exe()?;
+    let roles = k.roles();
     let mut child = Command::new(&exe)
-        .args(up_args(
-            "bench",
-            &out.join("cpu"),
-            seconds,
-            cpu,
-            ee_when_used,
-        ))
+        .args(up_args("bench", &out.join("cpu"), seconds, k))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -166,7 +211,7 @@ fn measure(
         let mut seen = Vec::new();
         for pid in children(up) {
             if let (Some(r), Some((_, cpu))) = (role(pid), stat(pid)) {
-                if PEERS.contains(&r.as_str()) {
+                if roles.contains(&r.as_str()) {
                     seen.push(r.clone());
                     samples.entry(r).or_default().push((t, cpu));
                 }
@@ -175,7 +220,7 @@ fn measure(
         if let Some((_, cpu)) = stat(up) {
             samples.entry("observer".into()).or_default().push((t, cpu));
         }
-        if first_all.is_none() && seen.len() == PEERS.len() {
+        if first_all.is_none() && seen.len() == roles.len() {
             first_all = Some(t);
         }
         std::thread::sleep(Duration::from_millis(250));
@@ -187,7 +232,7 @@ fn measure(
         }
         anyhow::bail!("dtp up exited with {status}: {}", err.trim());
     }
-    let from = first_all.context("the four peers were never seen running")? + 1.0;
+    let from = first_all.context("the peers' processes were never seen running")? + 1.0;
     // Per role, the share of each sampling window after the warm-up, and
     // over the whole steady window.
     let window = |v: &[(f64, f64)]| -> (Vec<f64>, f64, f64) {
@@ -210,7 +255,7 @@ fn measure(
     let mut total = 0.0;
     let mut per_peer = serde_json::Map::new();
     let mut sum_windows: Vec<f64> = Vec::new();
-    for p in PEERS {
+    for &p in roles {
         let (shares, whole, span) = window(samples.get(p).map_or(&[][..], |v| v));
         total += whole;
         per_peer.insert(p.to_string(), json!(whole));
@@ -220,6 +265,9 @@ fn measure(
             } else {
                 sum_windows.push(*s);
             }
+        }
+        if k.one_process {
+            continue; // one process: its row is the arm's
         }
         rows.push(
             Row::new(
@@ -234,7 +282,15 @@ fn measure(
     }
     rows.insert(
         0,
-        Row::new("cpu.arm", "cpu", "CPU, one arm's four peers together (% of one core)")
+        Row::new(
+            "cpu.arm",
+            "cpu",
+            if k.one_process {
+                "CPU, one arm's four peers together, one process (% of one core)"
+            } else {
+                "CPU, one arm's four peers together (% of one core)"
+            },
+        )
             .unit("%")
             .samples(sum_windows)
             .extra(json!({"whole_window_percent": total, "per_peer_percent": per_peer, "seconds": seconds})),
@@ -256,13 +312,7 @@ fn measure(
 /// How many arms run side by side with every run reaching its target, < 1 %
 /// deadlines missed and ≤ 60 N on the holder: `counts` in increasing order,
 /// stopping at the first that fails.
-pub fn arms_rows(
-    out: &Path,
-    counts: &[usize],
-    seconds: f64,
-    pin: bool,
-    ee_when_used: bool,
-) -> Vec<Row> {
+pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: Knobs) -> Vec<Row> {
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let exe = match std::env::current_exe() {
         Ok(e) => e,
@@ -278,8 +328,10 @@ pub fn arms_rows(
                         &format!("arm{k}"),
                         &out.join(format!("arms{n}/arm{k}")),
                         seconds,
-                        pin.then_some(k % cores),
-                        ee_when_used,
+                        Knobs {
+                            cpu: pin.then_some(k % cores),
+                            ..knobs
+                        },
                     ))
                     .stdout(Stdio::piped())
                     .stderr(Stdio::null())
@@ -322,14 +374,19 @@ pub fn arms_rows(
         "arms.carried",
         "arms",
         format!(
-            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N){}{}",
+            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N){}{}{}",
             if pin {
                 ", arm k on CPU k mod cores"
             } else {
                 ""
             },
-            if ee_when_used {
+            if knobs.ee_when_used {
                 ", --ee-state when-used"
+            } else {
+                ""
+            },
+            if knobs.one_process {
+                ", --one-process"
             } else {
                 ""
             }
@@ -337,5 +394,6 @@ pub fn arms_rows(
     )
     .unit("arms")
     .stats(Stats::single(carried as f64), "none tried")
-    .extra(json!({"tried": tried, "seconds": seconds, "pinned": pin, "ee_state_when_used": ee_when_used}))]
+    .extra(json!({"tried": tried, "seconds": seconds, "pinned": pin,
+        "ee_state_when_used": knobs.ee_when_used, "one_process": knobs.one_process}))]
 }

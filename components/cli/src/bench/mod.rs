@@ -65,6 +65,10 @@ pub struct Args {
     /// a second instead of 1000).
     #[arg(long)]
     pub ee_when_used: bool,
+    /// Arms row: every arm with `dtp up --one-process` (its four peers in
+    /// one process on one session).
+    #[arg(long)]
+    pub one_process: bool,
     /// Folder for logs, the anchors' job and the peers' files.
     #[arg(long, default_value = "out/bench")]
     pub work: PathBuf,
@@ -258,7 +262,11 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
                 &a.arms,
                 25.0,
                 a.pin,
-                a.ee_when_used,
+                cpu::Knobs {
+                    cpu: None,
+                    ee_when_used: a.ee_when_used,
+                    one_process: a.one_process,
+                },
             ));
         }
     }

@@ -156,6 +156,9 @@ pub struct Launch {
     pub sim_program: Option<(PathBuf, Vec<String>)>,
 }
 
+/// Name of the one process of `dtp up --one-process` (`dtp arm`).
+pub const ARM: &str = "arm";
+
 impl Launch {
     /// Port of each participant: `ports[0..3]` the planner, selector and
     /// controller, `ports[3]` the observer (`dtp up` or a test), `ports[4]`
@@ -191,8 +194,29 @@ impl Launch {
         self.args_with(i, z)
     }
 
+    /// Flags of `dtp arm` (`dtp up --one-process`): the four peers' session
+    /// listens on the planner's port and dials the observer's.
+    pub fn arm_args(&self) -> Vec<String> {
+        let z = ZenohArgs::loopback(Some(self.ports[0]), &[self.ports[3]]);
+        self.args_for("sim", z)
+    }
+
+    /// Spawns `dtp arm`, its log `arm.log`.
+    pub fn spawn_arm(&self) -> anyhow::Result<PeerProc> {
+        PeerProc::spawn(
+            &self.exe,
+            ARM,
+            &self.arm_args(),
+            &self.log_dir.join(format!("{ARM}.log")),
+        )
+    }
+
     fn args_with(&self, i: usize, z: ZenohArgs) -> Vec<String> {
-        let name = PEERS[i];
+        self.args_for(PEERS[i], z)
+    }
+
+    /// Flags of peer `name` (`sim` also for `dtp arm`, which takes its flags).
+    fn args_for(&self, name: &str, z: ZenohArgs) -> Vec<String> {
         let mut v = z.to_flags();
         v.extend([
             "--params".into(),

@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use dtp_scenario::{Params, Scenario};
 
-pub use launch::{free_ports, Launch, PeerProc, PEERS};
+pub use launch::{free_ports, Launch, PeerProc, ARM, PEERS};
 pub use observe::{run_peers, RunOptions, RunOutcome, RunRecord};
 
 /// File name of `dtp up --record`'s recording in the output folder.
@@ -109,6 +109,12 @@ pub struct Args {
     /// peers' parameters, also with `--params`).
     #[arg(long, value_name = "RATE")]
     pub ee_state: Option<EeStateArg>,
+    /// Run the four peers in one process on one zenoh session (`dtp arm`)
+    /// instead of four: the same machines, keys and traffic, without a
+    /// thread wake-up or a loopback send between them (README,
+    /// Performance); they then fail together.
+    #[arg(long, conflicts_with_all = ["secure", "sim"])]
+    pub one_process: bool,
 }
 
 /// `--ee-state` values (`timing.ee_state`).
@@ -222,6 +228,7 @@ fn up(a: &Args) -> anyhow::Result<()> {
         }),
         secure: a.secure.then(|| a.credentials.clone()),
         interrupt: Some(crate::stop_on_signals()?),
+        one_process: a.one_process,
     };
     let outcome = run_peers(&params, &opts)?;
     let rec = &outcome.recording;

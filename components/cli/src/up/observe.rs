@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use dtp_interfaces::Keys;
-use dtp_peer::observe::{wait_then_announce, Observer};
+use dtp_peer::observe::{wait_then_announce_linked, Observer};
 use dtp_peer::session::ZenohArgs;
 use dtp_scenario::{Params, Recording};
 
@@ -40,6 +40,8 @@ pub struct RunOptions {
     pub secure: Option<Option<PathBuf>>,
     /// Set by Ctrl-C / SIGTERM: stop the peers, close the recording.
     pub interrupt: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// The four peers in one process on one session (`dtp arm`), not four.
+    pub one_process: bool,
 }
 
 /// `dtp up --record`: where, and the scenario to store with the traffic.
@@ -168,7 +170,12 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         }
         None => None,
     };
-    if o.progress {
+    if o.progress && o.one_process {
+        eprintln!(
+            "  endpoints: the four peers (dtp arm) tcp/127.0.0.1:{}, dtp up :{}",
+            ports[0], ports[3]
+        );
+    } else if o.progress {
         eprintln!(
             "  endpoints: planner tcp/127.0.0.1:{}, selector :{}, controller :{}, sim :{}, dtp up :{}",
             ports[0],
@@ -185,17 +192,25 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         }
     }
     let mut procs = Vec::new();
-    for (i, name) in PEERS.iter().enumerate() {
-        let config = secure.as_ref().and_then(|s| s.peers.get(name));
-        procs.push(launch.spawn_with_config(i, config.map(PathBuf::as_path))?);
+    if o.one_process {
+        if secure.is_some() || o.sim_program.is_some() {
+            bail!("one process runs the Rust peers without --secure");
+        }
+        procs.push(launch.spawn_arm()?);
+    } else {
+        for (i, name) in PEERS.iter().enumerate() {
+            let config = secure.as_ref().and_then(|s| s.peers.get(name));
+            procs.push(launch.spawn_with_config(i, config.map(PathBuf::as_path))?);
+        }
     }
     // The sim starts once our token is up: declare it when every peer is
     // up and linked to us, so the observation starts at step 0.
     let mut early = None;
-    let token = wait_then_announce(
+    let token = wait_then_announce_linked(
         &session,
         &keys,
         &PEERS,
+        procs.len(),
         "up",
         Duration::from_secs(60),
         || {

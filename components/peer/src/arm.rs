@@ -1,0 +1,151 @@
+//! `dtp arm`: one arm's peers (all four, or those of `--peers`) in one
+//! process, on one zenoh session.
+//!
+//! The same machines and the same shells as `dtp planner|selector|
+//! controller|sim`, each in a thread of its own, under the same keys and
+//! liveliness tokens, so every message is still on the network for a zenoh
+//! CLI, `dtp up`'s observer, a recorder, or a peer on another host. What
+//! changes: a message from one of them to another is handed over inside
+//! the `put` (zenoh calls a subscriber on the same session in the
+//! publishing thread; each machine sits behind its [`crate::gate`]), so the
+//! 1 kHz loop costs no thread wake-up and no loopback send between them.
+//! What it gives up: they fail together (no killing one peer alone), and
+//! they share one zenoh user, so `--secure`'s per-peer access rules do not
+//! apply between them. Each machine's watchdogs still guard against the
+//! others' silence, and the planner still solves in its own thread, so a
+//! slow MPC run never stalls the loop.
+//!
+//! Start-up: the planner, selector and controller shells first; the sim's
+//! once their liveliness tokens are up (and those of the peers of
+//! `--wait-for` elsewhere, which must be linked as for `dtp sim`).
+
+use std::sync::Mutex;
+
+use dtp_interfaces::{Keys, Machine};
+
+use crate::shell::{self, Clock, Options, Stop};
+use crate::sim::SimFlags;
+use crate::{exit, PeerArgs, PeerError};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub peer: PeerArgs,
+    #[command(flatten)]
+    pub sim: SimFlags,
+    /// The peers to run here, comma separated (the others run elsewhere:
+    /// e.g. `planner,selector,controller` next to a robot's own driver).
+    #[arg(long, value_delimiter = ',', default_value = "planner,selector,controller,sim",
+          value_parser = ["planner", "selector", "controller", "sim"])]
+    pub peers: Vec<String>,
+}
+
+/// The peers of one arm, in start order.
+pub const PEERS: [&str; 4] = ["planner", "selector", "controller", "sim"];
+
+pub fn run(a: Args) -> i32 {
+    exit("arm", serve(&a))
+}
+
+fn serve(a: &Args) -> Result<i32, PeerError> {
+    let (keys, params) = a.peer.start()?;
+    let here: Vec<&'static str> = PEERS
+        .into_iter()
+        .filter(|p| a.peers.iter().any(|q| q == p))
+        .collect();
+    let time = a.peer.time;
+    let env = Env {
+        session: a.peer.zenoh.open()?,
+        keys,
+        clock: a.peer.clock(),
+        stop: Stop::new(a.peer.exit_on_stdin_close),
+        here: here.clone(),
+        first: Mutex::new(None),
+    };
+    std::thread::scope(|s| {
+        for &p in &here {
+            match p {
+                "planner" => env.start(
+                    s,
+                    dtp_scenario::machines::planner(&params, time)?,
+                    Options::default(),
+                )?,
+                "selector" => env.start(
+                    s,
+                    dtp_scenario::machines::selector(&params, time)?,
+                    crate::selector::options(),
+                )?,
+                "controller" => env.start(
+                    s,
+                    dtp_scenario::machines::controller(&params, time)?,
+                    Options::default(),
+                )?,
+                _ => {
+                    // The sim waits for the others here too.
+                    let (sim, mut opts) = a.sim.machine(&params, time)?;
+                    for q in here.iter().filter(|q| **q != "sim") {
+                        if !opts.wait_for.iter().any(|w| w == q) {
+                            opts.wait_for.push(q.to_string());
+                        }
+                    }
+                    env.start(s, sim, opts)?
+                }
+            }
+        }
+        Ok::<(), PeerError>(())
+    })?;
+    let r = env.first.lock().map_err(|_| PeerError::Poisoned)?.take();
+    r.unwrap_or(Ok(0))
+}
+
+/// What the shells share.
+struct Env {
+    session: zenoh::Session,
+    keys: Keys,
+    clock: Clock,
+    stop: Stop,
+    /// The peers in this process.
+    here: Vec<&'static str>,
+    /// How the first shell to end ended (an error, or the sim's
+    /// `--exit-at-until`): it stops the others.
+    first: Mutex<Option<Result<i32, PeerError>>>,
+}
+
+impl Env {
+    /// Runs `machine`'s shell in a thread of `s`, told of the others here.
+    fn start<'s, M: Machine + 'static>(
+        &'s self,
+        s: &'s std::thread::Scope<'s, '_>,
+        machine: M,
+        opts: Options,
+    ) -> Result<(), PeerError> {
+        let name = machine.name();
+        let opts = Options {
+            shared_with: self
+                .here
+                .iter()
+                .filter(|p| **p != name)
+                .map(|p| p.to_string())
+                .collect(),
+            ..opts
+        };
+        std::thread::Builder::new()
+            .name(name.into())
+            .spawn_scoped(s, move || {
+                let r = shell::run(
+                    machine,
+                    &self.session,
+                    &self.keys,
+                    self.clock,
+                    &self.stop,
+                    &opts,
+                );
+                if let Ok(mut f) = self.first.lock() {
+                    f.get_or_insert(r);
+                }
+                self.stop.set();
+            })
+            .map_err(|e| PeerError::Thread("peer", e))?;
+        Ok(())
+    }
+}
