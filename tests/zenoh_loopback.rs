@@ -219,15 +219,20 @@ fn up_matches_in_process_future_work_scenarios_and_planner_rates() {
             String::from_utf8_lossy(&out.stderr)
         );
         let up: Summary = serde_json::from_slice(&out.stdout).expect("summary");
-        let (ip, tr) = in_process(&sc);
-        assert!(ip.reached, "{name}{tag}: {ip:?}");
-        assert_eq!(ip, up, "{name}{tag}");
-        let ip_dir = dir.join("in-process");
-        dtp_scenario::report(&ip_dir, &tr, false).expect("report");
-        let a = std::fs::read(ip_dir.join("trace.csv")).unwrap();
-        let b = std::fs::read(dir.join("trace.csv")).unwrap();
-        assert!(a == b, "{name}{tag}: trace.csv differs");
+        matches_in_process(&sc, &up, &dir, &format!("{name}{tag}"));
     }
+}
+
+/// `up` (and `dir/trace.csv`) is the in-process run of `sc` bit for bit.
+fn matches_in_process(sc: &Scenario, up: &Summary, dir: &std::path::Path, what: &str) {
+    let (ip, tr) = in_process(sc);
+    assert!(ip.reached, "{what}: {ip:?}");
+    assert_eq!(&ip, up, "{what}");
+    let ip_dir = dir.join("in-process");
+    dtp_scenario::report(&ip_dir, &tr, false).expect("report");
+    let a = std::fs::read(ip_dir.join("trace.csv")).unwrap();
+    let b = std::fs::read(dir.join("trace.csv")).unwrap();
+    assert!(a == b, "{what}: trace.csv differs");
 }
 
 /// Real-time mode (`dtp up --realtime`): the peers pace themselves on the
@@ -392,14 +397,7 @@ fn up_in_one_process() {
         &dir,
     );
     let sc = Scenario::builtin("interrupted").unwrap();
-    let (ip, tr) = in_process(&sc);
-    assert!(ip.reached);
-    assert_eq!(ip, up, "one process, lockstep");
-    let ip_dir = dir.join("in-process");
-    dtp_scenario::report(&ip_dir, &tr, false).expect("report");
-    let a = std::fs::read(ip_dir.join("trace.csv")).unwrap();
-    let b = std::fs::read(dir.join("trace.csv")).unwrap();
-    assert!(a == b, "one process: trace.csv differs");
+    matches_in_process(&sc, &up, &dir, "one process, lockstep");
     let rec = dtp_record::read(&dir.join("run.mcap")).unwrap();
     let n = |k: &str| {
         rec.counts

@@ -113,8 +113,8 @@ fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
 /// The CPU rows, then against them the same arm with `dtp up --cpu 1`
 /// (every peer and the observer on one core), with `--ee-state when-used`
 /// (the controller publishes 320 EE states a second, not 1000), with both,
-/// and with `--one-process` (the four peers on one session), alone and with
-/// `--ee-state when-used`.
+/// and with `--one-process` (the four peers on one session), alone, with
+/// `--ee-state when-used` and with `--cpu 1`.
 pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
     let mut rows = rows_for(out, seconds, Knobs::default());
     let (pinned, when_used, one) = (Some(1), true, true);
@@ -160,6 +160,15 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
             },
             "one_process_ee_when_used",
             "dtp up --one-process --ee-state when-used",
+        ),
+        (
+            Knobs {
+                one_process: one,
+                cpu: pinned,
+                ..Knobs::default()
+            },
+            "pinned_one_process",
+            "dtp up --cpu 1 --one-process",
         ),
     ] {
         for r in rows_for(out, seconds, k) {
