@@ -107,6 +107,8 @@ fn quick_bench_writes_a_complete_table() {
         "cpu.controller",
         "cpu.sim",
         "cpu.observer",
+        "cpu.one_process.arm",
+        "cpu.one_process.observer",
         "scenario.in_process",
     ] {
         want.push(id.into());
@@ -133,6 +135,7 @@ fn quick_bench_writes_a_complete_table() {
         "codec.JointState.decode",
         "loop.rtt",
         "cpu.arm",
+        "cpu.one_process.arm",
         "scenario.in_process",
     ] {
         assert!(row(id)["stats"].is_object(), "{id}: {}", row(id)["skipped"]);
@@ -161,6 +164,7 @@ fn quick_bench_writes_a_complete_table() {
         ("horizon.free.warm", "horizon.free.warm.clarabel_py"),
         ("robot.aba", "robot.aba.pinocchio"),
         ("loop.rtt", "loop.pingpong"),
+        ("cpu.one_process.arm", "cpu.arm"),
     ] {
         if row(against)["stats"].is_object() {
             let r = row(id)["ratios"].as_array().unwrap();
