@@ -176,14 +176,29 @@ fn final_health(msgs: &[(std::time::Instant, Msg)]) -> std::collections::BTreeMa
 
 #[test]
 fn lockstep_outcome_is_unchanged_by_hostile_and_malformed_messages() {
+    lockstep_under_attack("hostile-lockstep", false);
+}
+
+/// The same with the four peers in one `dtp arm` process on one session
+/// (`dtp up --one-process`), where they also hear each other locally.
+#[test]
+fn lockstep_outcome_in_one_process_is_unchanged_by_hostile_and_malformed_messages() {
+    lockstep_under_attack("hostile-lockstep-one-process", true);
+}
+
+fn lockstep_under_attack(name: &str, one_process: bool) {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = harness::scratch("hostile-lockstep");
+    let dir = harness::scratch(name);
     let mut sc = Scenario::builtin("interrupted").unwrap();
     sc.run_time = 3.0;
     let mut run = Run::new(&sc, &dir);
     let stream = Stream::new(&run.session, &[Topic::Health]);
-    for p in ["planner", "selector", "controller", "sim"] {
-        run.start(p);
+    if one_process {
+        run.start_arm();
+    } else {
+        for p in ["planner", "selector", "controller", "sim"] {
+            run.start(p);
+        }
     }
     run.observe();
     run.wait_until(1.0, Duration::from_secs(120));

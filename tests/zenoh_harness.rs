@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use dtp::up::{free_ports, Launch, PeerProc, PEERS};
 use dtp_interfaces::{Keys, Schedule};
-use dtp_peer::observe::{wait_then_announce, Observer};
+use dtp_peer::observe::{wait_then_announce_linked, Observer};
 use dtp_peer::session::ZenohArgs;
 use dtp_scenario::{Params, Recording, Scenario};
 
@@ -138,10 +138,12 @@ impl Run {
     pub fn observe(&mut self) {
         let procs = &mut self.procs;
         let mut dead = None;
-        let t = wait_then_announce(
+        let links = procs.len();
+        let t = wait_then_announce_linked(
             &self.session,
             &Keys::default(),
             &PEERS,
+            links,
             "up",
             Duration::from_secs(60),
             || {
@@ -162,6 +164,12 @@ impl Run {
         let i = PEERS.iter().position(|p| *p == name).expect("peer name");
         let p = self.launch.spawn(i).expect("spawn");
         self.procs.insert(name.to_string(), p);
+    }
+
+    /// Starts the four peers as one `dtp arm` process (`dtp up --one-process`).
+    pub fn start_arm(&mut self) {
+        let p = self.launch.spawn_arm().expect("spawn dtp arm");
+        self.procs.insert("arm".to_string(), p);
     }
 
     /// Kills a peer abruptly (a crash, not a clean stop).
