@@ -55,8 +55,9 @@ pub struct Args {
     /// Python for the anchors (default: ./.venv/bin/python if present).
     #[arg(long, value_name = "PATH")]
     pub python: Option<PathBuf>,
-    /// Arms row: the counts to try, in increasing order.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
+    /// Arms row: the counts to try, in increasing order (default 1,2,3,4;
+    /// with `--one-process` 2,4,6,8,10).
+    #[arg(long, value_delimiter = ',')]
     pub arms: Vec<usize>,
     /// Arms row: run arm k on CPU k mod cores (`dtp up --cpu`).
     #[arg(long)]
@@ -259,7 +260,11 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
             eprintln!("dtp bench: arms side by side…");
             rows.extend(cpu::arms_rows(
                 &work.join("arms"),
-                &a.arms,
+                &match (a.arms.is_empty(), a.one_process) {
+                    (false, _) => a.arms.clone(),
+                    (true, false) => vec![1, 2, 3, 4],
+                    (true, true) => vec![2, 4, 6, 8, 10],
+                },
                 25.0,
                 a.pin,
                 cpu::Knobs {
