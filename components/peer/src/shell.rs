@@ -408,10 +408,11 @@ pub fn run<M: Machine + 'static>(
         },
         64,
     ));
-    let local = if opts.shared_with.is_empty() {
-        Locality::Remote
-    } else {
+    let shared_session = !opts.shared_with.is_empty();
+    let local = if shared_session {
         Locality::Any
+    } else {
+        Locality::Remote
     };
     let mut subscribers = Vec::new();
     for &topic in subscriptions {
@@ -424,7 +425,7 @@ pub fn run<M: Machine + 'static>(
             move |m| {
                 sh.deliver(Input::Event(match m {
                     // Its own health, heard on a shared session.
-                    Some(Msg::Health(h)) if h.peer == name => return,
+                    Some(Msg::Health(h)) if shared_session && h.peer == name => return,
                     Some(m) => Event::Message(m),
                     None => Event::Malformed(topic),
                 }))

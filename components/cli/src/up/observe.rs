@@ -79,6 +79,9 @@ fn exited(procs: &mut [PeerProc]) -> Option<String> {
 /// peer is an error naming it.
 pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> {
     let keys = Keys::new(&o.prefix, &o.robot)?;
+    if o.one_process && (o.secure.is_some() || o.sim_program.is_some()) {
+        bail!("one process runs the Rust peers, without --secure");
+    }
     let out = o.out.as_path();
     std::fs::create_dir_all(out).with_context(|| format!("--out {}", out.display()))?;
     // The run is self-contained: its parameters and its URDF next to its
@@ -193,9 +196,6 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
     }
     let mut procs = Vec::new();
     if o.one_process {
-        if secure.is_some() || o.sim_program.is_some() {
-            bail!("one process runs the Rust peers without --secure");
-        }
         procs.push(launch.spawn_arm()?);
     } else {
         for (i, name) in PEERS.iter().enumerate() {
