@@ -154,8 +154,12 @@ fn attack(session: &dtp_peer::zenoh::Session, t: f64, per_key: usize) -> usize {
         }
         let key = topic.key_of(&keys, "sim");
         for i in 0..per_key {
+            // Blocking, not dropped on a full queue (a put's default): every
+            // one must reach the peers to be counted, also when one link
+            // carries them all (the four peers in one process).
             session
                 .put(key.clone(), MALFORMED[i % MALFORMED.len()])
+                .congestion_control(dtp_peer::zenoh::qos::CongestionControl::Block)
                 .wait()
                 .unwrap();
             n += 1;

@@ -54,6 +54,31 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
         .filter(|p| a.peers.iter().any(|q| q == p))
         .collect();
     let time = a.peer.time;
+    let has = |p: &str| here.contains(&p);
+    // Every machine is built before any thread starts: a bad parameter is an
+    // error, not three peers running without the fourth.
+    let planner = has("planner")
+        .then(|| dtp_scenario::machines::planner(&params, time))
+        .transpose()?;
+    let selector = has("selector")
+        .then(|| dtp_scenario::machines::selector(&params, time))
+        .transpose()?;
+    let controller = has("controller")
+        .then(|| dtp_scenario::machines::controller(&params, time))
+        .transpose()?;
+    let sim = match has("sim") {
+        true => {
+            // The sim waits for the others here too (no link needed).
+            let (sim, mut opts) = a.sim.machine(&params, time)?;
+            for q in here.iter().filter(|q| **q != "sim") {
+                if !opts.wait_for.iter().any(|w| w == q) {
+                    opts.wait_for.push(q.to_string());
+                }
+            }
+            Some((sim, opts))
+        }
+        false => None,
+    };
     let env = Env {
         session: a.peer.zenoh.open()?,
         keys,
@@ -63,36 +88,25 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
         first: Mutex::new(None),
     };
     std::thread::scope(|s| {
-        for &p in &here {
-            match p {
-                "planner" => env.start(
-                    s,
-                    dtp_scenario::machines::planner(&params, time)?,
-                    Options::default(),
-                )?,
-                "selector" => env.start(
-                    s,
-                    dtp_scenario::machines::selector(&params, time)?,
-                    crate::selector::options(),
-                )?,
-                "controller" => env.start(
-                    s,
-                    dtp_scenario::machines::controller(&params, time)?,
-                    Options::default(),
-                )?,
-                _ => {
-                    // The sim waits for the others here too.
-                    let (sim, mut opts) = a.sim.machine(&params, time)?;
-                    for q in here.iter().filter(|q| **q != "sim") {
-                        if !opts.wait_for.iter().any(|w| w == q) {
-                            opts.wait_for.push(q.to_string());
-                        }
-                    }
-                    env.start(s, sim, opts)?
-                }
+        let started = (|| {
+            if let Some(m) = planner {
+                env.start(s, m, Options::default())?;
             }
+            if let Some(m) = selector {
+                env.start(s, m, crate::selector::options())?;
+            }
+            if let Some(m) = controller {
+                env.start(s, m, Options::default())?;
+            }
+            if let Some((m, opts)) = sim {
+                env.start(s, m, opts)?;
+            }
+            Ok::<(), PeerError>(())
+        })();
+        if started.is_err() {
+            env.stop.set(); // the threads already started end too
         }
-        Ok::<(), PeerError>(())
+        started
     })?;
     let r = env.first.lock().map_err(|_| PeerError::Poisoned)?.take();
     r.unwrap_or(Ok(0))

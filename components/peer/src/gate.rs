@@ -263,23 +263,36 @@ mod tests {
     fn concurrent_callbacks_and_a_timer_keep_each_sources_order() {
         let g = peer();
         let n = 20_000u32;
+        let delivered = Arc::new(AtomicUsize::new(0));
         let start = Arc::new(std::sync::Barrier::new(4));
         let threads: Vec<_> = (2..5)
             .map(|src| {
-                let (g, start) = (g.clone(), start.clone());
+                let (g, start, delivered) = (g.clone(), start.clone(), delivered.clone());
                 std::thread::spawn(move || {
                     start.wait();
                     for v in 0..n {
                         // Source ≥ 2 hands on to the partner, which these
                         // peers do not have: no chains here.
                         g.deliver((src, 1_000 + v));
+                        delivered.fetch_add(1, Ordering::SeqCst);
                     }
                 })
             })
             .collect();
-        start.wait();
-        let mut ticks = 0;
-        for _ in 0..2_000 {
+        // The first tick holds the gate until the callbacks have delivered
+        // some inputs (they never wait for it): those go through the inbox.
+        let first = g.exclusive(|p| {
+            start.wait();
+            let since = std::time::Instant::now();
+            while delivered.load(Ordering::SeqCst) < 300 {
+                assert!(since.elapsed().as_secs() < 30, "the callbacks waited");
+                std::thread::yield_now();
+            }
+            p.seen.push((9, 0));
+        });
+        assert!(first.is_some());
+        let mut ticks = 1;
+        for _ in 1..2_000 {
             if g.exclusive(|p| p.seen.push((9, 0))).is_some() {
                 ticks += 1;
             }
@@ -297,8 +310,7 @@ mod tests {
         assert_eq!(overlaps(&g), 0);
         let (left, queued) = g.inbox();
         assert_eq!(left, 0);
-        // The inbox was used: the threads did meet at the gate.
-        assert!(queued > 100, "only {queued} inputs ever waited");
+        assert!(queued >= 300, "only {queued} inputs ever waited");
     }
 
     /// A machine that panics leaves the gate free and poisoned: later

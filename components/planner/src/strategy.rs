@@ -16,7 +16,10 @@
 //!   `t_{k,N} = t_{k−1,N} + t_cum^{k−1}` (17, read with `k−1`: the extracted
 //!   text's `t_{k,N−1}` is a typo).
 //! - Locking active: `x_{k,0}` = measured state (19), `t_{k,0}` from (15),
-//!   `t_{k,N}` from (20) with the smallest per-axis `v_max`.
+//!   `t_{k,N}` from (20) with the smallest per-axis `v_max`. Every measured
+//!   state a run starts from has its acceleration saturated to `a_max`
+//!   (`saturated`: a holder letting go is a transient the reference must not
+//!   inherit).
 //! - Infeasible while unlocked: keep the last horizon (nothing published).
 //!   Infeasible while locked: publish a `Hold` horizon at the measured position
 //!   and stop planning until a new goal arrives.
@@ -600,6 +603,7 @@ impl Planner {
         if measured.iter().any(|v| !v.is_finite()) || !t.is_finite() {
             return step;
         }
+        let measured = saturated(measured, &self.cfg.limits);
         let t0 = t + t_ct; // eq. (15)
 
         // Locked time on the previous horizon counts only if the selector is
@@ -814,6 +818,22 @@ fn measured_rotation(
         x[3 * ax] = phi[ax];
         x[3 * ax + 1] = v;
         x[3 * ax + 2] = a[ax].clamp(-a_lim, a_lim);
+    }
+    x
+}
+
+/// The measured translational state with its acceleration saturated to
+/// `a_max` per axis. A holder letting go leaves the tip accelerating at
+/// about F/m (18 m/s² seen after 47 N), and a horizon started from that
+/// acceleration (eq. 19 re-plans from the measured state while locked)
+/// carries the transient into the reference: the tip was seen at 0.56 m/s
+/// after a release (`tests/safety_overload.rs`). The position and the
+/// velocity are the arm's real motion and stay as measured (a start the
+/// limits cannot bring back is still reported infeasible).
+fn saturated(mut x: CartState, lim: &Limits) -> CartState {
+    for ax in 0..3 {
+        let am = lim.a_max[ax];
+        x[3 * ax + 2] = x[3 * ax + 2].clamp(-am, am);
     }
     x
 }

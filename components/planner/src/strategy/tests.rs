@@ -598,3 +598,38 @@ fn a_ringing_angular_acceleration_does_not_make_the_locked_replan_infeasible() {
         "a rate within the limits is kept: {x:?}"
     );
 }
+
+/// A holder letting go: the tip accelerates at about F/m, far beyond a_max
+/// (18 m/s² after 47 N). The re-plan from the measured state while locked
+/// (eq. 19) keeps its position and velocity but not that transient, so the
+/// reference does not inherit it.
+#[test]
+fn a_measured_acceleration_beyond_the_limit_is_not_carried_into_the_plan() {
+    let (mut p, h1) = started();
+    let a_max = PlannerConfig::default().limits.a_max;
+    let ee = ee_at(
+        3.0,
+        [0.01, -0.01, 0.0],
+        [0.05, -0.02, 0.0],
+        [5.7, -18.2, 0.1 * a_max[2]],
+    );
+    let lock = LockState {
+        t: 3.0,
+        horizon_id: h1.id,
+        locked: true,
+        t_cum: 0.7,
+    };
+    let s = p.plan(3.0, &ee, &lock);
+    assert_eq!(s.status, PlanStatus::Solved);
+    assert!(s.locked);
+    let h = s.horizon.unwrap();
+    let m = ee.cart_state();
+    for ax in 0..3 {
+        assert_eq!(h.x[0][3 * ax], m[3 * ax], "position, axis {ax}");
+        assert_eq!(h.x[0][3 * ax + 1], m[3 * ax + 1], "velocity, axis {ax}");
+        let a = m[3 * ax + 2].clamp(-a_max[ax], a_max[ax]);
+        assert_eq!(h.x[0][3 * ax + 2], a, "acceleration, axis {ax}");
+    }
+    assert_eq!(h.x[0][5], -a_max[1], "the transient is cut to the limit");
+    assert_eq!(h.x[0][8], 0.1 * a_max[2], "one within the limit is kept");
+}
