@@ -243,13 +243,19 @@ fn matches_in_process(sc: &Scenario, up: &Summary, dir: &std::path::Path, what: 
 fn realtime_peers_close_the_loop() {
     let dir = harness::scratch("up-realtime");
     let s = harness::up(&["--scenario", "free", "--realtime", "--until", "4"], &dir);
+    assert_loop_closed(&s);
+    assert!(s.horizons > 3, "{s:?}");
+    assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
+}
+
+/// A wall-clock run closed the loop: the selector ticked, the planner ran,
+/// and the arm got closer to the target.
+fn assert_loop_closed(s: &Summary) {
     let d0: f64 = (0..3)
         .map(|i| (s.target[i] - s.start[i]).powi(2))
         .sum::<f64>()
         .sqrt();
-    assert!(s.selector_ticks > 100, "{s:?}");
-    assert!(s.mpc_runs > 3 && s.horizons > 3, "{s:?}");
-    assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
+    assert!(s.selector_ticks > 100 && s.mpc_runs > 3, "{s:?}");
     assert!(
         s.final_position_error_m < d0,
         "no progress: {} of {d0} m left",
@@ -308,12 +314,7 @@ fn up_with_ee_states_when_used() {
         "up-ee-when-used-realtime",
         &["--scenario", "free", "--realtime", "--until", "4"],
     );
-    let d0: f64 = (0..3)
-        .map(|i| (s.target[i] - s.start[i]).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    assert!(s.selector_ticks > 100 && s.mpc_runs > 3, "{s:?}");
-    assert!(s.final_position_error_m < d0, "no progress: {s:?}");
+    assert_loop_closed(&s);
     // About 320 of every 1000 (more when steps come late under load: each
     // state then covers a longer interval).
     let share = ee as f64 / torques as f64;
@@ -424,13 +425,8 @@ fn up_in_one_process() {
         ],
         &dir,
     );
-    let d0: f64 = (0..3)
-        .map(|i| (s.target[i] - s.start[i]).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    assert!(s.selector_ticks > 100 && s.mpc_runs > 3, "{s:?}");
+    assert_loop_closed(&s);
     assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
-    assert!(s.final_position_error_m < d0, "no progress: {s:?}");
 
     for other in [&["--secure"][..], &["--sim", "python"]] {
         let out = Command::new(harness::dtp_exe())
