@@ -469,7 +469,16 @@ fn arm_split_across_processes_matches_the_whole_arm() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let whole = String::from_utf8(out.stdout).unwrap();
+    // The final joint state's line (zenoh's own log lines go to stdout too).
+    let state = |out: Vec<u8>| {
+        String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .find(|l| l.starts_with("{\"t\":"))
+            .map(str::to_string)
+            .unwrap_or_default()
+    };
+    let whole = state(out.stdout);
 
     let mut three = Command::new(harness::dtp_exe());
     three
@@ -508,7 +517,7 @@ fn arm_split_across_processes_matches_the_whole_arm() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(status.success(), "the three peers' process: {status}");
-    let split = String::from_utf8(out.stdout).unwrap();
+    let split = state(out.stdout);
     assert!(whole.contains("\"t\":25.0"), "{whole}");
     assert_eq!(whole, split);
 }

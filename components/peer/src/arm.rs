@@ -15,8 +15,10 @@
 //! others' silence, and the planner still solves in its own thread, so a
 //! slow MPC run never stalls the loop.
 //!
-//! Start-up: the planner, selector and controller shells first; the sim's
-//! once their liveliness tokens are up (and those of the peers of
+//! Start-up: the shells one after the other, each once the one before has
+//! declared its keys and liveliness token (zenoh 1.10 logged errors for
+//! declarations made on one session from several threads at once); the sim
+//! last, which starts stepping once the others here are up (and the peers of
 //! `--wait-for` elsewhere, which must be linked as for `dtp sim`).
 
 use std::sync::Mutex;
@@ -134,7 +136,10 @@ impl Env {
         opts: Options,
     ) -> Result<(), PeerError> {
         let name = machine.name();
+        // One shell declares at a time (see `Options::declared`).
+        let (declared, done) = std::sync::mpsc::sync_channel(1);
         let opts = Options {
+            declared: Some(declared),
             shared_with: self
                 .here
                 .iter()
@@ -160,6 +165,8 @@ impl Env {
                 self.stop.set();
             })
             .map_err(|e| PeerError::Thread("peer", e))?;
+        // Declared, or its thread ended (an error, reported by `first`).
+        let _ = done.recv();
         Ok(())
     }
 }

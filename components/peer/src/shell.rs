@@ -109,6 +109,11 @@ pub struct Options {
     /// their publications (a subscriber takes local samples too, never its
     /// own health), and needs no link to those of them it waits for.
     pub shared_with: Vec<String>,
+    /// Told once its publishers, subscribers, queryables and liveliness
+    /// token are declared (`dtp arm` starts the next shell then: zenoh
+    /// 1.10 logged "Declare keyexpr interest with unknown scope" for
+    /// declarations made on one session from several threads at once).
+    pub declared: Option<std::sync::mpsc::SyncSender<()>>,
 }
 
 /// Everything that reaches the machine from zenoh, in arrival order.
@@ -451,6 +456,9 @@ pub fn run<M: Machine + 'static>(
         queryables.push(q);
     }
     let _token = ready_token(session, keys, name)?;
+    if let Some(d) = &opts.declared {
+        let _ = d.send(());
+    }
     if !opts.wait_for.is_empty() {
         wait_for_peers(session, keys, opts, stop);
     }
