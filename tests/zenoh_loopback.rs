@@ -223,6 +223,14 @@ fn up_matches_in_process_future_work_scenarios_and_planner_rates() {
     }
 }
 
+/// How many messages a recording holds on `dtp/arm6/<key>`.
+fn on_wire(rec: &dtp_record::Loaded, key: &str) -> u64 {
+    rec.counts
+        .get(&format!("dtp/arm6/{key}"))
+        .copied()
+        .unwrap_or(0)
+}
+
 /// `up` (and `dir/trace.csv`) is the in-process run of `sc` bit for bit.
 fn matches_in_process(sc: &Scenario, up: &Summary, dir: &std::path::Path, what: &str) {
     let (ip, tr) = in_process(sc);
@@ -276,12 +284,7 @@ fn up_with_ee_states_when_used() {
         args.extend(extra);
         let s = harness::up(&args, &dir);
         let rec = dtp_record::read(&dir.join("run.mcap")).unwrap();
-        let n = |k: &str| {
-            rec.counts
-                .get(&format!("dtp/arm6/{k}"))
-                .copied()
-                .unwrap_or(0)
-        };
+        let n = |k: &str| on_wire(&rec, k);
         let times: std::collections::BTreeSet<u64> = rec
             .recording
             .ee
@@ -400,12 +403,7 @@ fn up_in_one_process() {
     let sc = Scenario::builtin("interrupted").unwrap();
     matches_in_process(&sc, &up, &dir, "one process, lockstep");
     let rec = dtp_record::read(&dir.join("run.mcap")).unwrap();
-    let n = |k: &str| {
-        rec.counts
-            .get(&format!("dtp/arm6/{k}"))
-            .copied()
-            .unwrap_or(0)
-    };
+    let n = |k: &str| on_wire(&rec, k);
     assert!(
         n("joint_state") >= 25_001 && n("torque") >= 25_001 && n("ee_state") >= 25_001,
         "on the wire: {:?}",

@@ -25,6 +25,15 @@ fn paper_goal() -> Goal {
     Goal::at([0.2, -0.2, 0.05], 10.0)
 }
 
+fn locked(t: f64, horizon_id: u64, t_cum: f64) -> LockState {
+    LockState {
+        t,
+        horizon_id,
+        locked: true,
+        t_cum,
+    }
+}
+
 fn unlocked(horizon_id: u64, t_cum: f64) -> LockState {
     LockState {
         t: 0.0,
@@ -81,12 +90,7 @@ fn locked_time_of_another_horizon_is_not_counted() {
 fn active_locking_restarts_from_measured_state_with_eq_20() {
     let (mut p, h1) = started();
     let ee = ee_at(3.0, [0.01, -0.01, 0.0], [0.01, 0.0, 0.0], [0.1, 0.0, 0.0]);
-    let lock = LockState {
-        t: 3.0,
-        horizon_id: h1.id,
-        locked: true,
-        t_cum: 0.7,
-    };
+    let lock = locked(3.0, h1.id, 0.7);
     let s = p.plan(3.0, &ee, &lock);
     assert_eq!(s.status, PlanStatus::Solved);
     assert!(s.locked);
@@ -104,12 +108,7 @@ fn infeasible_while_locked_holds_the_measured_position_and_waits() {
     let (mut p, h1) = started();
     // Moving fast away from the target: no horizon of length (20) can bring it back.
     let ee = ee_at(2.0, [-0.1, 0.1, 0.0], [-3.0, 3.0, 0.0], [-4.0, 4.0, 0.0]);
-    let lock = LockState {
-        t: 2.0,
-        horizon_id: h1.id,
-        locked: true,
-        t_cum: 0.1,
-    };
+    let lock = locked(2.0, h1.id, 0.1);
     let s = p.plan(2.0, &ee, &lock);
     assert_eq!(s.status, PlanStatus::InfeasibleHold);
     let h = s.horizon.unwrap();
@@ -139,10 +138,7 @@ fn infeasible_while_unlocked_keeps_the_last_horizon() {
     let s = p.plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default());
     let h1 = s.horizon.unwrap();
     // Still at the start 9 s later: 0.2 m cannot be covered at 0.2 m/s in 1 s.
-    let lock = LockState {
-        locked: true,
-        ..unlocked(h1.id, 0.0)
-    };
+    let lock = locked(0.0, h1.id, 0.0);
     let s = p.plan(9.0, &rest(9.0, [0.0; 3]), &lock);
     assert_eq!(s.status, PlanStatus::InfeasibleKept);
     assert!(s.horizon.is_none());
@@ -493,12 +489,7 @@ fn a_locked_replan_restarts_the_rotation_from_the_measured_orientation() {
     // Held at 2 s, twisted back 0.05 rad about base x, turning slowly.
     let q = mul(&exp(&[-0.05, 0.0, 0.0]), &q0);
     let ee = ee_q(2.0, [0.01, 0.0, 0.0], q, [0.01, 0.0, 0.0]);
-    let lock = LockState {
-        t: 2.0,
-        horizon_id: h1.id,
-        locked: true,
-        t_cum: 0.4,
-    };
+    let lock = locked(2.0, h1.id, 0.4);
     let s = p.plan(2.0, &ee, &lock);
     assert_eq!(s.status, PlanStatus::Solved);
     let h = s.horizon.unwrap();
@@ -578,12 +569,7 @@ fn a_ringing_angular_acceleration_does_not_make_the_locked_replan_infeasible() {
         angular_acceleration: [40.0, -60.0, 30.0],
         ..ee_q(3.0, [0.01, -0.01, 0.0], q0, [0.45, -0.7, 0.1])
     };
-    let lock = LockState {
-        t: 3.0,
-        horizon_id: h1.id,
-        locked: true,
-        t_cum: 0.5,
-    };
+    let lock = locked(3.0, h1.id, 0.5);
     let s = p.plan(3.0, &ee, &lock);
     assert_eq!(s.status, PlanStatus::Solved);
     let x = s.horizon.unwrap().rotation.unwrap().x[0];
@@ -613,12 +599,7 @@ fn a_measured_acceleration_beyond_the_limit_is_not_carried_into_the_plan() {
         [0.05, -0.02, 0.0],
         [5.7, -18.2, 0.1 * a_max[2]],
     );
-    let lock = LockState {
-        t: 3.0,
-        horizon_id: h1.id,
-        locked: true,
-        t_cum: 0.7,
-    };
+    let lock = locked(3.0, h1.id, 0.7);
     let s = p.plan(3.0, &ee, &lock);
     assert_eq!(s.status, PlanStatus::Solved);
     assert!(s.locked);
