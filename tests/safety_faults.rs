@@ -282,8 +282,11 @@ fn controller_outage(plant: Sim) {
 fn a_killed_selector_or_planner_is_picked_up_again_and_the_motion_completes() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     for peer in ["selector", "planner"] {
-        let (msgs, killed, _, sc) =
-            kill_and_restart(peer, Duration::from_secs(1), Sim::Rust, |_| ());
+        // The planner stays away twice the selector's `planner_timeout`
+        // (1 s), so that the selector's report of it does not hang on how
+        // soon the restarted planner's first status comes.
+        let down = Duration::from_secs(if peer == "planner" { 2 } else { 1 });
+        let (msgs, killed, _, sc) = kill_and_restart(peer, down, Sim::Rust, |_| ());
         let step = max_reference_step(&msgs, killed);
         let offset = max_reference_offset(&msgs, killed);
         let peak = ee_states(&msgs)
