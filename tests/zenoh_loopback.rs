@@ -438,6 +438,52 @@ fn up_in_one_process() {
     }
 }
 
+/// `dtp up --realtime --watch status`: the observer takes only the
+/// planner's status and horizons and the peers' health, and the run is still
+/// the held motion: the plant steps through it, the planner locks during
+/// the hold, and the holds shift the final time by
+/// most of the hold's 8.5 s (8.20 s in lockstep; later on the wall clock's
+/// later start, whose arm is slower when the hold comes and locks later).
+/// The summary's trace needs the 1 kHz streams, so `status.json` replaces
+/// it; lockstep and `--record` are refused.
+#[test]
+fn up_watching_only_the_status() {
+    let dir = harness::scratch("up-watch-status");
+    let out = Command::new(harness::dtp_exe())
+        .args(["up", "--realtime", "--watch", "status", "--until", "14"])
+        .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("status.json")).unwrap()).unwrap();
+    assert_eq!(s, file, "printed and written");
+    assert!(!dir.join("trace.csv").exists() && !dir.join("summary.json").exists());
+    let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+    assert!(f("sim_t") >= 13.5, "{s}");
+    assert!(f("mpc_runs") >= 40.0 && f("locked_runs") >= 1.0, "{s}");
+    assert_eq!(f("infeasible_runs"), 0.0, "{s}");
+    let shift = f("last_planned_tN_s") - f("first_planned_tN_s");
+    assert!((5.0..=9.0).contains(&shift), "t_N shifted {shift} s: {s}");
+    for p in ["planner", "selector", "controller", "sim"] {
+        assert!(s["health"][p]["t"].as_f64().is_some(), "{p}'s health: {s}");
+    }
+    for other in [
+        &["--watch", "status"][..],
+        &["--watch", "status", "--realtime", "--record"],
+    ] {
+        let out = Command::new(harness::dtp_exe())
+            .arg("up")
+            .args(other)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{other:?}");
+    }
+}
+
 /// `dtp arm --peers planner,selector,controller` next to a separate
 /// `dtp sim --wait-for planner+selector+controller` (one session, one
 /// link; as next to a robot's own driver) runs the lockstep motion to

@@ -109,6 +109,8 @@ fn quick_bench_writes_a_complete_table() {
         "cpu.observer",
         "cpu.one_process.arm",
         "cpu.one_process.observer",
+        "cpu.unwatched.arm",
+        "cpu.one_process_unwatched.arm",
         "scenario.in_process",
     ] {
         want.push(id.into());
@@ -136,9 +138,18 @@ fn quick_bench_writes_a_complete_table() {
         "loop.rtt",
         "cpu.arm",
         "cpu.one_process.arm",
+        "cpu.unwatched.arm",
+        "cpu.one_process_unwatched.arm",
         "scenario.in_process",
     ] {
         assert!(row(id)["stats"].is_object(), "{id}: {}", row(id)["skipped"]);
+    }
+    // An unwatched arm's figure is of an arm that ran: its status says the
+    // plant stepped through the 4 s run and the planner solved at 5 Hz.
+    for id in ["cpu.unwatched.arm", "cpu.one_process_unwatched.arm"] {
+        let run = &row(id)["extra"]["run"];
+        assert!(run["sim_t"].as_f64().unwrap() >= 3.0, "{id}: {run}");
+        assert!(run["mpc_runs"].as_u64().unwrap() >= 10, "{id}: {run}");
     }
     // The in-process run's real-time factor is its simulated time over the
     // median wall time (3 runs in --quick).
@@ -165,6 +176,7 @@ fn quick_bench_writes_a_complete_table() {
         ("robot.aba", "robot.aba.pinocchio"),
         ("loop.rtt", "loop.pingpong"),
         ("cpu.one_process.arm", "cpu.arm"),
+        ("cpu.one_process_unwatched.arm", "cpu.one_process.arm"),
     ] {
         if row(against)["stats"].is_object() {
             let r = row(id)["ratios"].as_array().unwrap();

@@ -22,6 +22,12 @@ pub const RECORDED: [Topic; 7] = [
     Topic::Health,
 ];
 
+/// What `dtp up --watch status` observes: the planner's runs and horizons
+/// (5 a second) and the peers' health (2 a second each), none of the 1 kHz
+/// streams, so the arm runs as it does with nothing watching it (every
+/// subscriber of a key costs its publisher a send per message).
+pub const STATUS_ONLY: [Topic; 3] = [Topic::PlannerStatus, Topic::Horizon, Topic::Health];
+
 /// The shared recording and the subscribers filling it (keep them alive).
 pub struct Observer {
     pub recording: Arc<Mutex<Recording>>,
@@ -31,9 +37,18 @@ pub struct Observer {
 impl Observer {
     /// Subscribes `session` to the [`RECORDED`] topics.
     pub fn new(session: &zenoh::Session, keys: &Keys) -> Result<Self, PeerError> {
+        Self::with_topics(session, keys, &RECORDED)
+    }
+
+    /// Subscribes `session` to `topics` only (e.g. [`STATUS_ONLY`]).
+    pub fn with_topics(
+        session: &zenoh::Session,
+        keys: &Keys,
+        topics: &[Topic],
+    ) -> Result<Self, PeerError> {
         let recording = Arc::new(Mutex::new(Recording::default()));
         let mut subs = Vec::new();
-        for t in RECORDED {
+        for &t in topics {
             let r = recording.clone();
             subs.push(subscribe(session, keys, t, Locality::Remote, move |m| {
                 if let (Some(m), Ok(mut r)) = (m, r.lock()) {
@@ -50,6 +65,17 @@ impl Observer {
     /// Time of the newest joint state seen.
     pub fn last_t(&self) -> f64 {
         self.recording.lock().map(|r| r.last_t()).unwrap_or(0.0)
+    }
+
+    /// Simulated time of the sim's newest health report (what a
+    /// [`STATUS_ONLY`] observer sees of the plant's progress: it stops
+    /// when the sim stops stepping).
+    pub fn sim_health_t(&self) -> f64 {
+        self.recording
+            .lock()
+            .ok()
+            .and_then(|r| r.health.get("sim").map(|h| h.t))
+            .unwrap_or(0.0)
     }
 
     /// A copy of everything recorded so far.

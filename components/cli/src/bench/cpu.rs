@@ -62,6 +62,8 @@ pub struct Knobs {
     pub ee_when_used: bool,
     /// `--one-process`.
     pub one_process: bool,
+    /// `--watch status`: nothing subscribes to the arm's 1 kHz streams.
+    pub watch_status: bool,
 }
 
 impl Knobs {
@@ -107,14 +109,18 @@ fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
     if k.one_process {
         v.push("--one-process".into());
     }
+    if k.watch_status {
+        v.extend(["--watch".into(), "status".into()]);
+    }
     v
 }
 
 /// The CPU rows, then against them the same arm with `dtp up --cpu 1`
 /// (every peer and the observer on one core), with `--ee-state when-used`
 /// (the controller publishes 320 EE states a second, not 1000), with both,
-/// and with `--one-process` (the four peers on one session), alone, with
-/// `--ee-state when-used` and with `--cpu 1`.
+/// with `--one-process` (the four peers on one session), alone, with
+/// `--ee-state when-used` and with `--cpu 1`, and with `--watch status`
+/// (nothing subscribed to the 1 kHz streams), four processes and one.
 pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
     let mut rows = rows_for(out, seconds, Knobs::default());
     let (pinned, when_used, one) = (Some(1), true, true);
@@ -170,6 +176,23 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
             "pinned_one_process",
             "dtp up --cpu 1 --one-process",
         ),
+        (
+            Knobs {
+                watch_status: true,
+                ..Knobs::default()
+            },
+            "unwatched",
+            "dtp up --watch status",
+        ),
+        (
+            Knobs {
+                one_process: one,
+                watch_status: true,
+                ..Knobs::default()
+            },
+            "one_process_unwatched",
+            "dtp up --one-process --watch status",
+        ),
     ] {
         for r in rows_for(out, seconds, k) {
             let Some(id) = ["cpu.arm", "cpu.observer"]
@@ -178,7 +201,12 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
             else {
                 continue;
             };
-            let mut r = r.vs(id);
+            let mut r = match (k.watch_status, id) {
+                // Another observer (of the status only): no comparison.
+                (true, "cpu.observer") => r,
+                (true, _) if k.one_process => r.vs(id).vs("cpu.one_process.arm"),
+                _ => r.vs(id),
+            };
             r.id = id.replace("cpu.", &format!("cpu.{id_part}."));
             r.what = format!("{}, {what}", r.what);
             rows.push(r);
@@ -289,6 +317,25 @@ fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
             .extra(json!({"whole_window_percent": whole, "window_s": span})),
         );
     }
+    // Unwatched, what the run did is in status.json (nothing else saw it):
+    // its MPC runs, the locked ones and how far the holds shifted t_N.
+    let done = if k.watch_status {
+        let path = out.join("cpu").join("status.json");
+        let s: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(&path).with_context(|| path.display().to_string())?,
+        )?;
+        let shift = s["last_planned_tN_s"]
+            .as_f64()
+            .zip(s["first_planned_tN_s"].as_f64());
+        json!({
+            "sim_t": s["sim_t"],
+            "mpc_runs": s["mpc_runs"],
+            "locked_runs": s["locked_runs"],
+            "tN_shift_s": shift.map(|(l, f)| l - f),
+        })
+    } else {
+        serde_json::Value::Null
+    };
     rows.insert(
         0,
         Row::new(
@@ -302,7 +349,7 @@ fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
         )
             .unit("%")
             .samples(sum_windows)
-            .extra(json!({"whole_window_percent": total, "per_peer_percent": per_peer, "seconds": seconds})),
+            .extra(json!({"whole_window_percent": total, "per_peer_percent": per_peer, "seconds": seconds, "run": done})),
     );
     let (shares, whole, span) = window(samples.get("observer").map_or(&[][..], |v| v));
     rows.push(

@@ -271,6 +271,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
                     cpu: None,
                     ee_when_used: a.ee_when_used,
                     one_process: a.one_process,
+                    watch_status: false,
                 },
             ));
         }
@@ -385,6 +386,13 @@ fn extra_note(r: &Row) -> String {
     }
     if let Some(x) = e["whole_window_percent"].as_f64() {
         v.push(format!("whole run {x:.1} %"));
+    }
+    let run = &e["run"];
+    if let (Some(m), Some(l)) = (run["mpc_runs"].as_u64(), run["locked_runs"].as_u64()) {
+        v.push(format!(
+            "unwatched run: {m} MPC runs, {l} locked, t_N shifted {:.2} s",
+            run["tN_shift_s"].as_f64().unwrap_or(f64::NAN)
+        ));
     }
     if r.group == "horizon" {
         let share = |k: &str| e[k].as_f64().unwrap_or(0.0) * 100.0;

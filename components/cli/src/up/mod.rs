@@ -26,7 +26,7 @@ use anyhow::{bail, Context};
 use dtp_scenario::{Params, Scenario};
 
 pub use launch::{free_ports, Launch, PeerProc, ARM, PEERS};
-pub use observe::{run_peers, RunOptions, RunOutcome, RunRecord};
+pub use observe::{run_peers, RunOptions, RunOutcome, RunRecord, Watch};
 
 /// File name of `dtp up --record`'s recording in the output folder.
 pub const RECORDING: &str = "run.mcap";
@@ -115,6 +115,19 @@ pub struct Args {
     /// Performance); they then fail together.
     #[arg(long, conflicts_with_all = ["secure", "sim"])]
     pub one_process: bool,
+    /// What this command's observer subscribes to: `everything` (the
+    /// summary, trace and plots) or `status` (wall clock: the planner's
+    /// status and horizons and the peers' health only, so the arm runs as
+    /// with nothing watching its 1 kHz streams; writes `status.json`
+    /// instead, README, Performance).
+    #[arg(
+        long,
+        value_enum,
+        default_value = "everything",
+        requires_if("status", "realtime"),
+        conflicts_with = "record"
+    )]
+    pub watch: Watch,
 }
 
 /// `--ee-state` values (`timing.ee_state`).
@@ -229,9 +242,14 @@ fn up(a: &Args) -> anyhow::Result<()> {
         secure: a.secure.then(|| a.credentials.clone()),
         interrupt: Some(crate::stop_on_signals()?),
         one_process: a.one_process,
+        watch: a.watch,
     };
     let outcome = run_peers(&params, &opts)?;
     let rec = &outcome.recording;
+    if a.watch == Watch::Status {
+        let s = report::StatusSummary::of(rec, outcome.wall_seconds);
+        return report::write_status(&a.out, &s, a.quiet);
+    }
     if !a.quiet {
         eprintln!(
             "  done: {} s in {:.2} s wall; {} joint states, {} references, {} horizons observed",

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use dtp_interfaces::Keys;
-use dtp_peer::observe::{wait_then_announce_linked, Observer};
+use dtp_peer::observe::{wait_then_announce_linked, Observer, STATUS_ONLY};
 use dtp_peer::session::ZenohArgs;
 use dtp_scenario::{Params, Recording};
 
@@ -42,6 +42,21 @@ pub struct RunOptions {
     pub interrupt: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     /// The four peers in one process on one session (`dtp arm`), not four.
     pub one_process: bool,
+    /// What the observer subscribes to.
+    pub watch: Watch,
+}
+
+/// What `dtp up`'s observer subscribes to (`--watch`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Watch {
+    /// Every topic a trace is rebuilt from (the 1 kHz joint and EE states
+    /// among them): the summary, the trace and the plots.
+    #[default]
+    Everything,
+    /// The planner's status and horizons and the peers' health only (wall
+    /// clock): the arm as it runs with nothing watching its 1 kHz streams;
+    /// `status.json` instead of the summary and trace.
+    Status,
 }
 
 /// `dtp up --record`: where, and the scenario to store with the traffic.
@@ -81,6 +96,10 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
     let keys = Keys::new(&o.prefix, &o.robot)?;
     if o.one_process && (o.secure.is_some() || o.sim_program.is_some()) {
         bail!("one process runs the Rust peers, without --secure");
+    }
+    let status_only = o.watch == Watch::Status;
+    if status_only && (o.lockstep || o.record.is_some()) {
+        bail!("--watch status is for the wall clock, without --record");
     }
     let out = o.out.as_path();
     std::fs::create_dir_all(out).with_context(|| format!("--out {}", out.display()))?;
@@ -142,7 +161,11 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
             ZenohArgs::loopback(Some(ports[3]), &others).open()?
         }
     };
-    let observer = Observer::new(&session, &keys)?;
+    let observer = if status_only {
+        Observer::with_topics(&session, &keys, &STATUS_ONLY)?
+    } else {
+        Observer::new(&session, &keys)?
+    };
     // Subscribed before any peer starts, so the file starts at step 0.
     let recorder = match &o.record {
         Some(r) => {
@@ -222,6 +245,14 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         bail!(e);
     }
     let _token = token?;
+    // The plant's simulated time, as far as the observer sees it.
+    let progress_t = || {
+        if status_only {
+            observer.sim_health_t()
+        } else {
+            observer.last_t()
+        }
+    };
     let start = Instant::now();
     let mut last_t = -1.0;
     let mut last_progress = Instant::now();
@@ -236,7 +267,7 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         {
             break Err(anyhow::anyhow!(
                 "interrupted at t = {:.3} s{}",
-                observer.last_t(),
+                progress_t(),
                 if o.record.is_some() {
                     " (the recording is closed: `dtp report` makes the report of what ran)"
                 } else {
@@ -247,7 +278,7 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         if let Some(e) = exited(&mut procs) {
             break Err(anyhow::anyhow!(e));
         }
-        let t = observer.last_t();
+        let t = progress_t();
         let now_t = if o.lockstep {
             t
         } else {

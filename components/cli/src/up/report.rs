@@ -1,9 +1,12 @@
 //! Reporting: the trace of a `dtp up` run rebuilt from what its observer
 //! recorded (the same rebuilding as the in-process runner's), and the files.
 
-use dtp_interfaces::Schedule;
+use std::collections::BTreeMap;
+
+use dtp_interfaces::{Health, HorizonKind, RunStatus, Schedule};
 use dtp_scenario::{trace_from_lockstep, trace_from_realtime, Params, PlantKind, Recording};
 use dtp_scenario::{Scenario, Summary};
+use serde::Serialize;
 
 /// The run's trace: by the lockstep schedule, or by time stamps on the
 /// wall clock.
@@ -33,4 +36,84 @@ pub fn write(
         eprintln!("  wrote {}", dir.display());
     }
     Ok(summary)
+}
+
+/// What `dtp up --watch status` knows of a run (`status.json`): the
+/// planner's runs and horizons and the peers' newest health, not the 1 kHz
+/// streams. The fields named as in `summary.json` mean the same.
+#[derive(Debug, Clone, Serialize)]
+pub struct StatusSummary {
+    /// Always `status`.
+    pub watch: &'static str,
+    pub wall_seconds: f64,
+    /// Simulated time of the sim's newest health report, s.
+    pub sim_t: f64,
+    /// Planner statuses received (one per MPC run).
+    pub statuses: usize,
+    /// MPC runs that solved a QP, and those of them that saw the locking
+    /// condition.
+    pub mpc_runs: usize,
+    pub locked_runs: usize,
+    pub infeasible_runs: usize,
+    /// t_N of the first planned horizon (the goal's final time) and of the
+    /// last planned (non-hold) one: the difference is how far the final
+    /// time was shifted by the holds (eqs. 16-17).
+    #[serde(rename = "first_planned_tN_s")]
+    pub first_planned_tn_s: Option<f64>,
+    #[serde(rename = "last_planned_tN_s")]
+    pub last_planned_tn_s: Option<f64>,
+    /// The newest health report of every peer.
+    pub health: BTreeMap<String, Health>,
+}
+
+impl StatusSummary {
+    pub fn of(rec: &Recording, wall_seconds: f64) -> Self {
+        let solved = || {
+            rec.statuses
+                .iter()
+                .filter(|s| s.status == RunStatus::Solved)
+        };
+        StatusSummary {
+            watch: "status",
+            wall_seconds,
+            sim_t: rec.health.get("sim").map_or(0.0, |h| h.t),
+            statuses: rec.statuses.len(),
+            mpc_runs: solved().count(),
+            locked_runs: solved().filter(|s| s.locked).count(),
+            infeasible_runs: rec
+                .statuses
+                .iter()
+                .filter(|s| {
+                    matches!(
+                        s.status,
+                        RunStatus::InfeasibleKept | RunStatus::InfeasibleHold
+                    )
+                })
+                .count(),
+            first_planned_tn_s: rec
+                .horizons
+                .iter()
+                .find(|h| h.kind == HorizonKind::Plan)
+                .and_then(|h| h.t.last().copied()),
+            last_planned_tn_s: rec
+                .horizons
+                .iter()
+                .rev()
+                .find(|h| h.kind == HorizonKind::Plan)
+                .and_then(|h| h.t.last().copied()),
+            health: rec.health.clone(),
+        }
+    }
+}
+
+/// Writes `status.json` to `dir` and prints it on stdout.
+pub fn write_status(dir: &std::path::Path, s: &StatusSummary, quiet: bool) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(s)?;
+    let path = dir.join("status.json");
+    std::fs::write(&path, &text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    println!("{text}");
+    if !quiet {
+        eprintln!("  wrote {}", path.display());
+    }
+    Ok(())
 }
