@@ -178,6 +178,8 @@ pub struct ControllerMachine {
     last_joint: Option<f64>,
     /// Wall clock: the sim reports a protective stop.
     arm_stopped: bool,
+    /// Its reason, as the sim's health report gives it.
+    sim_stop: String,
     tau: Vec<f64>,
     health: HealthMonitor,
     /// The contact observer, and the time of the state it last saw.
@@ -214,6 +216,7 @@ impl ControllerMachine {
             last_ee: None,
             last_joint: None,
             arm_stopped: false,
+            sim_stop: String::new(),
             tau: vec![0.0; dof],
             health: HealthMonitor::new("controller", safety.health_period),
             observer: None,
@@ -409,10 +412,11 @@ impl ControllerMachine {
             Some(kind) => {
                 let hold = *self.hold.get_or_insert(Reference::holding(&ee));
                 let (timeout, limit) = (self.safety.reference_timeout, self.limits.position);
+                let sim_stop = &self.sim_stop;
                 let detail = move || match kind {
                     FaultKind::Startup => "started: holding the measured pose".to_string(),
                     FaultKind::ArmStopped => {
-                        "the sim reports a protective stop: holding the measured pose".to_string()
+                        format!("the sim is stopped ({sim_stop}): holding the measured pose")
                     }
                     FaultKind::ReferenceStale => {
                         format!(
@@ -637,6 +641,9 @@ impl Machine for ControllerMachine {
             Event::Message(Msg::Reference(r)) => self.on_reference(now, r, out),
             Event::Message(Msg::Health(h)) if h.peer == "sim" && !self.lockstep() => {
                 self.arm_stopped = h.state == PeerState::Stopped;
+                if let (true, Some(f)) = (self.arm_stopped, &h.last_fault) {
+                    self.sim_stop.clone_from(&f.detail);
+                }
             }
             Event::Malformed(_) => self.health.dropped(DropReason::Malformed),
             Event::Tick => self.on_tick(now, out),

@@ -128,6 +128,8 @@ pub struct SelectorMachine {
     active_goal: Option<ActiveGoal>,
     /// Wall clock: the sim reports a protective stop.
     arm_stopped: bool,
+    /// Its reason, as the sim's health report gives it.
+    sim_stop: String,
     /// Wall clock: when the sim last left a protective stop.
     arm_resumed_at: Option<f64>,
     health: HealthMonitor,
@@ -153,6 +155,7 @@ impl SelectorMachine {
             adopted_t0: None,
             active_goal: None,
             arm_stopped: false,
+            sim_stop: String::new(),
             arm_resumed_at: None,
             health: HealthMonitor::new("selector", safety.health_period),
         }
@@ -383,14 +386,14 @@ impl SelectorMachine {
                 .is_some_and(|at| now - at < self.safety.resume_hold);
         let arm_held = self.arm_stopped || resuming;
         if arm_held {
-            let hold = self.safety.resume_hold;
+            let (hold, sim_stop) = (self.safety.resume_hold, &self.sim_stop);
             self.health.enter(
                 PeerState::Holding,
                 FaultKind::ArmStopped,
                 now,
                 || {
                     format!(
-                        "the sim reports a protective stop: holding the reference until {hold} s after it resumes"
+                        "the sim is stopped ({sim_stop}): holding the reference until {hold} s after it resumes"
                     )
                 },
                 out,
@@ -484,6 +487,9 @@ impl Machine for SelectorMachine {
                     self.arm_resumed_at = Some(now);
                 }
                 self.arm_stopped = stopped;
+                if let (true, Some(f)) = (stopped, &h.last_fault) {
+                    self.sim_stop.clone_from(&f.detail);
+                }
             }
             Event::Message(Msg::GoalActive(g)) => {
                 if self.active_goal.is_some_and(|a| g.goal_id < a.goal_id) {

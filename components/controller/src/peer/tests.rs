@@ -254,12 +254,17 @@ fn wall_clock_holds_the_measured_pose_on_start_stale_and_far_references() {
         torque_of(&out),
         expected_tau(&[0, 1, 2, 3, 4, 5, 6], 7, &out_there)
     );
-    // The sim reports a protective stop: hold the measured pose.
+    // The sim reports a protective stop: hold the measured pose, and say
+    // why the sim stopped.
     let stop = dtp_interfaces::Health {
         t: 1.09,
         peer: "sim".into(),
         state: PeerState::Stopped,
-        last_fault: None,
+        last_fault: Some(dtp_interfaces::Fault {
+            kind: FaultKind::TorqueTimeout,
+            t: 1.08,
+            detail: "no valid torque command for 20 ms: protective stop".into(),
+        }),
         faults: 1,
         dropped: Default::default(),
         deadlines_missed: 0,
@@ -268,9 +273,11 @@ fn wall_clock_holds_the_measured_pose_on_start_stale_and_far_references() {
     feed_at(&mut m, 1.09, Msg::Reference(reference(1_090_000, 0.005)));
     feed_at(&mut m, 1.091, Msg::JointState(js(8)));
     assert_eq!(m.state(), PeerState::Holding);
+    let fault = m.health.report(0.0).last_fault.expect("a fault");
+    assert_eq!(fault.kind, FaultKind::ArmStopped);
     assert_eq!(
-        m.health.report(0.0).last_fault.map(|f| f.kind),
-        Some(FaultKind::ArmStopped)
+        fault.detail,
+        "the sim is stopped (no valid torque command for 20 ms: protective stop): holding the measured pose"
     );
 }
 

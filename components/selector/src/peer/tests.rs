@@ -290,8 +290,20 @@ fn a_stopped_sim_holds_the_reference_until_its_resume_blend_is_over() {
     };
     let moving = run(&mut m, 5.0, 5.2);
     assert!(moving.iter().all(|(_, r)| !r.locked));
-    feed_at(&mut m, 5.2, sim_health(5.2, PeerState::Stopped));
+    let mut stop = sim_health(5.2, PeerState::Stopped);
+    if let Msg::Health(h) = &mut stop {
+        h.last_fault = Some(dtp_interfaces::Fault {
+            kind: FaultKind::TorqueTimeout,
+            t: 5.2,
+            detail: "holding until the first torque command".into(),
+        });
+    }
+    feed_at(&mut m, 5.2, stop);
     let stopped = run(&mut m, 5.2, 5.6);
+    assert_eq!(
+        m.health.report(0.0).last_fault.expect("a fault").detail,
+        "the sim is stopped (holding until the first torque command): holding the reference until 0.5 s after it resumes"
+    );
     feed_at(&mut m, 5.6, sim_health(5.6, PeerState::Ok));
     let blending = run(&mut m, 5.6, 5.6 + hold);
     assert_eq!(m.state(), PeerState::Holding);
