@@ -444,13 +444,16 @@ fn up_in_one_process() {
 /// the hold, and the holds shift the final time by
 /// most of the hold's 8.5 s (8.20 s in lockstep; later on the wall clock's
 /// later start, whose arm is slower when the hold comes and locks later).
-/// The summary's trace needs the 1 kHz streams, so `status.json` replaces
-/// it; lockstep and `--record` are refused.
+/// It ends at the target: the controller's last EE position, asked twice a
+/// second, within 1 mm of the scenario's target (the in-process run's), the
+/// distance it reports being that one. The summary's trace needs the 1 kHz
+/// streams, so `status.json` replaces it; lockstep and `--record` are
+/// refused.
 #[test]
 fn up_watching_only_the_status() {
     let dir = harness::scratch("up-watch-status");
     let out = Command::new(harness::dtp_exe())
-        .args(["up", "--realtime", "--watch", "status", "--until", "14"])
+        .args(["up", "--realtime", "--watch", "status", "--until", "25"])
         .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--out"])
         .arg(&dir)
         .output()
@@ -463,8 +466,19 @@ fn up_watching_only_the_status() {
     assert_eq!(s, file, "printed and written");
     assert!(!dir.join("trace.csv").exists() && !dir.join("summary.json").exists());
     let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
-    assert!(f("sim_t") >= 13.5, "{s}");
+    assert!(f("sim_t") >= 24.5, "{s}");
     assert!(f("mpc_runs") >= 40.0 && f("locked_runs") >= 1.0, "{s}");
+    let (want, _) = in_process(&Scenario::builtin("interrupted").unwrap());
+    let at: Vec<f64> = serde_json::from_value(s["final_position"].clone()).unwrap();
+    let err = (0..3)
+        .map(|i| (at[i] - want.target[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        err <= 1e-3 && s["reached"] == true,
+        "{err} m from the target: {s}"
+    );
+    assert!((f("final_position_error_m") - err).abs() <= 1e-9, "{s}");
     assert_eq!(f("infeasible_runs"), 0.0, "{s}");
     let shift = f("last_planned_tN_s") - f("first_planned_tN_s");
     assert!((5.0..=9.0).contains(&shift), "t_N shifted {shift} s: {s}");

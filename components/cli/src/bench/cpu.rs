@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use serde_json::json;
+use serde_json::{json, Value};
 
 use super::stats::{Row, Stats};
 use crate::up::{ARM, PEERS};
@@ -397,10 +397,29 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: K
         let mut ok = true;
         let mut runs = Vec::new();
         for c in children {
-            let run = c
+            let stdout = c
                 .ok()
                 .and_then(|c| c.wait_with_output().ok())
-                .and_then(|o| serde_json::from_slice::<dtp_scenario::Summary>(&o.stdout).ok());
+                .map(|o| o.stdout);
+            if knobs.watch_status {
+                // status.json: the pose at the end and the sim's health, no
+                // force (that needs the 1 kHz streams): no protective stop
+                // stands in for it.
+                let st = stdout.and_then(|o| serde_json::from_slice::<Value>(&o).ok());
+                let sim = st.as_ref().map(|s| &s["health"]["sim"]);
+                let missed = sim.and_then(|h| h["deadlines_missed"].as_f64());
+                let stops = sim.and_then(|h| h["faults"].as_u64());
+                let reached = st.as_ref().is_some_and(|s| s["reached"] == true);
+                let share = missed.map(|m| m / (seconds * 1000.0));
+                let pass = reached && share.is_some_and(|x| x < 0.01) && stops == Some(0);
+                ok &= pass;
+                runs.push(json!({
+                    "reached": reached, "deadlines_missed_share": share,
+                    "protective_stops": stops, "max_force_n": null, "pass": pass,
+                }));
+                continue;
+            }
+            let run = stdout.and_then(|o| serde_json::from_slice::<dtp_scenario::Summary>(&o).ok());
             match run {
                 Some(s) => {
                     let missed = s.faults.get("sim").map_or(0, |h| h.deadlines_missed);
@@ -430,7 +449,12 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: K
         "arms.carried",
         "arms",
         format!(
-            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, <= 60 N){}{}{}",
+            "arms carried at 1 kHz (interrupted, all reach, < 1 % missed, {}){}{}{}",
+            if knobs.watch_status {
+                "no protective stop; --watch status: the holder's force is not observed"
+            } else {
+                "<= 60 N"
+            },
             if pin {
                 ", arm k on CPU k mod cores"
             } else {
@@ -451,5 +475,6 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: K
     .unit("arms")
     .stats(Stats::single(carried as f64), "none tried")
     .extra(json!({"tried": tried, "seconds": seconds, "pinned": pin,
-        "ee_state_when_used": knobs.ee_when_used, "one_process": knobs.one_process}))]
+        "ee_state_when_used": knobs.ee_when_used, "one_process": knobs.one_process,
+        "watch_status": knobs.watch_status}))]
 }

@@ -70,6 +70,12 @@ pub struct Args {
     /// one process on one session).
     #[arg(long)]
     pub one_process: bool,
+    /// Arms row: every arm with `dtp up --watch status` (nothing subscribed
+    /// to its 1 kHz streams; a run passes when it reaches the target with
+    /// < 1 % missed and no protective stop, the holder's force unobserved).
+    /// With `--one-process` the counts are 8, 16, 24, 32, 40.
+    #[arg(long)]
+    pub watch_status: bool,
     /// Folder for logs, the anchors' job and the peers' files.
     #[arg(long, default_value = "out/bench")]
     pub work: PathBuf,
@@ -260,10 +266,11 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
             eprintln!("dtp bench: arms side by side…");
             rows.extend(cpu::arms_rows(
                 &work.join("arms"),
-                &match (a.arms.is_empty(), a.one_process) {
-                    (false, _) => a.arms.clone(),
-                    (true, false) => vec![1, 2, 3, 4],
-                    (true, true) => vec![2, 4, 6, 8, 10],
+                &match (a.arms.is_empty(), a.one_process, a.watch_status) {
+                    (false, _, _) => a.arms.clone(),
+                    (true, false, _) => vec![1, 2, 3, 4],
+                    (true, true, false) => vec![2, 4, 6, 8, 10],
+                    (true, true, true) => vec![8, 16, 24, 32, 40],
                 },
                 25.0,
                 a.pin,
@@ -271,7 +278,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
                     cpu: None,
                     ee_when_used: a.ee_when_used,
                     one_process: a.one_process,
-                    watch_status: false,
+                    watch_status: a.watch_status,
                 },
             ));
         }

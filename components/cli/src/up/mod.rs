@@ -247,7 +247,7 @@ fn up(a: &Args) -> anyhow::Result<()> {
     let outcome = run_peers(&params, &opts)?;
     let rec = &outcome.recording;
     if a.watch == Watch::Status {
-        let s = report::StatusSummary::of(rec, outcome.wall_seconds);
+        let s = report::StatusSummary::of(rec, outcome.wall_seconds, outcome.final_ee.as_ref());
         return report::write_status(&a.out, &s, a.quiet);
     }
     if !a.quiet {

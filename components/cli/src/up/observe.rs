@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use dtp_interfaces::Keys;
+use dtp_interfaces::{EeState, Keys};
 use dtp_peer::observe::{wait_then_announce_linked, Observer, STATUS_ONLY};
 use dtp_peer::session::ZenohArgs;
 use dtp_scenario::{Params, Recording};
@@ -73,6 +73,9 @@ pub struct RunOutcome {
     pub wall_seconds: f64,
     /// What the recording kept (with `RunOptions::record`).
     pub record_stats: Option<dtp_record::Stats>,
+    /// With `Watch::Status`: the controller's last answer to "newest EE
+    /// state", asked twice a second (`None` if it never answered).
+    pub final_ee: Option<EeState>,
 }
 
 /// The first peer that has exited, with its status and last log lines.
@@ -257,8 +260,26 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
     let mut last_t = -1.0;
     let mut last_progress = Instant::now();
     let mut line_at = Instant::now();
+    // Watching the status only, the arm's pose is asked of the controller
+    // (its newest EE state, which it answers while joint states come) twice
+    // a second; the last answer is the run's final pose (the sim stops
+    // stepping at `until`, the controller answering 50 ms later).
+    let mut final_ee = None;
+    let mut asked_at = Instant::now();
     let result = loop {
         std::thread::sleep(Duration::from_millis(50));
+        if status_only && asked_at.elapsed() >= Duration::from_millis(500) {
+            asked_at = Instant::now();
+            let answer = dtp_peer::link::query::<EeState, EeState>(
+                &session,
+                &keys.ee_state(),
+                None,
+                Duration::from_millis(200),
+            );
+            if let Some(e) = answer.ok().and_then(|v| v.into_iter().next()) {
+                final_ee = Some(e);
+            }
+        }
         // Ctrl-C / SIGTERM: stop the peers (in process groups of their own,
         // they did not get it) and close the recording, below.
         if o.interrupt
@@ -357,5 +378,6 @@ pub fn run_peers(params: &Params, o: &RunOptions) -> anyhow::Result<RunOutcome> 
         recording: observer.snapshot(),
         wall_seconds,
         record_stats,
+        final_ee,
     })
 }

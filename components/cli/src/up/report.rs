@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use dtp_interfaces::{Health, HorizonKind, RunStatus, Schedule};
+use dtp_interfaces::{EeState, Health, HorizonKind, RunStatus, Schedule};
 use dtp_scenario::{trace_from_lockstep, trace_from_realtime, Params, PlantKind, Recording};
 use dtp_scenario::{Scenario, Summary};
 use serde::Serialize;
@@ -62,17 +62,33 @@ pub struct StatusSummary {
     pub first_planned_tn_s: Option<f64>,
     #[serde(rename = "last_planned_tN_s")]
     pub last_planned_tn_s: Option<f64>,
+    /// The arm's EE position at the end of the run (the controller's last
+    /// answer, asked twice a second, so up to 0.5 s before the sim stopped),
+    /// and its distance to the last planned horizon's final position (the
+    /// goal's target): `reached` when ≤ 1 mm, as in `summary.json`.
+    pub final_position: Option<[f64; 3]>,
+    pub final_position_error_m: Option<f64>,
+    pub reached: bool,
     /// The newest health report of every peer.
     pub health: BTreeMap<String, Health>,
 }
 
 impl StatusSummary {
-    pub fn of(rec: &Recording, wall_seconds: f64) -> Self {
+    pub fn of(rec: &Recording, wall_seconds: f64, final_ee: Option<&EeState>) -> Self {
         let solved = || {
             rec.statuses
                 .iter()
                 .filter(|s| s.status == RunStatus::Solved)
         };
+        let plans = || rec.horizons.iter().filter(|h| h.kind == HorizonKind::Plan);
+        let last_plan = plans().next_back();
+        let target = last_plan
+            .and_then(|h| h.x.last())
+            .map(|x| [x[0], x[3], x[6]]);
+        let final_position = final_ee.map(|e| e.position);
+        let error = final_position
+            .zip(target)
+            .map(|(p, t)| (0..3).map(|i| (p[i] - t[i]).powi(2)).sum::<f64>().sqrt());
         StatusSummary {
             watch: "status",
             wall_seconds,
@@ -90,17 +106,11 @@ impl StatusSummary {
                     )
                 })
                 .count(),
-            first_planned_tn_s: rec
-                .horizons
-                .iter()
-                .find(|h| h.kind == HorizonKind::Plan)
-                .and_then(|h| h.t.last().copied()),
-            last_planned_tn_s: rec
-                .horizons
-                .iter()
-                .rev()
-                .find(|h| h.kind == HorizonKind::Plan)
-                .and_then(|h| h.t.last().copied()),
+            first_planned_tn_s: plans().next().and_then(|h| h.t.last().copied()),
+            last_planned_tn_s: last_plan.and_then(|h| h.t.last().copied()),
+            final_position,
+            final_position_error_m: error,
+            reached: error.is_some_and(|e| e <= dtp_scenario::report::REACHED_TOL_M),
             health: rec.health.clone(),
         }
     }
