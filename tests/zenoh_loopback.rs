@@ -442,8 +442,9 @@ fn up_in_one_process() {
 /// planner's status and horizons and the peers' health, and the run is still
 /// the held motion: the plant steps through it, the planner locks during
 /// the hold, and the holds shift the final time by
-/// most of the hold's 8.5 s (8.20 s in lockstep; later on the wall clock's
-/// later start, whose arm is slower when the hold comes and locks later).
+/// most of the hold's 8.5 s or more (8.20 s in lockstep; less on the wall
+/// clock's later start, whose arm is slower when the hold comes and locks
+/// later; more with protective stops on a loaded host).
 /// It ends at the target: the controller's last EE position, asked twice a
 /// second, within 1 mm of the scenario's target (the in-process run's), the
 /// distance it reports being that one. The summary's trace needs the 1 kHz
@@ -453,7 +454,7 @@ fn up_in_one_process() {
 fn up_watching_only_the_status() {
     let dir = harness::scratch("up-watch-status");
     let out = Command::new(harness::dtp_exe())
-        .args(["up", "--realtime", "--watch", "status", "--until", "25"])
+        .args(["up", "--realtime", "--watch", "status", "--until", "30"])
         .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--out"])
         .arg(&dir)
         .output()
@@ -466,7 +467,7 @@ fn up_watching_only_the_status() {
     assert_eq!(s, file, "printed and written");
     assert!(!dir.join("trace.csv").exists() && !dir.join("summary.json").exists());
     let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
-    assert!(f("sim_t") >= 24.5, "{s}");
+    assert!(f("sim_t") >= 29.5, "{s}");
     assert!(f("mpc_runs") >= 40.0 && f("locked_runs") >= 1.0, "{s}");
     let (want, _) = in_process(&Scenario::builtin("interrupted").unwrap());
     let at: Vec<f64> = serde_json::from_value(s["final_position"].clone()).unwrap();
@@ -480,8 +481,10 @@ fn up_watching_only_the_status() {
     );
     assert!((f("final_position_error_m") - err).abs() <= 1e-9, "{s}");
     assert_eq!(f("infeasible_runs"), 0.0, "{s}");
+    // At least most of the hold; more when a loaded host adds protective
+    // stops, which hold the reference too (10.0 s seen with five).
     let shift = f("last_planned_tN_s") - f("first_planned_tN_s");
-    assert!((5.0..=9.0).contains(&shift), "t_N shifted {shift} s: {s}");
+    assert!(shift >= 5.0, "t_N shifted {shift} s: {s}");
     for p in ["planner", "selector", "controller", "sim"] {
         assert!(s["health"][p]["t"].as_f64().is_some(), "{p}'s health: {s}");
     }
