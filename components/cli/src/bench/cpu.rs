@@ -321,7 +321,7 @@ fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
     // its MPC runs, the locked ones and how far the holds shifted t_N.
     let done = if k.watch_status {
         let path = out.join("cpu").join("status.json");
-        let s: serde_json::Value = serde_json::from_slice(
+        let s: Value = serde_json::from_slice(
             &std::fs::read(&path).with_context(|| path.display().to_string())?,
         )?;
         let shift = s["last_planned_tN_s"]
@@ -334,7 +334,7 @@ fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
             "tN_shift_s": shift.map(|(l, f)| l - f),
         })
     } else {
-        serde_json::Value::Null
+        Value::Null
     };
     rows.insert(
         0,

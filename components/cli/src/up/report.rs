@@ -65,10 +65,12 @@ pub struct StatusSummary {
     /// The arm's EE position at the end of the run (the controller's last
     /// answer, asked twice a second, so up to 0.5 s before the sim stopped),
     /// and its distance to the last planned horizon's final position (the
-    /// goal's target): `reached` when ≤ 1 mm, as in `summary.json`.
+    /// goal's target): `reached` when ≤ 1 mm, as in `summary.json`. All
+    /// three are null when the controller never answered (with `--secure`
+    /// the observer user may not query).
     pub final_position: Option<[f64; 3]>,
     pub final_position_error_m: Option<f64>,
-    pub reached: bool,
+    pub reached: Option<bool>,
     /// The newest health report of every peer.
     pub health: BTreeMap<String, Health>,
 }
@@ -110,7 +112,7 @@ impl StatusSummary {
             last_planned_tn_s: last_plan.and_then(|h| h.t.last().copied()),
             final_position,
             final_position_error_m: error,
-            reached: error.is_some_and(|e| e <= dtp_scenario::report::REACHED_TOL_M),
+            reached: error.map(|e| e <= dtp_scenario::report::REACHED_TOL_M),
             health: rec.health.clone(),
         }
     }
