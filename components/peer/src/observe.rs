@@ -67,14 +67,12 @@ impl Observer {
         self.recording.lock().map(|r| r.last_t()).unwrap_or(0.0)
     }
 
-    /// Simulated time of the sim's newest health report (what a
-    /// [`STATUS_ONLY`] observer sees of the plant's progress: it stops
-    /// when the sim stops stepping).
+    /// [`Recording::sim_health_t`]: what a [`STATUS_ONLY`] observer sees of
+    /// the plant's progress.
     pub fn sim_health_t(&self) -> f64 {
         self.recording
             .lock()
-            .ok()
-            .and_then(|r| r.health.get("sim").map(|h| h.t))
+            .map(|r| r.sim_health_t())
             .unwrap_or(0.0)
     }
 

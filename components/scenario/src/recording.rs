@@ -53,6 +53,13 @@ impl Recording {
         self.joints.values().next_back().map_or(0.0, |j| j.t)
     }
 
+    /// Simulated time of the sim's newest health report (0 before one):
+    /// the plant's progress as an observer of the health alone sees it (it
+    /// stops when the sim stops stepping).
+    pub fn sim_health_t(&self) -> f64 {
+        self.health.get("sim").map_or(0.0, |h| h.t)
+    }
+
     /// Lockstep: whether everything a trace up to `t` needs has been
     /// recorded — the joint state of `t`, the reference of the last selector
     /// tick and the status of the last MPC instant at or before `t`.

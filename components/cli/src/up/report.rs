@@ -50,8 +50,9 @@ pub struct StatusSummary {
     pub sim_t: f64,
     /// Planner statuses received (one per MPC run).
     pub statuses: usize,
-    /// MPC runs that solved a QP, and those of them that saw the locking
-    /// condition.
+    /// MPC runs that solved a QP (with or without a solution, as in
+    /// `summary.json`), those of them that saw the locking condition, and
+    /// those without a solution.
     pub mpc_runs: usize,
     pub locked_runs: usize,
     pub infeasible_runs: usize,
@@ -77,11 +78,7 @@ pub struct StatusSummary {
 
 impl StatusSummary {
     pub fn of(rec: &Recording, wall_seconds: f64, final_ee: Option<&EeState>) -> Self {
-        let solved = || {
-            rec.statuses
-                .iter()
-                .filter(|s| s.status == RunStatus::Solved)
-        };
+        let runs = || rec.statuses.iter().filter(|s| s.status.solved_a_qp());
         let plans = || rec.horizons.iter().filter(|h| h.kind == HorizonKind::Plan);
         let last_plan = plans().next_back();
         let target = last_plan
@@ -94,20 +91,11 @@ impl StatusSummary {
         StatusSummary {
             watch: "status",
             wall_seconds,
-            sim_t: rec.health.get("sim").map_or(0.0, |h| h.t),
+            sim_t: rec.sim_health_t(),
             statuses: rec.statuses.len(),
-            mpc_runs: solved().count(),
-            locked_runs: solved().filter(|s| s.locked).count(),
-            infeasible_runs: rec
-                .statuses
-                .iter()
-                .filter(|s| {
-                    matches!(
-                        s.status,
-                        RunStatus::InfeasibleKept | RunStatus::InfeasibleHold
-                    )
-                })
-                .count(),
+            mpc_runs: runs().count(),
+            locked_runs: runs().filter(|s| s.locked).count(),
+            infeasible_runs: runs().filter(|s| s.status != RunStatus::Solved).count(),
             first_planned_tn_s: plans().next().and_then(|h| h.t.last().copied()),
             last_planned_tn_s: last_plan.and_then(|h| h.t.last().copied()),
             final_position,
