@@ -17,9 +17,10 @@
 //!   text's `t_{k,N−1}` is a typo).
 //! - Locking active: `x_{k,0}` = measured state (19), `t_{k,0}` from (15),
 //!   `t_{k,N}` from (20) with the smallest per-axis `v_max`. Every measured
-//!   state a run starts from has its acceleration saturated to `a_max`
-//!   (`saturated`: a holder letting go is a transient the reference must not
-//!   inherit).
+//!   state a run starts from (18, 19) keeps its position, has its velocity
+//!   clamped to `v_max` and starts at zero acceleration (`measured_start`:
+//!   a holder letting go is a transient the reference must not inherit;
+//!   the QP bounds only its samples, ~0.7 s apart on a locked horizon).
 //! - Infeasible while unlocked: keep the last horizon (nothing published).
 //!   Infeasible while locked: publish a `Hold` horizon at the measured position
 //!   and stop planning until a new goal arrives.
@@ -29,7 +30,8 @@
 //!   horizon from (20) is never shorter than `min_horizon`.
 //!
 //! **Baseline** ([15] with closed-loop initialisation): every run starts from
-//! the measured state with the fixed final time `t_f`; the selector does not
+//! the measured state with the fixed final time `t_f` (its velocity as
+//! measured, its acceleration saturated to `a_max`); the selector does not
 //! lock (`SelectorConfig::locking = false`) and nothing shifts `t_N`.
 //!
 //! **Time-optimal goals** (a goal without a duration; the paper's future
@@ -47,8 +49,8 @@
 //! group, the same N, weights and `t_{k,0}`, `t_{k,N}`). Every rule above
 //! applies to them as to the position axes: eq. (16) interpolates the
 //! previous rotation states, eqs. (18)–(19) take the measured rotation
-//! `φ = log(q ⊗ q_0⁻¹)`, `φ̇ = J_l(φ)⁻¹ ω`, `φ̈ ≈ J_l(φ)⁻¹ α` (rates
-//! saturated to what the angular limits can bring back); eq. (20) takes
+//! `φ = log(q ⊗ q_0⁻¹)`, `φ̇ = J_l(φ)⁻¹ ω`, `φ̈ ≈ J_l(φ)⁻¹ α` (started as
+//! the position is: rate clamped to ω_max, zero acceleration); eq. (20) takes
 //! the larger of the position's and the rotation's times (η/ω_max on the
 //! remaining angle); the time-optimal final time is the larger of the two
 //! searches. A horizon is solved only if both groups are.
@@ -424,7 +426,7 @@ impl Planner {
                 }
             }
         }
-        let x0 = ee.cart_state();
+        let x0 = measured_start(ee.cart_state(), &self.cfg.limits, self.cfg.scheme);
         let q0 = rotation::normalize(&ee.quaternion_xyzw);
         let measured_ok = x0.iter().all(|v| v.is_finite())
             && t.is_finite()
@@ -445,7 +447,9 @@ impl Planner {
                 initial_angle: norm3(&target),
             }
         });
-        let rot_x0 = rot.map(|r| measured_rotation(ee, &r, &[0.0; 3], &self.cfg.angular_limits));
+        let rot_x0 = rot.map(|r| {
+            measured_rotation(ee, &r, &[0.0; 3], &self.cfg.angular_limits, self.cfg.scheme)
+        });
         let t0 = first_run + self.estimator.estimate();
         let t_f = match goal.duration {
             Some(d) => t + d,
@@ -603,7 +607,7 @@ impl Planner {
         if measured.iter().any(|v| !v.is_finite()) || !t.is_finite() {
             return step;
         }
-        let measured = saturated(measured, &self.cfg.limits);
+        let measured = measured_start(measured, &self.cfg.limits, self.cfg.scheme);
         let t0 = t + t_ct; // eq. (15)
 
         // Locked time on the previous horizon counts only if the selector is
@@ -628,7 +632,7 @@ impl Planner {
                 }
                 _ => [0.0; 3],
             };
-            measured_rotation(ee, &r, &hint, &self.cfg.angular_limits)
+            measured_rotation(ee, &r, &hint, &self.cfg.angular_limits, self.cfg.scheme)
         });
         let (x0, rot_x0, t_n) = match (self.cfg.scheme, &self.prev) {
             (Scheme::Baseline, _) | (Scheme::Proposed, None) => (measured, measured_rot, goal.t_f),
@@ -788,17 +792,20 @@ impl Planner {
 /// rotation about a fixed axis, and the acceleration estimate is a
 /// filtered difference anyway).
 ///
-/// The rates are then saturated to what the angular limits can bring back
-/// (`|φ̇| ≤ ω_max`, `|φ̈| ≤ α_max` and `|φ̇ + φ̈|φ̈|/(2 j_max)| ≤ ω_max`): a
-/// grip on the tool's small inertia (2.6e-4 kg·m² about the shipped arm's
-/// tool axis) makes the measured angular acceleration ring far beyond
-/// α_max, and a start the limits cannot bring back makes every horizon
-/// infeasible however long (eq. 19 would then hold the arm for good).
+/// The rates then start the plan as [`measured_start`] starts the
+/// position's: proposed scheme, `|φ̇| ≤ ω_max` and `φ̈ = 0`; baseline,
+/// `|φ̇| ≤ ω_max`, `|φ̈| ≤ α_max` and `|φ̇ + φ̈|φ̈|/(2 j_max)| ≤ ω_max` (what
+/// the limits can bring back). A grip on the tool's small inertia
+/// (2.6e-4 kg·m² about the shipped arm's tool axis) makes the measured
+/// angular acceleration ring far beyond α_max, and a start the limits
+/// cannot bring back makes every horizon infeasible however long (eq. 19
+/// would then hold the arm for good).
 fn measured_rotation(
     ee: &EeState,
     g: &GoalRotation,
     hint: &[f64; 3],
     lim: &AngularLimits,
+    scheme: Scheme,
 ) -> CartState {
     let q = rotation::normalize(&ee.quaternion_xyzw);
     let phi = rotation::log_near(&rotation::mul(&q, &rotation::conj(&g.origin)), hint);
@@ -808,32 +815,55 @@ fn measured_rotation(
     for ax in 0..3 {
         let (wm, am, jm) = (lim.omega_max[ax], lim.alpha_max[ax], lim.jerk_max[ax]);
         let v = w[ax].clamp(-wm, wm);
-        // Braking at j_max from a (same sign as v) adds a²/(2 j) to |v|.
-        let room = if a[ax] * v > 0.0 {
-            wm - v.abs()
-        } else {
-            wm + v.abs()
-        };
-        let a_lim = am.min((2.0 * jm * room).sqrt());
         x[3 * ax] = phi[ax];
         x[3 * ax + 1] = v;
-        x[3 * ax + 2] = a[ax].clamp(-a_lim, a_lim);
+        x[3 * ax + 2] = match scheme {
+            Scheme::Proposed => 0.0,
+            Scheme::Baseline => {
+                // Braking at j_max from a (same sign as v) adds a²/(2 j) to |v|.
+                let room = if a[ax] * v > 0.0 {
+                    wm - v.abs()
+                } else {
+                    wm + v.abs()
+                };
+                let a_lim = am.min((2.0 * jm * room).sqrt());
+                a[ax].clamp(-a_lim, a_lim)
+            }
+        };
     }
     x
 }
 
-/// The measured translational state with its acceleration saturated to
-/// `a_max` per axis. A holder letting go leaves the tip accelerating at
-/// about F/m (18 m/s² seen after 47 N), and a horizon started from that
-/// acceleration (eq. 19 re-plans from the measured state while locked)
-/// carries the transient into the reference: the tip was seen at 0.56 m/s
-/// after a release (`tests/safety_overload.rs`). The position and the
-/// velocity are the arm's real motion and stay as measured (a start the
-/// limits cannot bring back is still reported infeasible).
-fn saturated(mut x: CartState, lim: &Limits) -> CartState {
+/// The measured translational state a run starts from (eqs. 18–19).
+///
+/// Proposed scheme: the position as measured, the velocity clamped per
+/// axis to `v_max`, the acceleration zero. A holder letting go leaves the
+/// tip springing back, faster than `v_max` and accelerating at about F/m
+/// (18 m/s² seen after 47 N), and the re-plan while locked (eq. 19) starts
+/// from that state. The QP bounds its states only at the N + 1 samples,
+/// which a locked horizon from eq. (20) spaces ~0.7 s apart: from a start
+/// accelerating even at `a_max` the plan swings far between two samples
+/// (0.44 m in 0.7 s, past the target), and the reference the selector
+/// interpolates linearly between them then moves at 0.6 m/s with every
+/// sample within its bounds — the tip followed it at 0.69 m/s after a
+/// release in a CI run (`tests/safety_overload.rs`; replayed exactly by
+/// `components/scenario/tests/wall_overload.rs`). Started at rest in
+/// acceleration, the reference stays within `v_max` between samples; the
+/// transient is the holder's, the impedance absorbs it.
+///
+/// Baseline scheme (every run from the measured state, 0.2 s apart): the
+/// velocity as measured, the acceleration saturated to `a_max`, as in [15]'s
+/// closed-loop initialisation with the limits the QP can bring back.
+fn measured_start(mut x: CartState, lim: &Limits, scheme: Scheme) -> CartState {
     for ax in 0..3 {
-        let am = lim.a_max[ax];
-        x[3 * ax + 2] = x[3 * ax + 2].clamp(-am, am);
+        let (vm, am) = (lim.v_max[ax], lim.a_max[ax]);
+        match scheme {
+            Scheme::Proposed => {
+                x[3 * ax + 1] = x[3 * ax + 1].clamp(-vm, vm);
+                x[3 * ax + 2] = 0.0;
+            }
+            Scheme::Baseline => x[3 * ax + 2] = x[3 * ax + 2].clamp(-am, am),
+        }
     }
     x
 }

@@ -6,6 +6,9 @@
 //! - [`machines`]: the four peer machines built from [`Params`] (the zenoh
 //!   shells build them here too);
 //! - [`runner`]: those machines wired together in memory, in simulated time;
+//! - [`wall`]: the same machines on the wall-clock rules (`dtp up
+//!   --realtime`'s), driven by a virtual clock that plays an overloaded
+//!   host (late deliveries, stalls, drops), seeded and reproducible;
 //! - [`point_mass`]: the point-mass test plant as a machine;
 //! - [`recording`]: a run's traffic and the one way to rebuild a [`Trace`]
 //!   from it (in-process and `dtp up` alike);
@@ -23,6 +26,7 @@ pub mod recording;
 pub mod report;
 pub mod runner;
 pub mod spec;
+pub mod wall;
 
 pub use params::{Params, ParamsError, RobotSpec};
 pub use recording::{trace_from_lockstep, trace_from_realtime, Recording, TraceError};

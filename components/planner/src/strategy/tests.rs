@@ -95,7 +95,13 @@ fn active_locking_restarts_from_measured_state_with_eq_20() {
     assert_eq!(s.status, PlanStatus::Solved);
     assert!(s.locked);
     let h = s.horizon.unwrap();
-    assert_eq!(h.x[0], ee.cart_state());
+    let m = ee.cart_state();
+    assert_eq!(
+        [h.x[0][0], h.x[0][1]],
+        [m[0], m[1]],
+        "eq. (19): measured position and velocity"
+    );
+    assert_eq!(h.x[0][2], 0.0, "a measured start is at zero acceleration");
     let t0 = 3.0 + 0.03;
     let d0 = (0.2f64 * 0.2 + 0.2 * 0.2 + 0.05 * 0.05).sqrt();
     let d = ((0.19f64).powi(2) + (0.19f64).powi(2) + 0.05f64.powi(2)).sqrt();
@@ -105,18 +111,33 @@ fn active_locking_restarts_from_measured_state_with_eq_20() {
 
 #[test]
 fn infeasible_while_locked_holds_the_measured_position_and_waits() {
-    let (mut p, h1) = started();
-    // Moving fast away from the target: no horizon of length (20) can bring it back.
-    let ee = ee_at(2.0, [-0.1, 0.1, 0.0], [-3.0, 3.0, 0.0], [-4.0, 4.0, 0.0]);
+    let mut p = Planner::new(&PlannerConfig {
+        limits: Limits {
+            s_max: Some([0.3; 3]),
+            ..Limits::default()
+        },
+        ..PlannerConfig::default()
+    })
+    .unwrap();
+    p.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
+        .unwrap();
+    let h1 = p
+        .plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default())
+        .horizon
+        .unwrap();
+    // Dragged out of the workspace and moving away: no horizon of length
+    // (20) brings it back inside by its first sample.
+    let out = [-2.5, 0.1, 0.0];
+    let ee = ee_at(2.0, out, [-3.0, 3.0, 0.0], [-4.0, 4.0, 0.0]);
     let lock = locked(2.0, h1.id, 0.1);
     let s = p.plan(2.0, &ee, &lock);
     assert_eq!(s.status, PlanStatus::InfeasibleHold);
     let h = s.horizon.unwrap();
     assert_eq!(h.kind, HorizonKind::Hold);
-    assert_eq!([h.x[0][0], h.x[0][3], h.x[0][6]], [-0.1, 0.1, 0.0]);
+    assert_eq!([h.x[0][0], h.x[0][3], h.x[0][6]], out);
     assert_eq!([h.x[0][1], h.x[0][2]], [0.0, 0.0]);
     // Waits for a new target.
-    let s = p.plan(2.2, &rest(2.2, [-0.1, 0.1, 0.0]), &unlocked(h.id, 0.0));
+    let s = p.plan(2.2, &rest(2.2, out), &unlocked(h.id, 0.0));
     assert_eq!(s.status, PlanStatus::Idle);
     assert!(s.horizon.is_none());
     assert!(p
@@ -552,65 +573,151 @@ fn a_time_optimal_goal_with_a_rotation_takes_the_longer_of_the_two() {
 }
 
 /// A grip ringing on the tool's small inertia: a measured angular
-/// acceleration far beyond the limits would make every locked re-plan
-/// infeasible; the rates are saturated to what the limits can bring back.
+/// acceleration far beyond the limits would make every re-plan from the
+/// measured state infeasible. The proposed scheme's locked re-plan starts
+/// at zero angular acceleration; the baseline's saturates the rates to what
+/// the limits can bring back.
 #[test]
-fn a_ringing_angular_acceleration_does_not_make_the_locked_replan_infeasible() {
+fn a_ringing_angular_acceleration_does_not_make_the_replan_infeasible() {
     let (q0, qf) = tool_turn();
-    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
-    let goal = Goal {
-        orientation: Some(qf),
-        ..paper_goal()
-    };
-    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
-    p.set_goal(0.0, &goal, &here).unwrap();
-    let h1 = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
-    let ee = EeState {
-        angular_acceleration: [40.0, -60.0, 30.0],
-        ..ee_q(3.0, [0.01, -0.01, 0.0], q0, [0.45, -0.7, 0.1])
-    };
-    let lock = locked(3.0, h1.id, 0.5);
-    let s = p.plan(3.0, &ee, &lock);
-    assert_eq!(s.status, PlanStatus::Solved);
-    let x = s.horizon.unwrap().rotation.unwrap().x[0];
     let lim = AngularLimits::default();
-    for ax in 0..3 {
-        let (v, a) = (x[3 * ax + 1], x[3 * ax + 2]);
-        assert!(v.abs() <= lim.omega_max[ax] && a.abs() <= lim.alpha_max[ax]);
-        assert!((v + a * a.abs() / (2.0 * lim.jerk_max[ax])).abs() <= lim.omega_max[ax] + 1e-12);
+    for scheme in [Scheme::Proposed, Scheme::Baseline] {
+        let mut p = Planner::new(&PlannerConfig {
+            scheme,
+            ..PlannerConfig::default()
+        })
+        .unwrap();
+        let goal = Goal {
+            orientation: Some(qf),
+            ..paper_goal()
+        };
+        let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
+        p.set_goal(0.0, &goal, &here).unwrap();
+        let h1 = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+        let ee = EeState {
+            angular_acceleration: [40.0, -60.0, 30.0],
+            ..ee_q(3.0, [0.01, -0.01, 0.0], q0, [0.45, -0.7, 0.1])
+        };
+        let lock = match scheme {
+            Scheme::Proposed => locked(3.0, h1.id, 0.5),
+            Scheme::Baseline => LockState::default(),
+        };
+        let s = p.plan(3.0, &ee, &lock);
+        assert_eq!(s.status, PlanStatus::Solved, "{scheme:?}");
+        let x = s.horizon.unwrap().rotation.unwrap().x[0];
+        for ax in 0..3 {
+            let (v, a) = (x[3 * ax + 1], x[3 * ax + 2]);
+            assert!(v.abs() <= lim.omega_max[ax] && a.abs() <= lim.alpha_max[ax]);
+            assert!(
+                (v + a * a.abs() / (2.0 * lim.jerk_max[ax])).abs() <= lim.omega_max[ax] + 1e-12
+            );
+            if scheme == Scheme::Proposed {
+                assert_eq!(a, 0.0, "axis {ax}");
+            }
+        }
+        assert!(
+            (x[1] - 0.45).abs() < 0.05,
+            "{scheme:?}: a rate within the limits is kept: {x:?}"
+        );
     }
-    assert!(
-        (x[1] - 0.45).abs() < 0.05,
-        "a rate within the limits is kept: {x:?}"
-    );
 }
 
-/// A holder letting go: the tip accelerates at about F/m, far beyond a_max
-/// (18 m/s² after 47 N). The re-plan from the measured state while locked
-/// (eq. 19) keeps its position and velocity but not that transient, so the
-/// reference does not inherit it.
+/// A holder letting go: the tip springs back faster than v_max and
+/// accelerates at about F/m, far beyond a_max (18 m/s² after 47 N). The
+/// re-plan from the measured state while locked (eq. 19) keeps its position,
+/// clamps its velocity to v_max and starts at zero acceleration; the
+/// baseline keeps the velocity and saturates the acceleration to a_max.
 #[test]
-fn a_measured_acceleration_beyond_the_limit_is_not_carried_into_the_plan() {
+fn a_spring_back_transient_is_not_carried_into_the_plan() {
     let (mut p, h1) = started();
-    let a_max = PlannerConfig::default().limits.a_max;
+    let lim = PlannerConfig::default().limits;
     let ee = ee_at(
         3.0,
         [0.01, -0.01, 0.0],
-        [0.05, -0.02, 0.0],
-        [5.7, -18.2, 0.1 * a_max[2]],
+        [0.05, -0.31, 0.0],
+        [5.7, -18.2, 0.1 * lim.a_max[2]],
     );
-    let lock = locked(3.0, h1.id, 0.7);
-    let s = p.plan(3.0, &ee, &lock);
+    let s = p.plan(3.0, &ee, &locked(3.0, h1.id, 0.7));
     assert_eq!(s.status, PlanStatus::Solved);
     assert!(s.locked);
-    let h = s.horizon.unwrap();
+    let x0 = s.horizon.unwrap().x[0];
     let m = ee.cart_state();
     for ax in 0..3 {
-        assert_eq!(h.x[0][3 * ax], m[3 * ax], "position, axis {ax}");
-        assert_eq!(h.x[0][3 * ax + 1], m[3 * ax + 1], "velocity, axis {ax}");
-        let a = m[3 * ax + 2].clamp(-a_max[ax], a_max[ax]);
-        assert_eq!(h.x[0][3 * ax + 2], a, "acceleration, axis {ax}");
+        assert_eq!(x0[3 * ax], m[3 * ax], "position, axis {ax}");
+        assert_eq!(x0[3 * ax + 2], 0.0, "acceleration, axis {ax}");
     }
-    assert_eq!(h.x[0][5], -a_max[1], "the transient is cut to the limit");
-    assert_eq!(h.x[0][8], 0.1 * a_max[2], "one within the limit is kept");
+    assert_eq!(
+        [x0[1], x0[4], x0[7]],
+        [0.05, -lim.v_max[1], 0.0],
+        "velocity"
+    );
+
+    let mut b = Planner::new(&PlannerConfig {
+        scheme: Scheme::Baseline,
+        ..PlannerConfig::default()
+    })
+    .unwrap();
+    b.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
+        .unwrap();
+    b.plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default());
+    let ee = ee_at(3.0, [0.01, -0.01, 0.0], [0.05, -0.02, 0.0], ee.acceleration);
+    let x0 = b.plan(3.0, &ee, &LockState::default()).horizon.unwrap().x[0];
+    assert_eq!(
+        [x0[1], x0[4], x0[7]],
+        [0.05, -0.02, 0.0],
+        "baseline velocity"
+    );
+    assert_eq!(
+        [x0[2], x0[5], x0[8]],
+        [lim.a_max[0], -lim.a_max[1], 0.1 * lim.a_max[2]]
+    );
+}
+
+/// The reference the selector interpolates from a horizon (eq. 11) moves
+/// its position linearly between samples, so its speed there is the sample
+/// spacing over the sample interval. A locked re-plan (eq. 19) from a holder
+/// springing back — still accelerating at the limit, faster than v_max —
+/// must not make that speed larger than the limits allow: with N = 11
+/// samples over several seconds, a start accelerating at a_max swings the
+/// plan far between its samples (0.75 m past the target and a 0.6 m/s
+/// reference were seen in a virtual overload run, `wall_overload.rs`).
+#[test]
+fn a_locked_replan_from_a_spring_back_keeps_the_reference_within_the_velocity_limit() {
+    let lim = PlannerConfig::default().limits;
+    for (v, a) in [
+        (0.3, 5.0),
+        (0.19, 5.0),
+        (-0.3, -5.0),
+        (0.3, -5.0),
+        (0.1, 18.0),
+    ] {
+        let (mut p, h1) = started();
+        let ee = ee_at(3.0, [0.05, -0.05, 0.01], [v, -v, 0.0], [a, -a, 0.0]);
+        let s = p.plan(3.0, &ee, &locked(3.0, h1.id, 0.7));
+        assert_eq!(s.status, PlanStatus::Solved, "v {v} a {a}");
+        let h = s.horizon.unwrap();
+        assert!(h.t[11] - h.t[0] > 3.0, "a long horizon: {:?}", h.t);
+        for j in 0..11 {
+            let dt = h.t[j + 1] - h.t[j];
+            for ax in 0..3 {
+                let speed = (h.x[j + 1][3 * ax] - h.x[j][3 * ax]).abs() / dt;
+                assert!(
+                    speed <= 1.05 * lim.v_max[ax],
+                    "v {v} a {a}: the reference moves at {speed:.3} m/s on axis {ax} \
+                     between samples {j} and {}",
+                    j + 1
+                );
+            }
+        }
+        let target = paper_goal().target;
+        for x in &h.x {
+            for ax in 0..3 {
+                let past = (x[3 * ax] - target[ax]) * (target[ax] - 0.0).signum();
+                assert!(
+                    past < 0.05,
+                    "v {v} a {a}: {past:.3} m past the target on axis {ax}"
+                );
+            }
+        }
+    }
 }
