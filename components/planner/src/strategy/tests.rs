@@ -45,16 +45,21 @@ fn unlocked(horizon_id: u64, t_cum: f64) -> LockState {
 
 /// Planner with one horizon planned from rest at the origin at t = 0.
 fn started() -> (Planner, Horizon) {
-    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
-    p.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
-        .unwrap();
-    let s = p.plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default());
-    assert_eq!(s.status, PlanStatus::Solved);
-    let h = s.horizon.unwrap();
+    let (p, h) = started_with(PlannerConfig::default());
     // Eq. (15) and (18).
     assert!((h.t[0] - 0.03).abs() < 1e-15);
     assert!((h.t[11] - 10.0).abs() < 1e-12);
     (p, h)
+}
+
+/// The same with another configuration.
+fn started_with(cfg: PlannerConfig) -> (Planner, Horizon) {
+    let mut p = Planner::new(&cfg).unwrap();
+    p.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
+        .unwrap();
+    let s = p.plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default());
+    assert_eq!(s.status, PlanStatus::Solved);
+    (p, s.horizon.unwrap())
 }
 
 #[test]
@@ -111,20 +116,13 @@ fn active_locking_restarts_from_measured_state_with_eq_20() {
 
 #[test]
 fn infeasible_while_locked_holds_the_measured_position_and_waits() {
-    let mut p = Planner::new(&PlannerConfig {
+    let (mut p, h1) = started_with(PlannerConfig {
         limits: Limits {
             s_max: Some([0.3; 3]),
             ..Limits::default()
         },
         ..PlannerConfig::default()
-    })
-    .unwrap();
-    p.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
-        .unwrap();
-    let h1 = p
-        .plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default())
-        .horizon
-        .unwrap();
+    });
     // Dragged out of the workspace and moving away: no horizon of length
     // (20) brings it back inside by its first sample.
     let out = [-2.5, 0.1, 0.0];
@@ -149,15 +147,10 @@ fn infeasible_while_locked_holds_the_measured_position_and_waits() {
 
 #[test]
 fn infeasible_while_unlocked_keeps_the_last_horizon() {
-    let cfg = PlannerConfig {
+    let (mut p, h1) = started_with(PlannerConfig {
         scheme: Scheme::Baseline,
         ..PlannerConfig::default()
-    };
-    let mut p = Planner::new(&cfg).unwrap();
-    p.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
-        .unwrap();
-    let s = p.plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default());
-    let h1 = s.horizon.unwrap();
+    });
     // Still at the start 9 s later: 0.2 m cannot be covered at 0.2 m/s in 1 s.
     let lock = locked(0.0, h1.id, 0.0);
     let s = p.plan(9.0, &rest(9.0, [0.0; 3]), &lock);
@@ -169,17 +162,10 @@ fn infeasible_while_unlocked_keeps_the_last_horizon() {
 
 #[test]
 fn baseline_restarts_from_the_measured_state_with_the_fixed_final_time() {
-    let cfg = PlannerConfig {
+    let (mut p, h1) = started_with(PlannerConfig {
         scheme: Scheme::Baseline,
         ..PlannerConfig::default()
-    };
-    let mut p = Planner::new(&cfg).unwrap();
-    p.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
-        .unwrap();
-    let h1 = p
-        .plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default())
-        .horizon
-        .unwrap();
+    });
     let ee = ee_at(1.0, [0.01, -0.01, 0.002], [0.02, -0.02, 0.0], [0.0; 3]);
     let h2 = p.plan(1.0, &ee, &unlocked(h1.id, 0.4)).horizon.unwrap();
     assert_eq!(h2.x[0], ee.cart_state());
@@ -334,6 +320,21 @@ fn tool_turn() -> ([f64; 4], [f64; 4]) {
     (q0, mul(&q0, &turn))
 }
 
+/// A planner with the paper's goal and a 90° turn about the tool axis,
+/// started at rest: its first horizon, the start and goal orientations.
+fn turning(cfg: PlannerConfig) -> (Planner, Horizon, [f64; 4], [f64; 4]) {
+    let (q0, qf) = tool_turn();
+    let mut p = Planner::new(&cfg).unwrap();
+    let goal = Goal {
+        orientation: Some(qf),
+        ..paper_goal()
+    };
+    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
+    p.set_goal(0.0, &goal, &here).unwrap();
+    let h = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    (p, h, q0, qf)
+}
+
 /// The rotation vector of a horizon at sample `i`, and its orientation.
 fn orientation_at(h: &Horizon, i: usize) -> [f64; 4] {
     let r = h.rotation.as_ref().unwrap();
@@ -347,15 +348,7 @@ fn orientation_at(h: &Horizon, i: usize) -> [f64; 4] {
 #[test]
 fn a_rotation_about_one_axis_is_a_slerp_with_the_planned_time_law() {
     use nalgebra::{Quaternion, UnitQuaternion};
-    let (q0, qf) = tool_turn();
-    let mut p = Planner::new(&PlannerConfig::default()).unwrap();
-    let goal = Goal {
-        orientation: Some(qf),
-        ..paper_goal()
-    };
-    let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
-    p.set_goal(0.0, &goal, &here).unwrap();
-    let h = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+    let (_, h, q0, qf) = turning(PlannerConfig::default());
     let r = h.rotation.as_ref().unwrap();
     assert_eq!(r.origin_xyzw, q0);
     assert_eq!(r.x.len(), h.t.len());
@@ -579,21 +572,12 @@ fn a_time_optimal_goal_with_a_rotation_takes_the_longer_of_the_two() {
 /// the limits can bring back.
 #[test]
 fn a_ringing_angular_acceleration_does_not_make_the_replan_infeasible() {
-    let (q0, qf) = tool_turn();
     let lim = AngularLimits::default();
     for scheme in [Scheme::Proposed, Scheme::Baseline] {
-        let mut p = Planner::new(&PlannerConfig {
+        let (mut p, h1, q0, _) = turning(PlannerConfig {
             scheme,
             ..PlannerConfig::default()
-        })
-        .unwrap();
-        let goal = Goal {
-            orientation: Some(qf),
-            ..paper_goal()
-        };
-        let here = ee_q(0.0, [0.0; 3], q0, [0.0; 3]);
-        p.set_goal(0.0, &goal, &here).unwrap();
-        let h1 = p.plan(0.0, &here, &LockState::default()).horizon.unwrap();
+        });
         let ee = EeState {
             angular_acceleration: [40.0, -60.0, 30.0],
             ..ee_q(3.0, [0.01, -0.01, 0.0], q0, [0.45, -0.7, 0.1])
@@ -652,14 +636,10 @@ fn a_spring_back_transient_is_not_carried_into_the_plan() {
         "velocity"
     );
 
-    let mut b = Planner::new(&PlannerConfig {
+    let (mut b, _) = started_with(PlannerConfig {
         scheme: Scheme::Baseline,
         ..PlannerConfig::default()
-    })
-    .unwrap();
-    b.set_goal(0.0, &paper_goal(), &rest(0.0, [0.0; 3]))
-        .unwrap();
-    b.plan(0.0, &rest(0.0, [0.0; 3]), &LockState::default());
+    });
     let ee = ee_at(3.0, [0.01, -0.01, 0.0], [0.05, -0.02, 0.0], ee.acceleration);
     let x0 = b.plan(3.0, &ee, &LockState::default()).horizon.unwrap().x[0];
     assert_eq!(
