@@ -59,15 +59,9 @@ pub struct Bus {
 
 impl Bus {
     pub fn new(nodes: Vec<Box<dyn Machine>>) -> Self {
-        let mut subs = vec![Vec::new(); Topic::ALL.len()];
-        for (i, n) in nodes.iter().enumerate() {
-            for t in n.subscriptions() {
-                subs[t.index()].push(i);
-            }
-        }
         Bus {
+            subs: subscribers(&nodes),
             nodes,
-            subs,
             queue: VecDeque::new(),
             recording: Recording::default(),
             log: Vec::new(),
@@ -122,22 +116,8 @@ impl Bus {
             }
             let id = self.next_query;
             self.next_query += 1;
-            let mut out = Vec::new();
-            self.nodes[j].handle(
-                0.0,
-                Event::Query {
-                    id,
-                    query: dtp_interfaces::Query::plain(service),
-                },
-                &mut out,
-            );
-            let mut rest = Vec::with_capacity(out.len());
-            for a in out {
-                match a {
-                    Action::Reply { to, reply } if to == id => replies.extend(reply),
-                    other => rest.push(other),
-                }
-            }
+            let (reply, mut rest) = answer_now(&mut *self.nodes[j], 0.0, id, service);
+            replies.extend(reply);
             self.perform(j, &mut rest);
         }
         replies
@@ -167,6 +147,39 @@ impl Bus {
             self.to = to;
         }
     }
+}
+
+/// Subscribers of each topic (by [`Topic::index`]), in node order.
+pub(crate) fn subscribers(nodes: &[Box<dyn Machine>]) -> Vec<Vec<usize>> {
+    let mut subs = vec![Vec::new(); Topic::ALL.len()];
+    for (i, n) in nodes.iter().enumerate() {
+        for t in n.subscriptions() {
+            subs[t.index()].push(i);
+        }
+    }
+    subs
+}
+
+/// Query `id` for `service` handled by `node` at `t`: its replies to it,
+/// and the other actions it took meanwhile (for the caller to perform).
+pub(crate) fn answer_now(
+    node: &mut dyn Machine,
+    t: f64,
+    id: u64,
+    service: dtp_interfaces::Service,
+) -> (Vec<Reply>, Vec<Action>) {
+    let mut out = Vec::new();
+    let query = dtp_interfaces::Query::plain(service);
+    node.handle(t, Event::Query { id, query }, &mut out);
+    let mut replies = Vec::new();
+    let mut rest = Vec::with_capacity(out.len());
+    for a in out {
+        match a {
+            Action::Reply { to, reply } if to == id => replies.extend(reply),
+            other => rest.push(other),
+        }
+    }
+    (replies, rest)
 }
 
 /// The machines of a scenario on `plant`, in `dtp up`'s start order.

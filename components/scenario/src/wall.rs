@@ -24,13 +24,13 @@
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap};
 
-use dtp_interfaces::{Action, Event, Machine, Query, QueryId, Service, TimeMode, Topic};
+use dtp_interfaces::{Action, Event, Machine, Query, QueryId, Service, TimeMode};
 use dtp_sim::peer::SimPeerConfig;
 
 use crate::machines;
 use crate::recording::{trace_from_realtime, Recording};
 use crate::report::Trace;
-use crate::runner::RunError;
+use crate::runner::{answer_now, subscribers, RunError};
 use crate::spec::Scenario;
 
 /// What the host does to the machines; all times in seconds.
@@ -138,12 +138,7 @@ pub struct VirtualWall {
 
 impl VirtualWall {
     pub fn new(nodes: Vec<Box<dyn Machine>>, cond: Conditions) -> Self {
-        let mut subs = vec![Vec::new(); Topic::ALL.len()];
-        for (i, n) in nodes.iter().enumerate() {
-            for t in n.subscriptions() {
-                subs[t.index()].push(i);
-            }
-        }
+        let subs = subscribers(&nodes);
         let planner = nodes.iter().position(|n| n.name() == "planner");
         let n = nodes.len();
         VirtualWall {
@@ -391,17 +386,7 @@ impl VirtualWall {
                             continue;
                         }
                         let id = self.new_id();
-                        let mut answer = Vec::new();
-                        let query = Query::plain(service);
-                        self.nodes[j].handle(s(t), Event::Query { id, query }, &mut answer);
-                        let mut rest = Vec::new();
-                        let mut replies = Vec::new();
-                        for a in answer {
-                            match a {
-                                Action::Reply { to, reply } if to == id => replies.extend(reply),
-                                other => rest.push(other),
-                            }
-                        }
+                        let (replies, rest) = answer_now(&mut *self.nodes[j], s(t), id, service);
                         self.perform(t, j, rest);
                         for r in replies {
                             let mut out = Vec::new();
