@@ -167,10 +167,21 @@ def _compile_array(s, where):
             raise _wrong_type(p, "an array")
         if lo is not None and len(v) != lo:
             raise _wrong_size(p, lo, len(v))
+        if item is _check_number and _all_finite_numbers(v):
+            return  # the common case, without a call and a path per element
         for i, x in enumerate(v):
             item(f"{p}[{i}]", x)
 
     return check
+
+
+def _all_finite_numbers(v):
+    """Whether every element passes :func:`_check_number` (a fast test; the
+    caller walks the elements for the error otherwise)."""
+    try:
+        return all(type(x) is not bool and math.isfinite(x) for x in v)
+    except TypeError:  # None, a string, a list, ...
+        return False
 
 
 def _compile_object(s, where, skip=()):
@@ -480,6 +491,8 @@ class Protocol:
 
 
 _loaded = {}
+# $DTP_PROTOCOL's value (None: unset) -> the protocol it names.
+_in_use = {}
 
 
 def protocol_path() -> Path:
@@ -509,11 +522,19 @@ def load(path) -> Protocol:
 
 
 def protocol() -> Protocol:
-    """The protocol in use (:func:`protocol_path`), loaded once per path."""
-    path = protocol_path().resolve()
-    p = _loaded.get(path)
+    """The protocol in use (:func:`protocol_path`), loaded once per path.
+
+    Called for every message (1 kHz each way in the simulator): keyed by the
+    environment's value as it is, so the path is resolved (``realpath``, a
+    few system calls) only the first time a value is seen."""
+    env = os.environ.get(PROTOCOL_ENV)
+    p = _in_use.get(env)
     if p is None:
-        p = _loaded[path] = load(path)
+        path = protocol_path().resolve()
+        p = _loaded.get(path)
+        if p is None:
+            p = _loaded[path] = load(path)
+        _in_use[env] = p
     return p
 
 

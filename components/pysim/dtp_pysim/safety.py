@@ -22,6 +22,7 @@ time.
 No clock reads and no I/O here: times come in as arguments.
 """
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
@@ -238,6 +239,22 @@ class Health:
         return None
 
 
+def _insert(q, seq):
+    """Adds ``seq`` to the sorted deque ``q`` (mostly at the end)."""
+    if not q or seq >= q[-1]:
+        q.append(seq)
+    else:
+        bisect.insort(q, seq)
+
+
+def _drop_upto(q, cutoff):
+    """Removes every ``seq <= cutoff`` from the sorted deque ``q``: the Rust
+    sim's ``retain(|m| m + window > newest)`` (only counts are used, so the
+    deques are kept sorted and trimmed from the front)."""
+    while q and q[0] <= cutoff:
+        q.popleft()
+
+
 class Watchdog:
     """The wall-clock command checks, deadline monitor and protective stop of the sim."""
 
@@ -299,8 +316,8 @@ class Watchdog:
         self.published[seq % RECENT] = (seq, at, "on_time")
         newest = seq if prev is None else max(prev, seq)
         self.last_on_time = newest
-        self.on_time = deque(m for m in self.on_time if m + self.cfg.resume_after > newest)
-        self.on_time.append(seq)
+        _drop_upto(self.on_time, newest - self.cfg.resume_after)
+        _insert(self.on_time, seq)
         self.latest_tau = np.array(tau, float)
 
     def _miss(self, s):
@@ -309,14 +326,14 @@ class Watchdog:
             return
         self.published[s % RECENT] = (s, at, "missed")
         self.health.deadlines_missed += 1
-        self.misses = deque(m for m in self.misses if m + self.cfg.deadline_window > s)
-        self.misses.append(s)
+        _drop_upto(self.misses, s - self.cfg.deadline_window)
+        _insert(self.misses, s)
 
     def watch(self, t, core_state):
         """Once per wall-clock step: whether the arm must be (or stay) stopped."""
         s = self.cfg
         newest = core_state.seq
-        self.misses = deque(m for m in self.misses if m + s.deadline_window > newest)
+        _drop_upto(self.misses, newest - s.deadline_window)
         late = len(self.misses)
         stream_ok = len(self.on_time) + s.resume_max_late >= s.resume_after
         # Silence in steps the arm ran (a stall of the sim's own loop is not the controller's).
