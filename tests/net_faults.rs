@@ -28,6 +28,11 @@
 //!   complete, every point completes or ends safe (stopped or at rest, tip
 //!   speed ≤ 0.25 m/s, finite torques).
 //!
+//! The runs use the shared-host parameters (`Params::shared_host`: torque
+//! timeout 60 ms, 60 of 100 commands may be missing, a softer wrist, ...), so that a CI VM's own stalls
+//! of the 1 kHz loop are not taken for the fault; the sweep also runs 2 ms
+//! of delay with the defaults.
+//!
 //! Needs root, iproute2 and nftables (it fails without them, as the other
 //! namespace tests do). `DTP_DUMP=FILE` writes the traffic of the last run.
 
@@ -45,7 +50,7 @@ use std::time::{Duration, Instant};
 use dtp_interfaces::{FaultKind, Health, JointState, Keys, Msg, PeerState, RunStatus, Topic};
 use dtp_peer::session::ZenohArgs;
 use dtp_robot::{RobotData, RobotModel};
-use dtp_scenario::Scenario;
+use dtp_scenario::{Params, Scenario};
 use dtp_system_tests::netns::{Hosts, ADDR};
 use dtp_system_tests::proxy::{Endpoint, Proxy};
 use harness::Stream;
@@ -146,7 +151,7 @@ fn relay(hosts: &Hosts, h: usize, specs: &[String]) -> Child {
 
 /// Starts the system in new hosts (`tag`: 3 characters for their names),
 /// logs in the scratch folder `netfault-<label>`.
-fn launch(tag: &str, label: &str, layout: &Layout, sc: &Scenario) -> System {
+fn launch(tag: &str, label: &str, layout: &Layout, params: &Params) -> System {
     let hosts = Hosts::new(tag)
         .expect("network namespaces with nftables (needs root, iproute2 and nftables)");
     let dir = harness::scratch(&format!("netfault-{label}"));
@@ -154,8 +159,9 @@ fn launch(tag: &str, label: &str, layout: &Layout, sc: &Scenario) -> System {
     let sockets = std::env::temp_dir().join(format!("dtpnf-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&sockets);
     std::fs::create_dir_all(&sockets).unwrap();
+    let given = params;
     let params = dir.join("params.json");
-    std::fs::write(&params, serde_json::to_string(&sc.params()).unwrap()).unwrap();
+    std::fs::write(&params, serde_json::to_string(given).unwrap()).unwrap();
     let addr = |p: usize| format!("{}:{}", ADDR[layout.host[p]], PORT[p]);
     let obs_sock = |p: usize| sockets.join(format!("obs-{}.sock", PEERS[p]));
     let sim_sock = sockets.join("sim-path.sock");
@@ -520,6 +526,15 @@ fn free(duration: f64) -> Scenario {
     sc
 }
 
+/// The scenario's parameters for a shared host (`Params::shared_host`):
+/// a CI VM's stalls of the 1 kHz loop, up to ~50 ms, would otherwise stop
+/// the arm before, during and after the fault under test (seen in CI: 25
+/// stops in 18 s on the clean path). The faults here last far longer than
+/// those timeouts, so each is still caught.
+fn shared(sc: &Scenario) -> Params {
+    sc.params().shared_host()
+}
+
 /// Every torque finite: the commands the controller sent and what the sim
 /// applied.
 fn torques_finite(msgs: &Msgs) -> bool {
@@ -573,13 +588,13 @@ fn partition(hosts: &Hosts, down: Duration) -> Window {
 fn a_partitioned_planner_host_leaves_the_motion_going_and_the_planner_is_followed_again() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let sc = free(10.0);
-    let planner_timeout = sc.params().safety.selector.planner_timeout;
+    let planner_timeout = shared(&sc).safety.selector.planner_timeout;
     let layout = Layout {
         host: [1, 0, 0, 0],
         sim_delay: None,
     };
     let mut kin = Kin::new();
-    let mut sys = launch("npp", "partition", &layout, &sc);
+    let mut sys = launch("npp", "partition", &layout, &shared(&sc));
     let first = joints(&sys.stream.snapshot())[0].1.clone();
     let goal = target(&mut kin, &first, &sc);
     sys.stream
@@ -705,13 +720,14 @@ fn a_partitioned_planner_host_leaves_the_motion_going_and_the_planner_is_followe
 fn a_cut_controller_sim_link_stops_the_arm_and_it_resumes_once_healed() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let sc = free(10.0);
-    let safety = sc.params().safety.sim;
+    let params = shared(&sc);
+    let safety = params.safety.sim;
     let layout = Layout {
         host: [1, 1, 1, 0],
         sim_delay: None,
     };
     let mut kin = Kin::new();
-    let mut sys = launch("ncs", "cut", &layout, &sc);
+    let mut sys = launch("ncs", "cut", &layout, &params);
     let first = joints(&sys.stream.snapshot())[0].1.clone();
     let goal = target(&mut kin, &first, &sc);
     sys.stream
@@ -867,7 +883,9 @@ struct Outcome {
     last_kind: Option<FaultKind>,
 }
 
-fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
+/// One point of the sweep, with the shared-host watchdogs or (`defaults`)
+/// the defaults.
+fn sweep_point(c: Condition, defaults: bool, kin: &mut Kin) -> Outcome {
     // Slow enough that catching up after a stop stays well under the tip
     // speed bound (a 4 s motion peaked at 0.26 m/s after three stops).
     let sc = free(6.0);
@@ -885,11 +903,15 @@ fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
                 host: [1, 1, 1, 0],
                 sim_delay: Some(Duration::from_millis(u64::from(ms))),
             },
-            format!("delay {ms} ms"),
-            format!("delay{ms}"),
+            format!(
+                "delay {ms} ms{}",
+                if defaults { " (default watchdogs)" } else { "" }
+            ),
+            format!("delay{ms}{}", if defaults { "-defaults" } else { "" }),
         ),
     };
-    let mut sys = launch("nsw", &label, &layout, &sc);
+    let params = if defaults { sc.params() } else { shared(&sc) };
+    let mut sys = launch("nsw", &label, &layout, &params);
     if let Condition::Loss(pm) = c {
         if pm > 0 {
             sys.hosts.loss(pm).unwrap();
@@ -938,17 +960,24 @@ fn sweep_point(c: Condition, kin: &mut Kin) -> Outcome {
 fn loss_and_delay_on_the_controller_sim_path_complete_or_end_safe() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let mut kin = Kin::new();
+    // With the shared-host watchdogs (a CI VM's stalls are not the link's),
+    // and 2 ms with the defaults: every command then misses the 3 ms
+    // deadline, whatever the host.
     let points = [
-        Condition::Loss(0),
-        Condition::Loss(5),
-        Condition::Loss(10),
-        Condition::Loss(20),
-        Condition::Delay(0),
-        Condition::Delay(1),
-        Condition::Delay(2),
-        Condition::Delay(5),
+        (Condition::Loss(0), false),
+        (Condition::Loss(5), false),
+        (Condition::Loss(10), false),
+        (Condition::Loss(20), false),
+        (Condition::Delay(0), false),
+        (Condition::Delay(1), false),
+        (Condition::Delay(2), false),
+        (Condition::Delay(5), false),
+        (Condition::Delay(2), true),
     ];
-    let outcomes: Vec<Outcome> = points.iter().map(|&c| sweep_point(c, &mut kin)).collect();
+    let outcomes: Vec<Outcome> = points
+        .iter()
+        .map(|&(c, defaults)| sweep_point(c, defaults, &mut kin))
+        .collect();
     let mut table = String::from(
         "| controller–sim path | completed (s after start) | protective stops (kinds) | sim at the end | peak tip speed [m/s] | late commands |\n|---|---|---|---|---|---|\n",
     );
@@ -994,4 +1023,16 @@ fn loss_and_delay_on_the_controller_sim_path_complete_or_end_safe() {
     }
     assert!(outcomes[0].completed.is_some(), "the clean direct path");
     assert!(outcomes[4].completed.is_some(), "the proxy without delay");
+    // 4 ms round trip against the default 3 ms deadline: no command is
+    // ever on time, the arm never leaves its start hold.
+    let d = &outcomes[8];
+    assert!(
+        d.completed.is_none() && d.ends == PeerState::Stopped && d.at_rest && d.stops == 0,
+        "{}: completed {:?}, ends {:?}, at rest {}, {} stops",
+        d.what,
+        d.completed,
+        d.ends,
+        d.at_rest,
+        d.stops
+    );
 }

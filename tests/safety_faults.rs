@@ -5,7 +5,9 @@
 //! speed when it comes back, reference steps, completion.
 //!
 //! Bounds are generous and independent of the machine's load: times are
-//! the simulator's own (joint-state stamps), not the wall clock.
+//! the simulator's own (joint-state stamps), not the wall clock. The runs
+//! use the shared-host parameters (`Params::shared_host`), so that a CI
+//! VM's own stalls are not stops of their own.
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
@@ -16,7 +18,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{EeState, FaultKind, Health, Msg, PeerState, RunStatus, Topic};
-use dtp_scenario::Scenario;
+use dtp_scenario::{Params, Scenario};
 use harness::{Run, Stream};
 
 /// Wall-clock runs use every core: one at a time.
@@ -35,9 +37,16 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-/// Rotational stiffness the Python simulator's wall-clock loop carries on
-/// the shipped arm, N·m/rad (components/pysim/README.md).
-const PYTHON_WALL_ROT_STIFFNESS: f64 = 25.0;
+/// The scenario's parameters for a shared host (`Params::shared_host`,
+/// torque timeout 60 ms, a softer wrist): a CI VM's own stalls of the 1 kHz
+/// loop would otherwise stop the arm again and again after the restart
+/// (seen: the motion never completed in 90 s). The outages here last
+/// 1–2 s, far past every timeout, so each is still caught; the defaults'
+/// 20 ms is the sim machine's own test
+/// (`a_silent_controller_gets_a_protective_stop_at_rest_within_50_ms`).
+fn shared_host(sc: &Scenario) -> Params {
+    sc.params().shared_host()
+}
 
 /// Which simulator plays the arm.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,18 +68,12 @@ fn kill_and_restart(
     let dir = harness::scratch(&format!("fault-{peer}-{sim:?}"));
     let mut sc = Scenario::builtin("free").unwrap();
     sc.run_time = 60.0;
-    let mut params = sc.params();
+    let mut params = shared_host(&sc);
     if sim == Sim::Python {
         // The Python runtime's own jitter (the GIL, 1 kHz paced by sleep)
-        // makes late commands common on a loaded host: loosen the deadline
-        // monitor, not the torque timeout under test.
+        // makes late commands common: a 10 ms deadline (the profile's
+        // softer wrist carries the delay, as its README says).
         params.safety.sim.command_deadline = 0.01;
-        params.safety.sim.max_late = 30;
-        // Its loop holds each torque for a few ms: Table I's 150 N·m/rad on
-        // the light wrist is unstable then (the joint-speed stop trips on the
-        // tool axis over and over, and the motion never completes), so a
-        // softer wrist, as its README says for real time.
-        params.controller.stiffness[3..].fill(PYTHON_WALL_ROT_STIFFNESS);
     }
     let mut run = Run::new_wall(&sc, params, &dir);
     if sim == Sim::Python {
@@ -235,13 +238,14 @@ fn controller_outage(plant: Sim) {
             )
         })
         .collect();
+    let timeout = shared_host(&sc).safety.sim.torque_timeout;
     // For the torque timeout; on a loaded host the deadline monitor may
     // have stopped the arm already on the controller's last, late commands
     // (the Python sim's callbacks wait for its GIL): the same brake, and the
     // bounds below hold for it alike.
     assert!(
         fault.kind == FaultKind::TorqueTimeout
-            || (fault.kind == FaultKind::DeadlineMissed && fault.t <= t_dead + 0.02),
+            || (fault.kind == FaultKind::DeadlineMissed && fault.t <= t_dead + timeout),
         "sim health: {seen:#?}"
     );
     // At rest within 50 ms of the timeout (+ 20 ms for a loaded machine's
@@ -262,7 +266,7 @@ fn controller_outage(plant: Sim) {
         drift
     );
     assert!(
-        rest_after <= 0.02 + 0.05 + 0.02,
+        rest_after <= timeout + 0.05 + 0.02,
         "at rest {rest_after} s after"
     );
     assert!(drift <= 0.02, "joints drifted {drift} rad");

@@ -246,11 +246,23 @@ fn matches_in_process(sc: &Scenario, up: &Summary, dir: &std::path::Path, what: 
 /// Real-time mode (`dtp up --realtime`): the peers pace themselves on the
 /// wall clock; the planner solves in its own thread. The arm moves toward the
 /// goal and the planner reports measured computation times. (No timing is
-/// asserted: only that the loop closes and makes progress.)
+/// asserted: only that the loop closes and makes progress.) The wall-clock
+/// runs here use `--shared-host`: a CI VM's stalls must not stop the arm
+/// for good.
 #[test]
 fn realtime_peers_close_the_loop() {
     let dir = harness::scratch("up-realtime");
-    let s = harness::up(&["--scenario", "free", "--realtime", "--until", "4"], &dir);
+    let s = harness::up(
+        &[
+            "--scenario",
+            "free",
+            "--realtime",
+            "--shared-host",
+            "--until",
+            "4",
+        ],
+        &dir,
+    );
     assert_loop_closed(&s);
     assert!(s.horizons > 3, "{s:?}");
     assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
@@ -315,7 +327,14 @@ fn up_with_ee_states_when_used() {
 
     let (s, ee, torques, _) = up(
         "up-ee-when-used-realtime",
-        &["--scenario", "free", "--realtime", "--until", "4"],
+        &[
+            "--scenario",
+            "free",
+            "--realtime",
+            "--shared-host",
+            "--until",
+            "4",
+        ],
     );
     assert_loop_closed(&s);
     // About 320 of every 1000 (more when steps come late under load: each
@@ -417,6 +436,7 @@ fn up_in_one_process() {
             "--scenario",
             "free",
             "--realtime",
+            "--shared-host",
             "--until",
             "4",
             "--one-process",
@@ -454,7 +474,8 @@ fn up_in_one_process() {
 fn up_watching_only_the_status() {
     let dir = harness::scratch("up-watch-status");
     let out = Command::new(harness::dtp_exe())
-        .args(["up", "--realtime", "--watch", "status", "--until", "30"])
+        .args(["up", "--realtime", "--shared-host", "--watch", "status"])
+        .args(["--until", "30"])
         .args(["--quiet", "--no-plots", "--stall-timeout", "60", "--out"])
         .arg(&dir)
         .output()

@@ -76,7 +76,9 @@ impl Up {
             cmd.arg("--secure");
         }
         if realtime {
-            cmd.arg("--realtime");
+            // A CI VM's stalls of the 1 kHz loop must not be protective
+            // stops of their own: the attackers' effect is what is compared.
+            cmd.args(["--realtime", "--shared-host"]);
         }
         let log = std::fs::File::create(dir.join("up.log")).unwrap();
         let child = cmd

@@ -100,6 +100,40 @@ pub struct Safety {
     pub sim: dtp_sim::peer::SimSafety,
 }
 
+impl Safety {
+    /// The wall-clock watchdogs loosened for a shared, non-real-time host
+    /// (a CI VM, a laptop); part of [`Params::shared_host`]. Such a host stalls one
+    /// process now and then for tens of ms (a vCPU taken away, a preempted
+    /// thread not migrated); with the defaults, which are for a real-time
+    /// host next to people, each stall of the controller is a protective
+    /// stop (no on-time command for 20 ms, or 10 of 100 late) and a motion
+    /// may never complete. This rides through stalls up to about 50 ms:
+    ///
+    /// - sim: `torque_timeout` 60 ms (default 20), `max_late` 60 of 100 (10);
+    /// - controller: `joint_state_timeout` and `reference_timeout` 100 ms (50);
+    /// - selector: `ee_timeout` 100 ms (50);
+    /// - planner: `ee_timeout` and `lock_timeout` 100 ms (50).
+    ///
+    /// Every watchdog still acts, later: a silent controller still brakes
+    /// the arm to rest, now after 60 ms of the last torque held. The
+    /// `command_deadline` (3 ms) stays: a command that answers a state more
+    /// than 3 ms old is refused and the last one held. A stall's late
+    /// answers, applied, are a delay in the loop, and the impedance on the
+    /// shipped arm's light wrist goes unstable with a few ms of it (seen
+    /// with 10 ms: joint-speed stops on the tool axis until the sim
+    /// latched). Everything else is left as it is.
+    pub fn shared_host(mut self) -> Safety {
+        self.sim.torque_timeout = 0.06;
+        self.sim.max_late = 60;
+        self.controller.joint_state_timeout = 0.1;
+        self.controller.reference_timeout = 0.1;
+        self.selector.ee_timeout = 0.1;
+        self.planner.ee_timeout = 0.1;
+        self.planner.lock_timeout = 0.1;
+        self
+    }
+}
+
 /// Everything the peers are parameterised by.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -127,7 +161,27 @@ pub struct Params {
     pub safety: Safety,
 }
 
+/// Rotational stiffness of [`Params::shared_host`], N·m/rad (Table I: 150).
+pub const SHARED_HOST_ROT_STIFFNESS: f64 = 25.0;
+
 impl Params {
+    /// These parameters for a shared, non-real-time host (a CI VM, a
+    /// laptop): `dtp up --shared-host`, and the wall-clock system tests
+    /// whose subject is not the default timeouts. The watchdogs of
+    /// [`Safety::shared_host`], and a rotational stiffness of
+    /// [`SHARED_HOST_ROT_STIFFNESS`] on the three rotational axes: while a
+    /// stall holds the sim's last torque for tens of ms, Table I's
+    /// 150 N·m/rad on the shipped arm's light tool axis (2.6e-4 kg·m²) goes
+    /// unstable (the joint-speed stop catches it, three of them latch the
+    /// sim), as it does with the Python sim's slower loop
+    /// (components/pysim/README.md). The translational impedance, and so
+    /// the force on a person holding the arm, is unchanged.
+    pub fn shared_host(mut self) -> Params {
+        self.safety = self.safety.shared_host();
+        self.controller.stiffness[3..].fill(SHARED_HOST_ROT_STIFFNESS);
+        self
+    }
+
     /// Reads a toml (`.toml`) or json5 (anything else) file and validates it.
     pub fn load(path: &Path) -> Result<Self, ParamsError> {
         let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Read {

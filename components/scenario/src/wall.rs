@@ -28,6 +28,7 @@ use dtp_interfaces::{Action, Event, Machine, Query, QueryId, Service, TimeMode};
 use dtp_sim::peer::SimPeerConfig;
 
 use crate::machines;
+use crate::params::Params;
 use crate::recording::{trace_from_realtime, Recording};
 use crate::report::Trace;
 use crate::runner::{answer_now, subscribers, RunError};
@@ -410,20 +411,20 @@ impl VirtualWall {
     }
 }
 
-/// The four machines of a scenario on the wall-clock rules, in `dtp up`'s
-/// start order (planner, selector, controller, sim).
-pub fn wall_machines(sc: &Scenario) -> Result<Vec<Box<dyn Machine>>, RunError> {
-    let p = sc.params();
+/// The four machines on the wall-clock rules, with parameters `p`, the sim
+/// running until `until`; in `dtp up`'s start order (planner, selector,
+/// controller, sim).
+pub fn wall_machines(p: &Params, until: f64) -> Result<Vec<Box<dyn Machine>>, RunError> {
     let wall = TimeMode::Wall;
     Ok(vec![
-        Box::new(machines::planner(&p, wall)?),
-        Box::new(machines::selector(&p, wall)?),
-        Box::new(machines::controller(&p, wall)?),
+        Box::new(machines::planner(p, wall)?),
+        Box::new(machines::selector(p, wall)?),
+        Box::new(machines::controller(p, wall)?),
         Box::new(machines::sim(
-            &p,
+            p,
             SimPeerConfig {
                 mode: wall,
-                until: sc.run_time,
+                until,
                 ..SimPeerConfig::default()
             },
         )?),
@@ -435,8 +436,17 @@ pub fn wall_machines(sc: &Scenario) -> Result<Vec<Box<dyn Machine>>, RunError> {
 /// rebuilt as `dtp up --realtime` rebuilds it, and the runner (recording,
 /// logs, stalls).
 pub fn run(sc: &Scenario, cond: Conditions) -> Result<(Trace, VirtualWall), RunError> {
+    run_with(sc, &sc.params(), cond)
+}
+
+/// [`run`] with other parameters than the scenario's (`dtp up --params`).
+pub fn run_with(
+    sc: &Scenario,
+    p: &Params,
+    cond: Conditions,
+) -> Result<(Trace, VirtualWall), RunError> {
     sc.validate()?;
-    let mut w = VirtualWall::new(wall_machines(sc)?, cond);
+    let mut w = VirtualWall::new(wall_machines(p, sc.run_time)?, cond);
     let until = sc.run_time;
     w.run(2.0 * until + 1.0, 0.1, |_, rec| rec.last_t() >= until);
     let tr = trace_from_realtime(sc, &w.recording)?;

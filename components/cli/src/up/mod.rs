@@ -53,6 +53,13 @@ pub struct Args {
     /// Run on the wall clock instead of simulated-time lockstep.
     #[arg(long)]
     pub realtime: bool,
+    /// With --realtime: for a shared, non-real-time host (a CI VM, a
+    /// laptop), whose stalls of up to ~50 ms are then no protective stop:
+    /// the watchdogs loosened (torque timeout 60 ms, ...) and a softer wrist
+    /// (25 N·m/rad); README, "Shared hosts". Also with --params. Not for an
+    /// arm next to people.
+    #[arg(long, requires = "realtime")]
+    pub shared_host: bool,
     /// First of five loopback ports: planner, selector, controller, this
     /// observer, sim (0 = pick free ports).
     #[arg(long, default_value_t = 0)]
@@ -198,6 +205,9 @@ fn up(a: &Args) -> anyhow::Result<()> {
     };
     if let Some(e) = a.ee_state {
         params.timing.ee_state = e.into();
+    }
+    if a.shared_host {
+        params = params.shared_host();
     }
     params
         .validate()
