@@ -243,6 +243,16 @@ fn matches_in_process(sc: &Scenario, up: &Summary, dir: &std::path::Path, what: 
     assert!(a == b, "{what}: trace.csv differs");
 }
 
+/// 4 s of the free motion on the wall clock, on a shared host.
+const FREE_REALTIME: [&str; 6] = [
+    "--scenario",
+    "free",
+    "--realtime",
+    "--shared-host",
+    "--until",
+    "4",
+];
+
 /// Real-time mode (`dtp up --realtime`): the peers pace themselves on the
 /// wall clock; the planner solves in its own thread. The arm moves toward the
 /// goal and the planner reports measured computation times. (No timing is
@@ -252,17 +262,7 @@ fn matches_in_process(sc: &Scenario, up: &Summary, dir: &std::path::Path, what: 
 #[test]
 fn realtime_peers_close_the_loop() {
     let dir = harness::scratch("up-realtime");
-    let s = harness::up(
-        &[
-            "--scenario",
-            "free",
-            "--realtime",
-            "--shared-host",
-            "--until",
-            "4",
-        ],
-        &dir,
-    );
+    let s = harness::up(&FREE_REALTIME, &dir);
     assert_loop_closed(&s);
     assert!(s.horizons > 3, "{s:?}");
     assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
@@ -325,17 +325,7 @@ fn up_with_ee_states_when_used() {
         "{ee} EE states, {torques} torques"
     );
 
-    let (s, ee, torques, _) = up(
-        "up-ee-when-used-realtime",
-        &[
-            "--scenario",
-            "free",
-            "--realtime",
-            "--shared-host",
-            "--until",
-            "4",
-        ],
-    );
+    let (s, ee, torques, _) = up("up-ee-when-used-realtime", &FREE_REALTIME);
     assert_loop_closed(&s);
     // About 320 of every 1000 (more when steps come late under load: each
     // state then covers a longer interval).
@@ -431,18 +421,7 @@ fn up_in_one_process() {
     assert!(dir.join("arm.log").exists(), "its log is arm.log");
 
     let dir = harness::scratch("up-one-process-realtime");
-    let s = harness::up(
-        &[
-            "--scenario",
-            "free",
-            "--realtime",
-            "--shared-host",
-            "--until",
-            "4",
-            "--one-process",
-        ],
-        &dir,
-    );
+    let s = harness::up(&[&FREE_REALTIME[..], &["--one-process"]].concat(), &dir);
     assert_loop_closed(&s);
     assert!(s.mean_measured_ct_s.is_some_and(|ct| ct > 0.0), "{s:?}");
 
