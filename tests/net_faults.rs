@@ -29,9 +29,11 @@
 //!   speed ≤ 0.25 m/s, finite torques).
 //!
 //! The runs use the shared-host parameters (`Params::shared_host`: torque
-//! timeout 60 ms, 60 of 100 commands may be missing, a softer wrist, ...), so that a CI VM's own stalls
-//! of the 1 kHz loop are not taken for the fault; the sweep also runs 2 ms
-//! of delay with the defaults.
+//! timeout 60 ms, 60 of 100 commands may be missing, a softer wrist, ...),
+//! so that a CI VM's own stalls of the 1 kHz loop are not taken for the
+//! fault (seen in CI with the defaults: 25 stops in 18 s on the clean
+//! path); the faults last far longer than those timeouts. The sweep also
+//! runs 2 ms of delay with the defaults.
 //!
 //! Needs root, iproute2 and nftables (it fails without them, as the other
 //! namespace tests do). `DTP_DUMP=FILE` writes the traffic of the last run.
@@ -526,15 +528,6 @@ fn free(duration: f64) -> Scenario {
     sc
 }
 
-/// The scenario's parameters for a shared host (`Params::shared_host`):
-/// a CI VM's stalls of the 1 kHz loop, up to ~50 ms, would otherwise stop
-/// the arm before, during and after the fault under test (seen in CI: 25
-/// stops in 18 s on the clean path). The faults here last far longer than
-/// those timeouts, so each is still caught.
-fn shared(sc: &Scenario) -> Params {
-    sc.params().shared_host()
-}
-
 /// Every torque finite: the commands the controller sent and what the sim
 /// applied.
 fn torques_finite(msgs: &Msgs) -> bool {
@@ -588,13 +581,13 @@ fn partition(hosts: &Hosts, down: Duration) -> Window {
 fn a_partitioned_planner_host_leaves_the_motion_going_and_the_planner_is_followed_again() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let sc = free(10.0);
-    let planner_timeout = shared(&sc).safety.selector.planner_timeout;
+    let planner_timeout = sc.params().shared_host().safety.selector.planner_timeout;
     let layout = Layout {
         host: [1, 0, 0, 0],
         sim_delay: None,
     };
     let mut kin = Kin::new();
-    let mut sys = launch("npp", "partition", &layout, &shared(&sc));
+    let mut sys = launch("npp", "partition", &layout, &sc.params().shared_host());
     let first = joints(&sys.stream.snapshot())[0].1.clone();
     let goal = target(&mut kin, &first, &sc);
     sys.stream
@@ -720,7 +713,7 @@ fn a_partitioned_planner_host_leaves_the_motion_going_and_the_planner_is_followe
 fn a_cut_controller_sim_link_stops_the_arm_and_it_resumes_once_healed() {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let sc = free(10.0);
-    let params = shared(&sc);
+    let params = sc.params().shared_host();
     let safety = params.safety.sim;
     let layout = Layout {
         host: [1, 1, 1, 0],
@@ -910,7 +903,11 @@ fn sweep_point(c: Condition, defaults: bool, kin: &mut Kin) -> Outcome {
             format!("delay{ms}{}", if defaults { "-defaults" } else { "" }),
         ),
     };
-    let params = if defaults { sc.params() } else { shared(&sc) };
+    let params = if defaults {
+        sc.params()
+    } else {
+        sc.params().shared_host()
+    };
     let mut sys = launch("nsw", &label, &layout, &params);
     if let Condition::Loss(pm) = c {
         if pm > 0 {

@@ -6,8 +6,12 @@
 //!
 //! Bounds are generous and independent of the machine's load: times are
 //! the simulator's own (joint-state stamps), not the wall clock. The runs
-//! use the shared-host parameters (`Params::shared_host`), so that a CI
-//! VM's own stalls are not stops of their own.
+//! use the shared-host parameters (`Params::shared_host`: torque timeout
+//! 60 ms, a softer wrist), so that a CI VM's own stalls are not stops of
+//! their own (with the defaults the motion never completed after the
+//! restart). The outages last 1–2 s, far past every timeout; the defaults'
+//! 20 ms is the sim machine's own test
+//! (`a_silent_controller_gets_a_protective_stop_at_rest_within_50_ms`).
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
@@ -18,7 +22,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{EeState, FaultKind, Health, Msg, PeerState, RunStatus, Topic};
-use dtp_scenario::{Params, Scenario};
+use dtp_scenario::Scenario;
 use harness::{Run, Stream};
 
 /// Wall-clock runs use every core: one at a time.
@@ -35,17 +39,6 @@ fn norm(v: [f64; 3]) -> f64 {
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-/// The scenario's parameters for a shared host (`Params::shared_host`,
-/// torque timeout 60 ms, a softer wrist): a CI VM's own stalls of the 1 kHz
-/// loop would otherwise stop the arm again and again after the restart
-/// (seen: the motion never completed in 90 s). The outages here last
-/// 1–2 s, far past every timeout, so each is still caught; the defaults'
-/// 20 ms is the sim machine's own test
-/// (`a_silent_controller_gets_a_protective_stop_at_rest_within_50_ms`).
-fn shared_host(sc: &Scenario) -> Params {
-    sc.params().shared_host()
 }
 
 /// Which simulator plays the arm.
@@ -68,7 +61,7 @@ fn kill_and_restart(
     let dir = harness::scratch(&format!("fault-{peer}-{sim:?}"));
     let mut sc = Scenario::builtin("free").unwrap();
     sc.run_time = 60.0;
-    let mut params = shared_host(&sc);
+    let mut params = sc.params().shared_host();
     if sim == Sim::Python {
         // The Python runtime's own jitter (the GIL, 1 kHz paced by sleep)
         // makes late commands common: a 10 ms deadline (the profile's
@@ -238,7 +231,7 @@ fn controller_outage(plant: Sim) {
             )
         })
         .collect();
-    let timeout = shared_host(&sc).safety.sim.torque_timeout;
+    let timeout = sc.params().shared_host().safety.sim.torque_timeout;
     // For the torque timeout; on a loaded host the deadline monitor may
     // have stopped the arm already on the controller's last, late commands
     // (the Python sim's callbacks wait for its GIL): the same brake, and the

@@ -287,3 +287,33 @@ def test_repeated_joint_speed_stops_latch_until_the_commands_pause(model):
         for _ in range(25):
             c.tick()
         assert c.health.state == "stopped", cycle
+
+
+def test_the_sorted_windows_count_as_the_rust_sims_retain():
+    """The watchdog keeps its windows of joint states (on time, missed)
+    sorted and trims them from the front; the Rust sim keeps them in
+    arrival order and `retain`s the recent ones. Only their lengths are
+    used: both must count the same, also when answers come out of order."""
+    import random
+    from collections import deque
+
+    from dtp_pysim.safety import _drop_upto, _insert
+
+    rng = random.Random(7)
+    window = 100
+    q, reference = deque(), []
+    newest = 0
+    for _ in range(20000):
+        newest += rng.choice([0, 1, 1, 1, 2])
+        # Mostly the newest state; now and then an older one (reordered).
+        s = newest - (rng.randrange(150) if rng.random() < 0.1 else 0)
+        cutoff = s - window
+        _drop_upto(q, cutoff)
+        _insert(q, s)
+        reference = [m for m in reference if m + window > s] + [s]
+        assert len(q) == len(reference)
+        assert list(q) == sorted(reference)
+        if rng.random() < 0.3:  # the per-tick trim, at the newest state
+            _drop_upto(q, newest - window)
+            reference = [m for m in reference if m + window > newest]
+            assert len(q) == len(reference)
