@@ -111,6 +111,10 @@ fn quick_bench_writes_a_complete_table() {
         "cpu.one_process.observer",
         "cpu.unwatched.arm",
         "cpu.one_process_unwatched.arm",
+        "cpu.bare_zenoh.arm",
+        "cpu.bare_zenoh.controller",
+        "cpu.bare_zenoh.sim",
+        "cpu.bare_zenoh.observer",
         "scenario.in_process",
     ] {
         want.push(id.into());
@@ -140,6 +144,7 @@ fn quick_bench_writes_a_complete_table() {
         "cpu.one_process.arm",
         "cpu.unwatched.arm",
         "cpu.one_process_unwatched.arm",
+        "cpu.bare_zenoh.arm",
         "scenario.in_process",
     ] {
         assert!(row(id)["stats"].is_object(), "{id}: {}", row(id)["skipped"]);
@@ -151,6 +156,28 @@ fn quick_bench_writes_a_complete_table() {
         assert!(run["sim_t"].as_f64().unwrap() >= 3.0, "{id}: {run}");
         assert!(run["mpc_runs"].as_u64().unwrap() >= 10, "{id}: {run}");
     }
+    // The transport's floor is of the arm's traffic: its observer counted
+    // the 1 kHz joint and EE states, the selector's 320 Hz and the
+    // planner's 5 Hz (a loaded host may skip ticks: the sim's pacing skips
+    // when more than a period late, so the lower bounds are loose).
+    let seen = &row("cpu.bare_zenoh.arm")["extra"]["run"]["per_second"];
+    let rate = |t: &str| seen[t].as_f64().unwrap_or_else(|| panic!("{t}: {seen}"));
+    for (t, lo, hi) in [
+        ("JointState", 700.0, 1002.0),
+        ("EeState", 700.0, 1002.0),
+        ("LockState", 220.0, 321.0),
+        ("Reference", 220.0, 321.0),
+        ("Horizon", 3.0, 5.5),
+        ("PlannerStatus", 3.0, 5.5),
+        ("Health", 5.0, 10.0),
+    ] {
+        assert!((lo..=hi).contains(&rate(t)), "{t}: {} a second", rate(t));
+    }
+    // Every joint state is answered by an EE state (from the callback).
+    assert!(
+        (rate("EeState") - rate("JointState")).abs() <= 0.02 * rate("JointState"),
+        "{seen}"
+    );
     // The in-process run's real-time factor is its simulated time over the
     // median wall time (3 runs in --quick).
     let sc = row("scenario.in_process");
@@ -177,6 +204,8 @@ fn quick_bench_writes_a_complete_table() {
         ("loop.rtt", "loop.pingpong"),
         ("cpu.one_process.arm", "cpu.arm"),
         ("cpu.one_process_unwatched.arm", "cpu.one_process.arm"),
+        ("cpu.bare_zenoh.arm", "cpu.arm"),
+        ("cpu.bare_zenoh.controller", "cpu.controller"),
     ] {
         if row(against)["stats"].is_object() {
             let r = row(id)["ratios"].as_array().unwrap();

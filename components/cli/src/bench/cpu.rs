@@ -36,6 +36,11 @@ fn role(pid: u32) -> Option<String> {
         .map(|a| String::from_utf8_lossy(a).into_owned())
         .collect();
     let sub = args.get(1)?;
+    if sub == "bench" {
+        if let Some(i) = args.iter().position(|a| a == "--traffic-role") {
+            return args.get(i + 1).cloned();
+        }
+    }
     Some(if PEERS.contains(&sub.as_str()) || sub == ARM {
         sub.clone()
     } else {
@@ -64,6 +69,9 @@ pub struct Knobs {
     pub one_process: bool,
     /// `--watch status`: nothing subscribes to the arm's 1 kHz streams.
     pub watch_status: bool,
+    /// Not `dtp up` but the arm's traffic through zenoh alone
+    /// ([`super::traffic`]): the floor under the other rows.
+    pub bare_zenoh: bool,
 }
 
 impl Knobs {
@@ -79,6 +87,15 @@ impl Knobs {
 
 /// `dtp up` arguments of one arm on the wall clock.
 fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
+    if k.bare_zenoh {
+        return vec![
+            "bench".into(),
+            "--traffic-seconds".into(),
+            format!("{seconds}"),
+            "--work".into(),
+            out.display().to_string(),
+        ];
+    }
     let mut v: Vec<String> = [
         "up",
         "--realtime",
@@ -120,11 +137,23 @@ fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
 /// (the controller publishes 320 EE states a second, not 1000), with both,
 /// with `--one-process` (the four peers on one session), alone, with
 /// `--ee-state when-used` and with `--cpu 1`, and with `--watch status`
-/// (nothing subscribed to the 1 kHz streams), four processes and one.
+/// (nothing subscribed to the 1 kHz streams), four processes and one; and
+/// first, right after it, the same traffic through zenoh alone
+/// ([`super::traffic`]), per peer too: the transport's floor under them.
 pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
     let mut rows = rows_for(out, seconds, Knobs::default());
     let (pinned, when_used, one) = (Some(1), true, true);
+    // The floor first, next to the run it is the floor of (the host's
+    // load moves both).
     for (k, id_part, what) in [
+        (
+            Knobs {
+                bare_zenoh: true,
+                ..Knobs::default()
+            },
+            "bare_zenoh",
+            "the same traffic through zenoh alone (no codec, no machines)",
+        ),
         (
             Knobs {
                 cpu: pinned,
@@ -195,12 +224,16 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
         ),
     ] {
         for r in rows_for(out, seconds, k) {
+            let every_peer = k.bare_zenoh && r.id.starts_with("cpu.");
             let Some(id) = ["cpu.arm", "cpu.observer"]
                 .into_iter()
                 .find(|id| r.id == *id)
+                .map(str::to_string)
+                .or_else(|| every_peer.then(|| r.id.clone()))
             else {
                 continue;
             };
+            let id = id.as_str();
             let mut r = match (k.watch_status, id) {
                 // Another observer (of the status only): no comparison.
                 (true, "cpu.observer") => r,
@@ -319,7 +352,12 @@ fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
     }
     // Unwatched, what the run did is in status.json (nothing else saw it):
     // its MPC runs, the locked ones and how far the holds shifted t_N.
-    let done = if k.watch_status {
+    let done = if k.bare_zenoh {
+        let path = out.join("cpu").join("traffic.json");
+        serde_json::from_slice::<Value>(
+            &std::fs::read(&path).with_context(|| path.display().to_string())?,
+        )?
+    } else if k.watch_status {
         let path = out.join("cpu").join("status.json");
         let s: Value = serde_json::from_slice(
             &std::fs::read(&path).with_context(|| path.display().to_string())?,

@@ -12,7 +12,8 @@
 //!   and states; the in-process arm scenario's wall time;
 //! - `codec` ([`codec`]): encode/decode per message type with allocations;
 //! - `loop` ([`net`]): the 1 kHz loop over zenoh against a bare ping-pong;
-//! - `cpu` ([`cpu`]): CPU per peer and for the observer of `dtp up --realtime`;
+//! - `cpu` ([`cpu`]): CPU per peer and for the observer of `dtp up --realtime`,
+//!   and of the same traffic through zenoh alone ([`traffic`]), its floor;
 //! - `arms`: how many arms run side by side (slow; not in `--quick`).
 //!
 //! Python anchors run `components/cli/bench/anchors.py` (embedded, written to
@@ -26,6 +27,7 @@ pub mod cpu;
 pub mod horizon;
 pub mod net;
 pub mod stats;
+pub mod traffic;
 
 use std::path::{Path, PathBuf};
 
@@ -85,6 +87,15 @@ pub struct Args {
     pub echo_reply_bytes: usize,
     #[arg(long, hide = true)]
     pub exit_on_stdin_close: bool,
+    /// One role of the arm's traffic through zenoh alone ([`traffic`]).
+    #[arg(long, hide = true)]
+    pub traffic_role: Option<String>,
+    #[arg(long, hide = true, value_delimiter = ',')]
+    pub traffic_ports: Vec<u16>,
+    /// The observer of that traffic, which starts the roles: writes
+    /// `<work>/traffic.json` after this many seconds.
+    #[arg(long, hide = true)]
+    pub traffic_seconds: Option<f64>,
 }
 
 pub fn run(a: Args) -> i32 {
@@ -94,6 +105,20 @@ pub fn run(a: Args) -> i32 {
             Ok(()) => 0,
             Err(e) => {
                 eprintln!("dtp bench --echo-listen: {e:#}");
+                1
+            }
+        };
+    }
+    let traffic = match (&a.traffic_role, a.traffic_seconds) {
+        (Some(r), _) => Some(traffic::peer(r, &a.traffic_ports)),
+        (None, Some(s)) => Some(traffic::observer(&a.work, s)),
+        (None, None) => None,
+    };
+    if let Some(r) = traffic {
+        return match r {
+            Ok(()) => 0,
+            Err(e) => {
+                eprintln!("dtp bench (traffic): {e:#}");
                 1
             }
         };
@@ -279,6 +304,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
                     ee_when_used: a.ee_when_used,
                     one_process: a.one_process,
                     watch_status: a.watch_status,
+                    bare_zenoh: false,
                 },
             ));
         }
@@ -414,6 +440,13 @@ fn extra_note(r: &Row) -> String {
         if let Some(n) = e["unsolved"].as_u64().filter(|n| *n > 0) {
             v.push(format!("{n} unsolved"));
         }
+    }
+    if let Some(rates) = run["per_second"].as_object() {
+        let r: Vec<String> = rates
+            .iter()
+            .map(|(t, n)| format!("{t} {:.0}", n.as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        v.push(format!("observed per second: {}", r.join(", ")));
     }
     if let Some(x) = e["real_time_factor_at_p50"].as_f64() {
         v.push(format!("{x:.0}× real time at the p50"));
