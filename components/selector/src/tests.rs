@@ -534,6 +534,50 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, rng_seed: proptest::test_runner::RngSeed::Fixed(0x1b0c5), ..ProptestConfig::default() })]
+
+    /// Between a horizon's samples the reference stays inside the box
+    /// limits its samples keep (the planner checks them at the samples
+    /// only): each component is a convex combination of two samples'. A
+    /// higher-order interpolation (a spline through the samples) would
+    /// overshoot, and this fails. The arm is on the horizon, so nothing
+    /// locks.
+    #[test]
+    fn the_reference_between_samples_keeps_the_samples_bounds(
+        raw in proptest::collection::vec(-1.0f64..1.0, 12 * STATE_DIM),
+        gaps in proptest::collection::vec(0.01f64..0.4, 11),
+        ticks in proptest::collection::vec(0.0f64..1.0, 200),
+    ) {
+        // |v| ≤ 0.2 m/s, |a| ≤ 5 m/s² and |p| ≤ 0.8 m at every sample.
+        let lim = |c: usize| [0.8, 0.2, 5.0][c % 3];
+        let mut t = vec![0.0];
+        for g in &gaps {
+            t.push(t.last().unwrap() + g);
+        }
+        let x: Vec<CartState> = raw
+            .chunks(STATE_DIM)
+            .map(|c| core::array::from_fn(|i| c[i] * lim(i)))
+            .collect();
+        let h = Horizon { id: 1, goal_id: 1, kind: HorizonKind::Plan, t: t.clone(), x, rotation: None };
+        let mut sel = Selector::new(&SelectorConfig::default(), 12).unwrap();
+        sel.set_horizon(&h).unwrap();
+        let mut times: Vec<f64> = ticks.iter().map(|u| u * t[11]).collect();
+        times.sort_by(f64::total_cmp);
+        for tk in times {
+            // The arm is where the horizon is (the samples may be far apart).
+            let xi = interpolate(&h.t, &h.x, tk);
+            let r = sel.step(tk, &ee(tk, [xi[0], xi[3], xi[6]]));
+            prop_assert!(!r.locked && r.t_cum == 0.0, "{r:?}");
+            for i in 0..3 {
+                prop_assert!(r.position[i].abs() <= lim(0) * (1.0 + 1e-12), "{r:?}");
+                prop_assert!(r.velocity[i].abs() <= lim(1) * (1.0 + 1e-12), "{r:?}");
+                prop_assert!(r.acceleration[i].abs() <= lim(2) * (1.0 + 1e-12), "{r:?}");
+            }
+        }
+    }
+}
+
 /// A horizon that is already out of reach when adopted (e.g. picked up by a
 /// restarted selector while the arm was held): the reference does not jump
 /// to where the horizon is now but waits at its start x_{k,0}, and the time
