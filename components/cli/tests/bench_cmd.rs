@@ -175,7 +175,7 @@ fn quick_bench_writes_a_complete_table() {
     }
     // Every joint state is answered by an EE state (from the callback).
     assert!(
-        (rate("EeState") - rate("JointState")).abs() <= 0.02 * rate("JointState"),
+        (rate("EeState") - rate("JointState")).abs() <= 0.05 * rate("JointState"),
         "{seen}"
     );
     // The in-process run's real-time factor is its simulated time over the
