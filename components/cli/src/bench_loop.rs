@@ -11,14 +11,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use dtp_interfaces::{Keys, Msg, Topic, TorqueCommand};
-use dtp_peer::link::{peers_alive, publisher, put, subscribe};
+use dtp_peer::link::{publisher, put, subscribe};
 use dtp_peer::session::ZenohArgs;
 use dtp_peer::zenoh::sample::Locality;
 use dtp_planner::peer::ScheduledGoal;
 use dtp_scenario::Params;
 use dtp_sim::Sim;
 
-use crate::up::{free_ports, PeerProc};
+use crate::up::{free_ports, wait_alive, PeerProc};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -135,22 +135,7 @@ pub fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     }
     let me = peers.len();
     let session = ZenohArgs::loopback(Some(ports[me]), &ports[..me]).open()?;
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let alive = peers_alive(&session, &keys, Duration::from_millis(300));
-        if peers.iter().all(|p| alive.iter().any(|a| a == p)) {
-            break;
-        }
-        if let Some(p) = procs
-            .iter_mut()
-            .find_map(|p| p.exited().map(|s| (p.name.clone(), s)))
-        {
-            bail!("peer {} exited with {}", p.0, p.1);
-        }
-        if Instant::now() > deadline {
-            bail!("peers not ready after 20 s (alive: {alive:?})");
-        }
-    }
+    wait_alive(&session, &keys, &peers, &mut procs, Duration::from_secs(20))?;
     let model = params.robot.load()?;
     let dof = model.dof();
     let mut sim = Sim::new(&params.sim_config(dof), model)?;

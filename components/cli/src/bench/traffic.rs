@@ -39,13 +39,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use dtp_interfaces::{Keys, Service, Topic};
-use dtp_peer::link::{peers_alive, publisher, ready_token};
+use dtp_peer::link::{publisher, ready_token};
 use dtp_peer::observe::RECORDED;
 use dtp_peer::session::ZenohArgs;
 use dtp_peer::zenoh::sample::Locality;
 use dtp_peer::zenoh::Wait;
 
-use crate::up::{free_ports, PeerProc, PEERS};
+use crate::up::{free_ports, wait_alive, PeerProc, PEERS};
 
 /// Payload sizes, bytes: the means of a `dtp up --realtime --scenario
 /// interrupted --record` run of the arm (read from its MCAP file).
@@ -316,22 +316,7 @@ pub fn observer(out: &Path, seconds: f64) -> anyhow::Result<()> {
                 .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?,
         );
     }
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let alive = peers_alive(&s, &keys, Duration::from_millis(300));
-        if PEERS.iter().all(|p| alive.iter().any(|a| a == p)) {
-            break;
-        }
-        if let Some(p) = procs
-            .iter_mut()
-            .find_map(|p| p.exited().map(|s| (p.log_tail(5), s)))
-        {
-            bail!("a traffic role exited with {}: {}", p.1, p.0);
-        }
-        if Instant::now() > deadline {
-            bail!("traffic roles not alive after 20 s (alive: {alive:?})");
-        }
-    }
+    wait_alive(&s, &keys, &PEERS, &mut procs, Duration::from_secs(20))?;
     let before: Vec<u64> = counts.iter().map(|c| c.load(Ordering::Relaxed)).collect();
     let start = Instant::now();
     std::thread::sleep(Duration::from_secs_f64(seconds));

@@ -139,6 +139,31 @@ impl Drop for PeerProc {
     }
 }
 
+/// Waits until every one of `names` has its liveliness token up on
+/// `session`; fails when one of `procs` exits first (naming it, with the
+/// tail of its log) or after `timeout`.
+pub fn wait_alive(
+    session: &dtp_peer::zenoh::Session,
+    keys: &dtp_interfaces::Keys,
+    names: &[&str],
+    procs: &mut [PeerProc],
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let alive = dtp_peer::link::peers_alive(session, keys, Duration::from_millis(300));
+        if names.iter().all(|p| alive.iter().any(|a| a == p)) {
+            return Ok(());
+        }
+        if let Some((p, status)) = procs.iter_mut().find_map(|p| p.exited().map(|s| (&*p, s))) {
+            anyhow::bail!("{} exited with {status}: {}", p.name, p.log_tail(5));
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!("not alive after {timeout:?}: {names:?} (alive: {alive:?})");
+        }
+    }
+}
+
 /// How the peers are launched.
 pub struct Launch {
     pub exe: PathBuf,

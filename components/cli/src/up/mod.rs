@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use dtp_scenario::{Params, Scenario};
 
-pub use launch::{free_ports, Launch, PeerProc, ARM, PEERS};
+pub use launch::{free_ports, wait_alive, Launch, PeerProc, ARM, PEERS};
 pub use observe::{run_peers, RunOptions, RunOutcome, RunRecord, Watch};
 
 /// File name of `dtp up --record`'s recording in the output folder.
