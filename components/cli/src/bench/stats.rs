@@ -121,7 +121,9 @@ impl Row {
 }
 
 /// Fills in every row's ratios from the rows it names; a comparison with a
-/// skipped row is left out (the skipped row says why).
+/// skipped row is left out (the skipped row says why), and so is one where
+/// either figure is 0 (below its resolution: a peer idle between two 10 ms
+/// CPU clock ticks, like the 5 Hz planner's).
 pub fn fill_ratios(rows: &mut [Row]) {
     let found: Vec<(String, Stats)> = rows
         .iter()
@@ -142,7 +144,7 @@ pub fn fill_ratios(rows: &mut [Row]) {
                 };
                 [ratio.p50, ratio.p99, ratio.max]
                     .iter()
-                    .all(|x| x.is_finite())
+                    .all(|x| x.is_finite() && *x > 0.0)
                     .then_some(ratio)
             })
             .collect();
@@ -178,10 +180,14 @@ mod tests {
                 .vs("c"),
             Row::new("b", "g", "b").samples(vec![4.0, 8.0]),
             Row::new("c", "g", "c").skip("not here"),
+            // A figure below its resolution (0) has no ratio either way.
+            Row::new("z", "g", "z").samples(vec![0.0, 0.0]).vs("b"),
+            Row::new("w", "g", "w").samples(vec![1.0, 1.0]).vs("z"),
         ];
         fill_ratios(&mut rows);
         assert_eq!(rows[0].ratios.len(), 1);
         assert_eq!(rows[0].ratios[0].against, "b");
         assert_eq!(rows[0].ratios[0].max, 0.25);
+        assert!(rows[3].ratios.is_empty() && rows[4].ratios.is_empty());
     }
 }
