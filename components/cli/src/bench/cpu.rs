@@ -85,7 +85,8 @@ impl Knobs {
     }
 }
 
-/// `dtp up` arguments of one arm on the wall clock.
+/// `dtp up` arguments of one arm on the wall clock (with `bare_zenoh`, the
+/// `dtp bench` arguments of its traffic's observer instead).
 fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
     if k.bare_zenoh {
         return vec![
@@ -224,15 +225,11 @@ pub fn rows(out: &Path, seconds: f64) -> Vec<Row> {
         ),
     ] {
         for r in rows_for(out, seconds, k) {
-            let every_peer = k.bare_zenoh && r.id.starts_with("cpu.");
-            let Some(id) = ["cpu.arm", "cpu.observer"]
-                .into_iter()
-                .find(|id| r.id == *id)
-                .map(str::to_string)
-                .or_else(|| every_peer.then(|| r.id.clone()))
-            else {
+            // The arm and the observer; for the floor every peer too.
+            if !(k.bare_zenoh || r.id == "cpu.arm" || r.id == "cpu.observer") {
                 continue;
-            };
+            }
+            let id = r.id.clone();
             let id = id.as_str();
             let mut r = match (k.watch_status, id) {
                 // Another observer (of the status only): no comparison.

@@ -22,7 +22,9 @@
 //! - planner: a 200 ms timer sends the two polls together and, once both
 //!   answered, puts a horizon and its status; answers "goal" and "newest
 //!   horizon";
-//! - every peer puts its health every 0.5 s and holds a liveliness token;
+//! - every peer puts its health at the first tick 0.5 s or more after the
+//!   last (the planner's 5 Hz ticks: every 0.6 s) and holds a liveliness
+//!   token;
 //! - the observer subscribes what `dtp up`'s observer records
 //!   ([`dtp_peer::observe::RECORDED`]) and counts it per topic.
 //!
@@ -89,6 +91,18 @@ struct Role {
     /// once all answered.
     polls: &'static [Service],
     on_polled: &'static [Topic],
+}
+
+impl Role {
+    /// Every topic it puts.
+    fn publications(&self) -> impl Iterator<Item = Topic> + '_ {
+        self.on_tick
+            .iter()
+            .chain(self.reply_to.iter().flat_map(|(_, o)| o.iter()))
+            .chain(self.on_polled)
+            .chain(&[Topic::Health])
+            .copied()
+    }
 }
 
 fn role(name: &str) -> Option<Role> {
@@ -179,14 +193,8 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
     let keys = Keys::default();
     let s = session(i, ports)?;
     let mut pubs = BTreeMap::new();
-    for t in r
-        .on_tick
-        .iter()
-        .chain(r.reply_to.iter().flat_map(|(_, o)| o.iter()))
-        .chain(r.on_polled)
-        .chain(&[Topic::Health])
-    {
-        pubs.insert(*t, (publisher(&s, &keys, *t, r.name, true)?, payload(*t)));
+    for t in r.publications() {
+        pubs.insert(t, (publisher(&s, &keys, t, r.name, true)?, payload(t)));
     }
     let pubs = Arc::new(pubs);
     let put =
@@ -232,7 +240,7 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
     let _token = ready_token(&s, &keys, r.name)?;
     let stop = dtp_peer::shell::Stop::new(true);
     let period = Duration::from_secs_f64(r.period);
-    let health_every = (HEALTH_PERIOD / r.period).round().max(1.0) as u64;
+    let health_every = (HEALTH_PERIOD / r.period - 1e-9).ceil().max(1.0) as u64;
     let (tx, rx) = mpsc::channel::<()>();
     let mut next = Instant::now();
     let mut k: u64 = 0;
@@ -392,14 +400,7 @@ mod tests {
                 .chain(r.reply_to.map(|(t, _)| t))
                 .collect();
             assert_eq!(twin_subs, subs, "{}: subscriptions", m.name());
-            let twin_pubs: BTreeSet<Topic> = r
-                .on_tick
-                .iter()
-                .chain(r.reply_to.iter().flat_map(|(_, o)| o.iter()))
-                .chain(r.on_polled)
-                .chain(&[Topic::Health])
-                .copied()
-                .collect();
+            let twin_pubs: BTreeSet<Topic> = r.publications().collect();
             // What the twin leaves out is sent on events only (a new goal)
             // or in lockstep only (the sim's clock).
             let event_only: BTreeSet<Topic> = pubs.difference(&twin_pubs).copied().collect();
@@ -423,8 +424,14 @@ mod tests {
                 m.name()
             );
         }
-        assert_eq!(p.safety.controller.health_period, HEALTH_PERIOD);
-        assert_eq!(p.safety.sim.health_period, HEALTH_PERIOD);
+        for period in [
+            p.safety.planner.health_period,
+            p.safety.selector.health_period,
+            p.safety.controller.health_period,
+            p.safety.sim.health_period,
+        ] {
+            assert_eq!(period, HEALTH_PERIOD);
+        }
         // The planner's machine polls, at a tick on the wall clock, what
         // the twin's planner polls.
         let mut planner = planner;
