@@ -314,7 +314,7 @@ fn reorient_reaches_position_and_orientation_with_bounded_force_and_torque() {
     // Locked on the orientation alone: the position well within d_max, the
     // orientation at theta_max (the waiting reference is the tick's before
     // the one that reached it, so a little less).
-    use dtp_selector::rotation::{angle_between, normalize};
+    use dtp_interfaces::rotation::{angle_between, normalize};
     let by_angle = tr.rows.iter().filter(|r| {
         let d: f64 = (0..3)
             .map(|i| (r.ref_p[i] - r.p[i]).powi(2))

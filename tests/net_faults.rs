@@ -50,9 +50,10 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{FaultKind, Health, JointState, Keys, Msg, PeerState, RunStatus, Topic};
+use dtp_params::Params;
 use dtp_peer::session::ZenohArgs;
 use dtp_robot::{RobotData, RobotModel};
-use dtp_scenario::{Params, Scenario};
+use dtp_scenario::Scenario;
 use dtp_system_tests::netns::{Hosts, ADDR};
 use dtp_system_tests::proxy::{Endpoint, Proxy};
 use harness::Stream;

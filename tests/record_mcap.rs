@@ -27,12 +27,13 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use dtp_interfaces::Recording;
 use dtp_interfaces::{Keys, Topic};
 use dtp_peer::observe::wait_then_announce;
 use dtp_peer::session::ZenohArgs;
 use dtp_peer::zenoh::Wait;
 use dtp_scenario::runner::{scenario_machines, Bus};
-use dtp_scenario::{PlantKind, Recording, Scenario};
+use dtp_scenario::{PlantKind, Scenario};
 
 const T: Duration = Duration::from_secs(120);
 

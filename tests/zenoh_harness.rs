@@ -9,10 +9,12 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use dtp::up::{free_ports, Launch, PeerProc, PEERS};
+use dtp_interfaces::Recording;
 use dtp_interfaces::{Keys, Schedule};
+use dtp_params::Params;
 use dtp_peer::observe::{wait_then_announce_linked, Observer};
 use dtp_peer::session::ZenohArgs;
-use dtp_scenario::{Params, Recording, Scenario};
+use dtp_scenario::Scenario;
 
 /// The `dtp` executable built by `cargo build --release --workspace --bins`
 /// (next to this test's `deps/` directory).

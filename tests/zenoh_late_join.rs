@@ -8,8 +8,9 @@ mod harness;
 
 use std::time::Duration;
 
+use dtp_interfaces::Recording;
 use dtp_interfaces::Schedule;
-use dtp_scenario::{trace_from_lockstep, PlantKind, Recording, Scenario, Trace};
+use dtp_scenario::{trace_from_lockstep, PlantKind, Scenario, Trace};
 
 fn trace(sc: &Scenario, rec: &Recording) -> Trace {
     trace_from_lockstep(sc, PlantKind::Arm, &Schedule::new(&sc.params().timing), rec)

@@ -13,9 +13,10 @@ use std::time::{Duration, Instant};
 
 use dtp::up::{free_ports, PeerProc};
 use dtp_interfaces::Keys;
+use dtp_params::Params;
 use dtp_peer::observe::Observer;
 use dtp_peer::session::ZenohArgs;
-use dtp_scenario::{Params, Scenario};
+use dtp_scenario::Scenario;
 
 #[test]
 fn deploy_configs_parse() {

@@ -11,11 +11,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use dtp_interfaces::{Keys, Msg, Topic, TorqueCommand};
+use dtp_params::Params;
 use dtp_peer::link::{publisher, put, subscribe};
 use dtp_peer::session::ZenohArgs;
 use dtp_peer::zenoh::sample::Locality;
 use dtp_planner::peer::ScheduledGoal;
-use dtp_scenario::Params;
 use dtp_sim::Sim;
 
 use crate::up::{free_ports, wait_alive, PeerProc};

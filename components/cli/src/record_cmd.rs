@@ -8,8 +8,9 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use dtp_params::Params;
 use dtp_record::{Recorder, RunInfo, WriteOptions};
-use dtp_scenario::{Params, Scenario};
+use dtp_scenario::Scenario;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

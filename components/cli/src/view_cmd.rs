@@ -7,7 +7,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use dtp_scenario::Params;
+use dtp_params::Params;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

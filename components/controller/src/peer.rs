@@ -55,7 +55,7 @@
 use std::collections::BTreeMap;
 
 use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
-use dtp_interfaces::schedule::us;
+use dtp_interfaces::schedule::{tick_at, us};
 use dtp_interfaces::{
     Action, EeState, Event, FaultKind, JointState, JointVec, Machine, Msg, PeerState, Query,
     Reference, Reply, Schedule, Service, TimeMode, Timing, Topic, TorqueCommand,
@@ -335,7 +335,7 @@ impl ControllerMachine {
         // Lockstep: the next step, a repeat, or (fresh start) any step; its
         // time must be its step's.
         let expected = self.answered.as_ref().map(|a| a.seq + 1);
-        let on_grid = (js.t - js.seq as f64 * self.sched.dt()).abs() <= 1e-9;
+        let on_grid = self.sched.step_at(js.t) == Some(js.seq);
         let repeat = self.pending.as_ref().is_some_and(|p| p.seq == js.seq);
         if !on_grid || (!repeat && expected.is_some_and(|e| js.seq != e)) {
             self.health.dropped(DropReason::OutOfStep);
@@ -551,9 +551,8 @@ impl ControllerMachine {
             }
             return;
         }
+        let on_grid = tick_at(r.t, self.sched.sel_us);
         let t_us = us(r.t);
-        let on_grid =
-            (r.t - t_us as f64 * 1e-6).abs() <= 1e-9 && t_us.is_multiple_of(self.sched.sel_us);
         let passed = self
             .answered
             .as_ref()
@@ -561,7 +560,7 @@ impl ControllerMachine {
         // Ahead of the step by more than the selector can be (its ticks come
         // a window ahead at most): not for this run.
         let ahead = self.last_ee.is_some_and(|e| r.t > e.t + 1.0);
-        if !on_grid || r.t < 0.0 || ahead {
+        if on_grid.is_none() || ahead {
             self.health.dropped(DropReason::OutOfStep);
             return;
         }

@@ -7,13 +7,18 @@
 
 pub mod codec;
 pub mod health;
+mod interpolate;
 pub mod keys;
 pub mod machine;
 pub mod msg;
+pub mod recording;
+pub mod rotation;
 pub mod schedule;
 
 pub use codec::{decode, encode, CodecError, Message, ENCODING, SCHEMA_VERSION};
+pub use interpolate::interpolate;
 pub use keys::{KeyError, Keys};
 pub use machine::{Action, Event, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic};
 pub use msg::*;
+pub use recording::Recording;
 pub use schedule::{EeStateRate, Schedule, TimeMode, Timing};

@@ -376,6 +376,35 @@ pub trait Machine: Send {
     fn after_tick(&mut self, _now: f64, _out: &mut Vec<Action>) {}
 }
 
+/// A boxed machine is a machine (the in-process transports hold several
+/// kinds in one list).
+impl<M: Machine + ?Sized> Machine for Box<M> {
+    fn name(&self) -> &'static str {
+        (**self).name()
+    }
+    fn subscriptions(&self) -> &'static [Topic] {
+        (**self).subscriptions()
+    }
+    fn publications(&self) -> &'static [Topic] {
+        (**self).publications()
+    }
+    fn services(&self) -> &'static [Service] {
+        (**self).services()
+    }
+    fn tick_period(&self) -> Option<f64> {
+        (**self).tick_period()
+    }
+    fn drop_when_congested(&self) -> bool {
+        (**self).drop_when_congested()
+    }
+    fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
+        (**self).handle(now, event, out)
+    }
+    fn after_tick(&mut self, now: f64, out: &mut Vec<Action>) {
+        (**self).after_tick(now, out)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

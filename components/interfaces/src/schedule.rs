@@ -114,8 +114,7 @@ pub struct Timing {
     /// Which measured EE states the controller publishes. Default
     /// `every_step` (1 kHz); `when_used`: only those the selector or the
     /// planner acts on ([`Schedule::publishes_ee_state`]), 320 per second
-    /// with the paper's rates, which saves their messages' CPU (README,
-    /// Performance).
+    /// with the paper's rates, which saves their messages' CPU (docs/performance.md).
     pub ee_state: EeStateRate,
 }
 
@@ -345,6 +344,18 @@ impl Timing {
     }
 }
 
+/// How far a time may be from the grid point it stands for, s: times
+/// travel as JSON decimals and come back within rounding of their instant.
+pub const GRID_TOL: f64 = 1e-9;
+
+/// The instant `t` in µs if it is on the grid of `period_us` (a multiple
+/// of it, within [`GRID_TOL`]); `None` off the grid or before 0.
+pub fn tick_at(t: f64, period_us: u64) -> Option<u64> {
+    let t_us = us(t);
+    ((t - secs(t_us)).abs() <= GRID_TOL && t >= 0.0 && t_us.is_multiple_of(period_us))
+        .then_some(t_us)
+}
+
 /// Microseconds of a time in seconds (0 for negative or non-finite times).
 pub fn us(t: f64) -> u64 {
     if t.is_finite() && t > 0.0 {
@@ -496,6 +507,14 @@ impl Schedule {
 
     pub fn dt(&self) -> f64 {
         secs(self.sim_us)
+    }
+
+    /// The step `k` whose time `t` is (`t = k·dt` within [`GRID_TOL`]);
+    /// `None` off the grid or before 0: the one test of a joint or EE
+    /// state's time in lockstep.
+    pub fn step_at(&self, t: f64) -> Option<u64> {
+        let k = self.step_of(t);
+        ((t - k as f64 * self.dt()).abs() <= GRID_TOL && t >= 0.0).then_some(k)
     }
 
     /// Step index of a joint/EE state time `t = k·dt`.

@@ -7,7 +7,7 @@
 //! CLI, `dtp up`'s observer, a recorder, or a peer on another host. What
 //! changes: a message from one of them to another is handed over inside
 //! the `put` (zenoh calls a subscriber on the same session in the
-//! publishing thread; each machine sits behind its [`crate::gate`]), so the
+//! publishing thread; each machine sits behind its gate (`dtp_runtime::gate`)), so the
 //! 1 kHz loop costs no thread wake-up and no loopback send between them.
 //! What it gives up: they fail together (no killing one peer alone), and
 //! they share one zenoh user, so `--secure`'s per-peer access rules do not
@@ -60,13 +60,13 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
     // Every machine is built before any thread starts: a bad parameter is an
     // error, not three peers running without the fourth.
     let planner = has("planner")
-        .then(|| dtp_scenario::machines::planner(&params, time))
+        .then(|| dtp_params::machines::planner(&params, time))
         .transpose()?;
     let selector = has("selector")
-        .then(|| dtp_scenario::machines::selector(&params, time))
+        .then(|| dtp_params::machines::selector(&params, time))
         .transpose()?;
     let controller = has("controller")
-        .then(|| dtp_scenario::machines::controller(&params, time))
+        .then(|| dtp_params::machines::controller(&params, time))
         .transpose()?;
     let sim = match has("sim") {
         true => {

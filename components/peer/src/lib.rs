@@ -5,7 +5,7 @@
 //! - [`link`]: typed publishing, decoding, liveliness, queries;
 //! - [`shell`]: the one loop that feeds a machine (messages, queries, timer
 //!   ticks on the wall clock) and performs its actions, the machine behind
-//!   a [`gate`];
+//!   a gate (`dtp_runtime::gate`);
 //! - [`arm`]: one arm's four shells in one process on one session;
 //! - [`planner`], [`selector`], [`controller`], [`sim`]: each peer's flags
 //!   and glue;
@@ -17,7 +17,6 @@
 
 pub mod arm;
 pub mod controller;
-pub mod gate;
 pub mod link;
 pub mod observe;
 pub mod planner;
@@ -34,7 +33,7 @@ use std::path::PathBuf;
 
 use dtp_interfaces::Keys;
 pub use dtp_interfaces::TimeMode;
-use dtp_scenario::Params;
+use dtp_params::Params;
 
 /// Why a peer could not start or had to stop. [`PeerError::exit_code`] is 2
 /// for bad input (flags, parameters, configuration), 1 for runtime failures.
@@ -44,9 +43,9 @@ pub enum PeerError {
     #[error(transparent)]
     Keys(#[from] dtp_interfaces::KeyError),
     #[error(transparent)]
-    Params(#[from] dtp_scenario::ParamsError),
+    Params(#[from] dtp_params::ParamsError),
     #[error(transparent)]
-    Build(#[from] dtp_scenario::machines::BuildError),
+    Build(#[from] dtp_params::machines::BuildError),
     #[error("{flag}: {reason}")]
     Flag { flag: String, reason: String },
     #[error("cannot open the zenoh session: {0}")]

@@ -4,8 +4,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use dtp_interfaces::Recording;
 use dtp_interfaces::{Keys, Topic};
-use dtp_scenario::Recording;
 
 use crate::link::{peers_alive, ready_token, subscribe};
 use crate::PeerError;

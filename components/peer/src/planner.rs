@@ -22,6 +22,6 @@ pub fn run(a: Args) -> i32 {
 
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
-    let machine = dtp_scenario::machines::planner(&params, a.peer.time)?;
+    let machine = dtp_params::machines::planner(&params, a.peer.time)?;
     a.peer.serve(&keys, machine, &Options::default())
 }

@@ -23,7 +23,7 @@ pub fn run(a: Args) -> i32 {
 
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
-    let machine = dtp_scenario::machines::selector(&params, a.peer.time)?;
+    let machine = dtp_params::machines::selector(&params, a.peer.time)?;
     a.peer.serve(&keys, machine, &options())
 }
 

@@ -136,7 +136,7 @@ impl ZenohArgs {
 /// to the one `app` worker, as zenoh's own `ZENOH_RUNTIME` example does.
 /// Two rx workers and an acceptor waking each other cost thread switches
 /// per message at 1 kHz; one worker that reads every link cost `dtp up`'s
-/// observer about 40 % less CPU here (README, Performance). `tx` keeps its
+/// observer about 40 % less CPU here (docs/performance.md). `tx` keeps its
 /// own worker: zenoh warns that receiving on it deadlocks, and a blocking
 /// put (lockstep) made from a callback waits for it to drain the queue.
 pub const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (handover: app), acc: (handover: app))";
@@ -155,8 +155,7 @@ pub fn size_zenoh_runtime() {
 /// afterwards (they inherit the affinity), to CPU `cpu`. `dtp up --cpu`
 /// calls it before it launches its peers: one arm's peers then hand each
 /// message over on one core instead of waking a thread on the other, which
-/// on this 2-core VM cost a fifth to a third of their CPU (README,
-/// Performance).
+/// on this 2-core VM cost a fifth to a third of their CPU (docs/performance.md).
 /// Peers started by hand get the same with `taskset -c CPU dtp …`.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
     let ids = core_affinity::get_core_ids()

@@ -1,6 +1,9 @@
-//! The one loop of every peer: it feeds a [`Machine`] and performs its
-//! actions. Nothing here decides anything about planning, selecting,
-//! controlling or simulating.
+//! Zenoh as a transport of the one runtime (`dtp_runtime::Driver`): the
+//! loop of every peer, which feeds its [`Machine`] from zenoh and performs
+//! its actions on zenoh. Nothing here decides anything about planning,
+//! selecting, controlling or simulating; the rules every transport shares
+//! (early buffering, the start barrier, own echoes, tick pacing) are the
+//! driver's.
 //!
 //! Start-up, in order: publishers; subscribers and queryables (events that
 //! arrive before the machine has started are kept, in order); the liveliness
@@ -14,25 +17,26 @@
 //! together; their answers, then `Event::Polled`, are handled as they come
 //! back). Every event is handled, and its actions performed in order, before
 //! the next one, by one thread at a time: the machine sits behind a gate
-//! ([`crate::gate`]), where an event that comes meanwhile waits for the
+//! ([`dtp_runtime::gate`]), where an event that comes meanwhile waits for the
 //! holder, so a callback never blocks on a machine and peers sharing one
 //! session (`dtp arm`) hand messages to each other without deadlock.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Weak};
 use std::time::{Duration, Instant};
 
 use dtp_interfaces::{
-    codec, Action, Event, Goal, Keys, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic,
+    codec, Event, Goal, Keys, Level, Machine, Msg, Query, QueryId, Reply, Service, Topic,
 };
+use dtp_runtime::gate::{Gated, Inputs};
+use dtp_runtime::{ns, Driver, Pacer, Transport};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Locality;
 use zenoh::Wait;
 
-use crate::gate::{Gated, Inputs};
 use crate::link::{decode_sample, peers_alive, publisher, put, ready_token};
 use crate::{PeerError, TimeMode};
 
@@ -124,101 +128,69 @@ enum Input {
     Query(zenoh::query::Query, Query),
 }
 
-/// The machine behind its gate ([`crate::gate`]).
+/// The machine behind its gate ([`dtp_runtime::gate`]).
 type Shared<M> = Gated<Core<M>>;
 
-/// The machine and what its actions need.
+/// The machine under its driver, and zenoh as its transport.
 struct Core<M> {
-    machine: M,
-    name: &'static str,
+    driver: Driver<M>,
+    io: ZenohIo,
+}
+
+/// What the driver's actions need: the publishers, the queries waiting for
+/// a reply, the clock, the poller.
+struct ZenohIo {
     publishers: HashMap<Topic, zenoh::pubsub::Publisher<'static>>,
     queries: HashMap<QueryId, zenoh::query::Query>,
     next_query: QueryId,
-    /// Events that arrived before the machine started.
-    early: Option<VecDeque<Event>>,
-    out: Vec<Action>,
-    exit: Option<i32>,
     clock: Clock,
     /// To the poller thread: the polls to send.
     polls: mpsc::Sender<(Service, Duration)>,
+}
+
+impl Transport for ZenohIo {
+    fn now(&mut self) -> f64 {
+        self.clock.now()
+    }
+    fn publish(&mut self, m: Msg) {
+        if let Some(p) = self.publishers.get(&m.topic()) {
+            put(p, &m);
+        }
+    }
+    fn reply(&mut self, to: QueryId, reply: Option<Reply>) {
+        if let (Some(q), Some(r)) = (self.queries.remove(&to), reply) {
+            send_reply(&q, &r);
+        }
+    }
+    fn request(&mut self, service: Service, timeout: f64) {
+        let t = Duration::from_secs_f64(timeout.clamp(0.0, 60.0));
+        if self.polls.send((service, t)).is_err() {
+            tracing::warn!("poll of {service:?} after the poller ended")
+        }
+    }
+    fn log(&mut self, peer: &'static str, level: Level, text: String) {
+        match level {
+            Level::Info => tracing::info!("{peer}: {text}"),
+            Level::Warn => tracing::warn!("{peer}: {text}"),
+        }
+    }
+    fn exit(&mut self, _code: i32, output: Option<String>) {
+        if let Some(line) = output {
+            println!("{line}");
+        }
+    }
 }
 
 impl<M: Machine> Inputs for Core<M> {
     type Input = Input;
     fn input(&mut self, input: Input) {
         match input {
-            Input::Event(e) => self.handle(e),
+            Input::Event(e) => self.driver.input(e, &mut self.io),
             Input::Query(q, query) => {
-                let id = self.next_query;
-                self.next_query += 1;
-                self.queries.insert(id, q);
-                self.handle(Event::Query { id, query });
-            }
-        }
-    }
-}
-
-impl<M: Machine> Core<M> {
-    fn handle(&mut self, event: Event) {
-        if let Some(early) = &mut self.early {
-            early.push_back(event);
-            return;
-        }
-        let now = self.clock.now();
-        let mut out = std::mem::take(&mut self.out);
-        self.machine.handle(now, event, &mut out);
-        self.perform(&mut out);
-        self.out = out;
-    }
-
-    /// A tick or a poll's end: the event, then `after_tick`.
-    fn tick(&mut self, event: Event) {
-        let mut out = std::mem::take(&mut self.out);
-        self.machine.handle(self.clock.now(), event, &mut out);
-        self.perform(&mut out);
-        self.machine.after_tick(self.clock.now(), &mut out);
-        self.perform(&mut out);
-        self.out = out;
-    }
-
-    /// Performs and drains `out` (`Ask`s are only answered at start).
-    fn perform(&mut self, out: &mut Vec<Action>) {
-        for a in out.drain(..) {
-            match a {
-                Action::Publish(m) => match self.publishers.get(&m.topic()) {
-                    Some(p) => put(p, &m),
-                    None => tracing::warn!(
-                        "{}: no publisher for {:?} (not in its publications)",
-                        self.name,
-                        m.topic()
-                    ),
-                },
-                Action::Reply { to, reply } => {
-                    if let Some(q) = self.queries.remove(&to) {
-                        if let Some(r) = reply {
-                            send_reply(&q, &r);
-                        }
-                    }
-                }
-                Action::Ask(s) => {
-                    tracing::warn!("{}: ask for {s:?} outside start ignored", self.name)
-                }
-                Action::Poll { service, timeout } => {
-                    let t = Duration::from_secs_f64(timeout.clamp(0.0, 60.0));
-                    if self.polls.send((service, t)).is_err() {
-                        tracing::warn!("{}: poll of {service:?} after the poller ended", self.name)
-                    }
-                }
-                Action::Log { level, text } => match level {
-                    Level::Info => tracing::info!("{}: {text}", self.name),
-                    Level::Warn => tracing::warn!("{}: {text}", self.name),
-                },
-                Action::Exit { code, output } => {
-                    if let Some(line) = output {
-                        println!("{line}");
-                    }
-                    self.exit = Some(code);
-                }
+                let id = self.io.next_query;
+                self.io.next_query += 1;
+                self.io.queries.insert(id, q);
+                self.driver.input(Event::Query { id, query }, &mut self.io);
             }
         }
     }
@@ -331,9 +303,9 @@ fn poller<M: Machine + 'static>(
             };
             let handled = strong.exclusive(|c| {
                 for reply in got {
-                    c.handle(Event::Answer(reply));
+                    c.driver.answer(reply, &mut c.io);
                 }
-                c.tick(Event::Polled(s));
+                c.driver.polled(s, &mut c.io);
             });
             if handled.is_none() {
                 return;
@@ -400,24 +372,23 @@ pub fn run<M: Machine + 'static>(
     let (polls, polled) = mpsc::channel();
     let shared = Arc::new(Gated::new(
         Core {
-            machine,
-            name,
-            publishers,
-            queries: HashMap::new(),
-            next_query: 1,
-            early: Some(VecDeque::new()),
-            out: Vec::with_capacity(64),
-            exit: None,
-            clock,
-            polls,
+            driver: Driver::new(machine),
+            io: ZenohIo {
+                publishers,
+                queries: HashMap::new(),
+                next_query: 1,
+                clock,
+                polls,
+            },
         },
         64,
     ));
-    let shared_session = !opts.shared_with.is_empty();
-    let local = if shared_session {
-        Locality::Any
-    } else {
+    // A subscriber hears local publications too on a shared session (the
+    // driver drops the machine's own).
+    let local = if opts.shared_with.is_empty() {
         Locality::Remote
+    } else {
+        Locality::Any
     };
     let mut subscribers = Vec::new();
     for &topic in subscriptions {
@@ -429,8 +400,6 @@ pub fn run<M: Machine + 'static>(
             local,
             move |m| {
                 sh.deliver(Input::Event(match m {
-                    // Its own health, heard on a shared session.
-                    Some(Msg::Health(h)) if shared_session && h.peer == name => return,
                     Some(m) => Event::Message(m),
                     None => Event::Malformed(topic),
                 }))
@@ -462,16 +431,10 @@ pub fn run<M: Machine + 'static>(
     if !opts.wait_for.is_empty() {
         wait_for_peers(session, keys, opts, stop);
     }
-    // Start: the machine's asks are answered before anything else reaches it.
+    // The start barrier: the machine's asks are answered before anything
+    // else reaches it (what came meanwhile waits in the driver).
     let asks = shared
-        .exclusive(|c| {
-            let mut out = Vec::new();
-            c.machine.handle(clock.now(), Event::Start, &mut out);
-            let (asks, mut rest): (Vec<Action>, Vec<Action>) =
-                out.into_iter().partition(|a| matches!(a, Action::Ask(_)));
-            c.perform(&mut rest);
-            asks
-        })
+        .exclusive(|c| c.driver.start(&mut c.io))
         .ok_or_else(poisoned)?;
     let timeout = opts.ask_timeout.unwrap_or(Duration::from_millis(500));
     if let (Some((owner, wait)), false) = (opts.ask_owner, asks.is_empty()) {
@@ -485,28 +448,15 @@ pub fn run<M: Machine + 'static>(
             std::thread::sleep(Duration::from_millis(20));
         }
     }
-    for a in asks {
-        if let Action::Ask(s) = a {
-            for reply in ask(session, keys, s, timeout) {
-                shared
-                    .exclusive(|c| {
-                        let mut out = Vec::new();
-                        c.machine
-                            .handle(clock.now(), Event::Answer(reply), &mut out);
-                        c.perform(&mut out);
-                    })
-                    .ok_or_else(poisoned)?;
-            }
+    for s in asks {
+        for reply in ask(session, keys, s, timeout) {
+            shared
+                .exclusive(|c| c.driver.answer(reply, &mut c.io))
+                .ok_or_else(poisoned)?;
         }
     }
     shared
-        .exclusive(|c| {
-            if let Some(early) = c.early.take() {
-                for ev in early {
-                    c.handle(ev);
-                }
-            }
-        })
+        .exclusive(|c| c.driver.open(&mut c.io))
         .ok_or_else(poisoned)?;
     {
         let (session, keys, weak) = (session.clone(), keys.clone(), Arc::downgrade(&shared));
@@ -515,27 +465,27 @@ pub fn run<M: Machine + 'static>(
             .spawn(move || poller(session, keys, weak, polled))
             .map_err(|e| PeerError::Thread("poller", e))?;
     }
+    let exited = || shared.peek(|c| c.driver.exited()).flatten();
     match period {
         Some(p) => {
-            let period = Duration::from_secs_f64(p);
-            let mut next = Instant::now();
+            let origin = Instant::now();
+            let elapsed = || origin.elapsed().as_nanos() as u64;
+            let mut pacer = Pacer::new(elapsed(), ns(p));
             while !stop.is_set() {
-                shared.exclusive(|c| c.tick(Event::Tick));
-                if let Some(code) = shared.peek(|c| c.exit).flatten() {
+                shared.exclusive(|c| c.driver.tick(&mut c.io));
+                if let Some(code) = exited() {
                     return Ok(code);
                 }
-                next += period;
-                let now = Instant::now();
+                let now = elapsed();
+                let next = pacer.ticked(now);
                 if next > now {
-                    std::thread::sleep(next - now);
-                } else if now - next > period {
-                    next = now; // more than one period late: skip ticks
+                    std::thread::sleep(Duration::from_nanos(next - now));
                 }
             }
         }
         None => {
             while !stop.is_set() {
-                if let Some(code) = shared.peek(|c| c.exit).flatten() {
+                if let Some(code) = exited() {
                     return Ok(code);
                 }
                 std::thread::sleep(Duration::from_millis(20));

@@ -9,7 +9,7 @@
 
 use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError, TimeMode};
-use dtp_scenario::Params;
+use dtp_params::Params;
 use dtp_sim::peer::{SimMachine, SimPeerConfig};
 
 #[derive(Debug, clap::Args)]
@@ -60,7 +60,7 @@ impl SimFlags {
             resend: self.resend_ms.max(1) as f64 * 1e-3,
             safety: params.safety.sim,
         };
-        let machine = dtp_scenario::machines::sim(params, cfg)?;
+        let machine = dtp_params::machines::sim(params, cfg)?;
         let wait_for = match &self.wait_for {
             Some(v) if v.iter().any(|s| s == "none") => Vec::new(),
             Some(v) => v.clone(),

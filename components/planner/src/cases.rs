@@ -32,7 +32,7 @@
 //! |p| ≤ s_max) and pushed toward that limit at [`PUSH`], so that its plan must
 //! brake within the limit before heading for the target.
 
-use dtp_selector::interpolate;
+use dtp_interfaces::interpolate;
 use serde::Serialize;
 
 use crate::qp::{

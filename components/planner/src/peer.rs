@@ -56,7 +56,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
-use dtp_interfaces::schedule::{secs, us};
+use dtp_interfaces::schedule::{secs, tick_at, us};
 use dtp_interfaces::{
     Action, ActiveGoal, EeState, Event, FaultKind, Goal, GoalReply, Horizon, LockState, Machine,
     Msg, PeerState, PlannerStatus, Query, QueryId, Reply, RunStatus, Schedule, Service, TimeMode,
@@ -512,12 +512,10 @@ impl PlannerMachine {
 
     /// Lockstep: EE state `k` releases window `k`.
     fn on_ee(&mut self, now: f64, ee: EeState, out: &mut Vec<Action>) {
-        let k = self.sched.step_of(ee.t);
-        let on_grid = (ee.t - k as f64 * self.sched.dt()).abs() <= 1e-9 && ee.t >= 0.0;
-        if !on_grid {
+        let Some(k) = self.sched.step_at(ee.t) else {
             self.health.dropped(DropReason::OutOfStep);
             return;
-        }
+        };
         let gap = self
             .max_k
             .map(|m| self.sched.next_ee_state_after(m))
@@ -683,13 +681,11 @@ impl PlannerMachine {
 
     /// Lockstep: a selector tick's lock state.
     fn on_lock(&mut self, now: f64, l: LockState, out: &mut Vec<Action>) {
-        let t_us = us(l.t);
-        let on_grid = (l.t - secs(t_us)).abs() <= 1e-9 && t_us.is_multiple_of(self.sched.sel_us);
         let ahead = self.latest_ee.is_some_and(|e| l.t > e.t + 1.0);
-        if !on_grid || ahead || l.t < 0.0 {
+        let Some(t_us) = tick_at(l.t, self.sched.sel_us).filter(|_| !ahead) else {
             self.health.dropped(DropReason::OutOfStep);
             return;
-        }
+        };
         self.latest_lock = l;
         {
             self.locks.insert(t_us, l);

@@ -55,11 +55,11 @@
 //! remaining angle); the time-optimal final time is the larger of the two
 //! searches. A horizon is solved only if both groups are.
 
+use dtp_interfaces::interpolate;
+use dtp_interfaces::rotation::{self, Quat};
 use dtp_interfaces::{
     CartState, EeState, Goal, Horizon, HorizonKind, LockState, RotationPlan, STATE_DIM,
 };
-use dtp_selector::interpolate;
-use dtp_selector::rotation::{self, Quat};
 use serde::{Deserialize, Serialize};
 
 use crate::qp::{HorizonProblem, HorizonSolver, Limits, QpError, SolveStatus, Weights};

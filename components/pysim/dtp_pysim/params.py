@@ -1,6 +1,6 @@
 """The peers' parameter file (``--params``), the sections the simulator uses.
 
-Same file as the Rust peers read (``components/scenario/src/params.rs``):
+Same file as the Rust peers read (``components/params/src/lib.rs``):
 TOML when the name ends in ``.toml``, JSON5 otherwise; sections ``timing``,
 ``planner``, ``selector``, ``controller``, ``sim``, ``robot``, ``goals``,
 ``disturbances``, ``safety``, every field with a default. This simulator checks the

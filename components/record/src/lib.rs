@@ -4,7 +4,7 @@
 //!   recording a running system into an MCAP file ([`writer`]: channels,
 //!   time stamps, chunking; [`meta`]: parameters, scenario, URDF and version
 //!   stored in the file);
-//! - [`reader`]: the file read back into a `dtp_scenario::Recording`, from
+//! - [`reader`]: the file read back into a `dtp_interfaces::Recording`, from
 //!   which the one trace rebuilding (`trace_from_lockstep` /
 //!   `trace_from_realtime`) makes the report — `dtp up --record` and
 //!   `dtp report` alike;

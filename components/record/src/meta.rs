@@ -12,7 +12,8 @@
 use std::collections::BTreeMap;
 
 use dtp_interfaces::{TimeMode, SCHEMA_VERSION};
-use dtp_scenario::{Params, Scenario};
+use dtp_params::Params;
+use dtp_scenario::Scenario;
 
 /// Name of the first metadata record.
 pub const META_RUN: &str = "dtp";

@@ -10,8 +10,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use dtp_interfaces::Recording;
 use dtp_interfaces::{Keys, Msg, TimeMode, Topic};
-use dtp_scenario::{Params, Recording, Scenario};
+use dtp_params::Params;
+use dtp_scenario::Scenario;
 
 use crate::meta;
 use crate::topics::topic_of;

@@ -266,7 +266,7 @@ mod tests {
             robot: "arm6".into(),
             key_expr: keys.all(),
             time: None,
-            params: dtp_scenario::Params::default(),
+            params: dtp_params::Params::default(),
             scenario: None,
             urdf: dtp_robot::arm6::URDF.into(),
             writer: "test".into(),

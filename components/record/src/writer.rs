@@ -519,7 +519,7 @@ mod tests {
             robot: "arm6".into(),
             key_expr: "dtp/arm6/**".into(),
             time: Some(dtp_interfaces::TimeMode::Sim),
-            params: dtp_scenario::Params::default(),
+            params: dtp_params::Params::default(),
             scenario: dtp_scenario::Scenario::builtin("free"),
             urdf: dtp_robot::arm6::URDF.into(),
             writer: "test".into(),

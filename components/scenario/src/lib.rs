@@ -2,9 +2,6 @@
 //!
 //! - [`spec`]: scenarios (built-in `free`, `interrupted`, `quicker`; TOML/JSON5
 //!   files) and [`Scenario::params`], the peers' parameters for one;
-//! - [`params`]: the one parameter file every peer reads;
-//! - [`machines`]: the four peer machines built from [`Params`] (the zenoh
-//!   shells build them here too);
 //! - [`runner`]: those machines wired together in memory, in simulated time;
 //! - [`wall`]: the same machines on the wall-clock rules (`dtp up
 //!   --realtime`'s), driven by a virtual clock that plays an overloaded
@@ -18,8 +15,6 @@
 //! Nothing here links zenoh.
 
 pub mod compare;
-pub mod machines;
-pub mod params;
 pub mod plot;
 pub mod point_mass;
 pub mod recording;
@@ -28,8 +23,7 @@ pub mod runner;
 pub mod spec;
 pub mod wall;
 
-pub use params::{Params, ParamsError, RobotSpec};
-pub use recording::{trace_from_lockstep, trace_from_realtime, Recording, TraceError};
+pub use recording::{trace_from_lockstep, trace_from_realtime, TraceError};
 pub use report::{summarize, write_files, HorizonRecord, PlanRun, Summary, Trace, TraceRow};
 pub use runner::{run, RunError};
 pub use spec::{PlantKind, Scenario, ScenarioError};

@@ -48,9 +48,9 @@ fn trajectory(path: &Path, tr: &Trace) -> DrawResult {
     // A fourth panel when the orientation is planned (the target differs
     // from the start): the angle of reference and actual to the target.
     let angle_to_target = |q: &[f64; 4]| {
-        dtp_selector::rotation::angle_between(
-            &dtp_selector::rotation::normalize(q),
-            &dtp_selector::rotation::normalize(&tr.target_orientation),
+        dtp_interfaces::rotation::angle_between(
+            &dtp_interfaces::rotation::normalize(q),
+            &dtp_interfaces::rotation::normalize(&tr.target_orientation),
         )
     };
     let rotates = tr

@@ -266,9 +266,9 @@ pub fn summarize(tr: &Trace) -> Summary {
         reached,
         final_position_error_m: final_err,
         final_orientation_error_rad: tr.rows.last().map_or(f64::NAN, |r| {
-            dtp_selector::rotation::angle_between(
-                &dtp_selector::rotation::normalize(&r.q),
-                &dtp_selector::rotation::normalize(&tr.target_orientation),
+            dtp_interfaces::rotation::angle_between(
+                &dtp_interfaces::rotation::normalize(&r.q),
+                &dtp_interfaces::rotation::normalize(&tr.target_orientation),
             )
         }),
         completion_time_s: completion,

@@ -4,21 +4,26 @@
 //! run here and a distributed lockstep run agree by construction (bit for
 //! bit: `tests/zenoh_loopback.rs`).
 //!
-//! The bus delivers every published message, in publication order, to every
-//! machine subscribed to its topic, answers `Ask`s from the machine serving
-//! the query, and records the traffic; the trace is rebuilt from that
+//! The bus is a transport of the one runtime (`dtp_runtime::Driver`): it
+//! delivers every published message, in publication order, to every machine
+//! subscribed to its topic, answers asks and polls at once from the machines
+//! serving them, and records the traffic; the trace is rebuilt from that
 //! recording exactly as `dtp up` rebuilds it from its observer's.
 
 use std::collections::VecDeque;
 
-use dtp_interfaces::{Action, Event, Level, Machine, Msg, Reply, Schedule, TimeMode, Topic};
+use dtp_interfaces::{
+    Event, Level, Machine, Msg, QueryId, Reply, Schedule, Service, TimeMode, Topic,
+};
+use dtp_runtime::{Driver, Transport};
 use dtp_sim::peer::SimPeerConfig;
 
-use crate::machines::{self, BuildError};
 use crate::point_mass::{PointMass, PointMassMachine};
-use crate::recording::{trace_from_lockstep, Recording, TraceError};
+use crate::recording::{trace_from_lockstep, TraceError};
 use crate::report::Trace;
 use crate::spec::{PlantKind, Scenario, ScenarioError};
+use dtp_interfaces::Recording;
+use dtp_params::machines::{self, BuildError};
 
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -39,112 +44,138 @@ pub struct LogLine {
     pub text: String,
 }
 
-/// Machines wired together in memory.
+/// Machines wired together in memory, each under its [`Driver`].
 pub struct Bus {
-    nodes: Vec<Box<dyn Machine>>,
+    nodes: Vec<Driver<Box<dyn Machine>>>,
     /// Subscribers of each topic (by [`Topic::index`]), in node order.
     subs: Vec<Vec<usize>>,
-    /// Published messages and who published them.
-    queue: VecDeque<(usize, Msg)>,
+    /// Published messages, in publication order.
+    queue: VecDeque<Msg>,
     /// Every message published.
     pub recording: Recording,
     /// Every log line, in order.
     pub log: Vec<LogLine>,
     next_query: u64,
-    /// Emptied action buffers, reused (a delivery inside a delivery takes
-    /// another), and the recipients of the message being delivered.
-    spare: Vec<Vec<Action>>,
-    to: Vec<usize>,
+}
+
+/// The bus as one machine's transport: publications queue up, polls wait
+/// in `requests` until the machine's event is done (then they are answered
+/// at once); simulated time comes from the messages, so the clock is 0.
+struct BusIo<'a> {
+    queue: &'a mut VecDeque<Msg>,
+    recording: &'a mut Recording,
+    log: &'a mut Vec<LogLine>,
+    requests: Vec<Service>,
+}
+
+impl Transport for BusIo<'_> {
+    fn now(&mut self) -> f64 {
+        0.0
+    }
+    fn publish(&mut self, msg: Msg) {
+        self.recording.record(&msg);
+        self.queue.push_back(msg);
+    }
+    /// Queries are answered through `Driver::answer_now` alone.
+    fn reply(&mut self, _to: QueryId, _reply: Option<Reply>) {}
+    fn request(&mut self, service: Service, _timeout: f64) {
+        self.requests.push(service);
+    }
+    fn log(&mut self, peer: &'static str, level: Level, text: String) {
+        self.log.push(LogLine { peer, level, text });
+    }
+}
+
+impl<'a> BusIo<'a> {
+    fn new(
+        queue: &'a mut VecDeque<Msg>,
+        recording: &'a mut Recording,
+        log: &'a mut Vec<LogLine>,
+    ) -> Self {
+        BusIo {
+            queue,
+            recording,
+            log,
+            requests: Vec::new(),
+        }
+    }
 }
 
 impl Bus {
     pub fn new(nodes: Vec<Box<dyn Machine>>) -> Self {
         Bus {
             subs: subscribers(&nodes),
-            nodes,
+            nodes: nodes.into_iter().map(Driver::new).collect(),
             queue: VecDeque::new(),
             recording: Recording::default(),
             log: Vec::new(),
             next_query: 1,
-            spare: Vec::new(),
-            to: Vec::new(),
         }
     }
 
-    /// Delivers `ev` to node `i` and performs its actions.
-    fn deliver(&mut self, i: usize, ev: Event) {
-        let mut out = self.spare.pop().unwrap_or_default();
-        self.nodes[i].handle(0.0, ev, &mut out);
-        self.perform(i, &mut out);
-        self.spare.push(out);
+    /// Runs `f` on node `i`'s driver with the bus as its transport, then
+    /// answers the polls it sent (at once: their answers, then `Polled`).
+    fn with(&mut self, i: usize, f: impl FnOnce(&mut Driver<Box<dyn Machine>>, &mut BusIo)) {
+        let mut io = BusIo::new(&mut self.queue, &mut self.recording, &mut self.log);
+        f(&mut self.nodes[i], &mut io);
+        let requests = io.requests;
+        self.serve(i, requests);
     }
 
-    fn perform(&mut self, i: usize, out: &mut Vec<Action>) {
-        for a in out.drain(..) {
-            match a {
-                Action::Publish(m) => {
-                    self.recording.record(&m);
-                    self.queue.push_back((i, m));
-                }
-                // Answered at once here (no machine polls in lockstep, but a
-                // poll would end with its `Polled`).
-                Action::Ask(service) | Action::Poll { service, .. } => {
-                    for reply in self.ask(i, service) {
-                        self.deliver(i, Event::Answer(reply));
-                    }
-                    if matches!(a, Action::Poll { .. }) {
-                        self.deliver(i, Event::Polled(service));
-                    }
-                }
-                Action::Log { level, text } => self.log.push(LogLine {
-                    peer: self.nodes[i].name(),
-                    level,
-                    text,
-                }),
-                // Queries only come from Ask here; nobody exits in-process.
-                Action::Reply { .. } | Action::Exit { .. } => {}
-            }
+    /// Answers node `i`'s polls: their answers, then `Polled`.
+    fn serve(&mut self, i: usize, requests: Vec<Service>) {
+        for service in requests {
+            self.answer(i, service);
+            self.with(i, |d, io| d.polled(service, io));
         }
     }
 
-    /// The answers of every node serving `service` (other than `asker`).
-    fn ask(&mut self, asker: usize, service: dtp_interfaces::Service) -> Vec<Reply> {
-        let mut replies = Vec::new();
+    /// Asks every node serving `service` (other than `asker`) and hands the
+    /// answers to `asker`.
+    fn answer(&mut self, asker: usize, service: Service) {
         for j in 0..self.nodes.len() {
-            if j == asker || !self.nodes[j].services().contains(&service) {
+            if j == asker || !self.nodes[j].machine().services().contains(&service) {
                 continue;
             }
             let id = self.next_query;
             self.next_query += 1;
-            let (reply, mut rest) = answer_now(&mut *self.nodes[j], 0.0, id, service);
-            replies.extend(reply);
-            self.perform(j, &mut rest);
+            let mut replies = Vec::new();
+            self.with(j, |d, io| replies = d.answer_now(id, service, io));
+            for reply in replies {
+                self.with(asker, |d, io| d.answer(reply, io));
+            }
         }
-        replies
     }
 
-    /// Starts every node in order, then delivers messages until none is
-    /// left; `on_joint` sees the time of every joint state.
+    /// Starts every node in order (each start's asks answered, then its
+    /// barrier opened), then delivers messages until none is left;
+    /// `on_joint` sees the time of every joint state. The bus never ticks:
+    /// in lockstep a tick changes nothing of a run but health reports
+    /// (`tests/lockstep_ticks.rs`).
     pub fn run(&mut self, mut on_joint: impl FnMut(f64)) {
         for i in 0..self.nodes.len() {
-            self.deliver(i, Event::Start);
+            let mut asks = Vec::new();
+            self.with(i, |d, io| asks = d.start(io));
+            for service in asks {
+                self.answer(i, service);
+            }
+            self.with(i, |d, io| d.open(io));
         }
-        while let Some((from, m)) = self.queue.pop_front() {
+        while let Some(m) = self.queue.pop_front() {
             if let Msg::JointState(js) = &m {
                 on_joint(js.t);
             }
-            // As on zenoh: a machine never hears its own messages.
-            let mut to = std::mem::take(&mut self.to);
-            to.clear();
-            to.extend(self.subs[m.topic().index()].iter().filter(|j| **j != from));
-            // Copies for all but the last recipient, which takes the message.
+            // Copies for all but the last recipient, which takes the message
+            // (the drivers drop their own echoes).
+            let topic = m.topic().index();
+            let to = std::mem::take(&mut self.subs[topic]);
             if let Some((&last, rest)) = to.split_last() {
                 for &j in rest {
-                    self.deliver(j, Event::Message(m.clone()));
+                    self.with(j, |d, io| d.input(Event::Message(m.clone()), io));
                 }
-                self.deliver(last, Event::Message(m));
+                self.with(last, |d, io| d.input(Event::Message(m), io));
             }
-            self.to = to;
+            self.subs[topic] = to;
         }
     }
 }
@@ -158,28 +189,6 @@ pub(crate) fn subscribers(nodes: &[Box<dyn Machine>]) -> Vec<Vec<usize>> {
         }
     }
     subs
-}
-
-/// Query `id` for `service` handled by `node` at `t`: its replies to it,
-/// and the other actions it took meanwhile (for the caller to perform).
-pub(crate) fn answer_now(
-    node: &mut dyn Machine,
-    t: f64,
-    id: u64,
-    service: dtp_interfaces::Service,
-) -> (Vec<Reply>, Vec<Action>) {
-    let mut out = Vec::new();
-    let query = dtp_interfaces::Query::plain(service);
-    node.handle(t, Event::Query { id, query }, &mut out);
-    let mut replies = Vec::new();
-    let mut rest = Vec::with_capacity(out.len());
-    for a in out {
-        match a {
-            Action::Reply { to, reply } if to == id => replies.extend(reply),
-            other => rest.push(other),
-        }
-    }
-    (replies, rest)
 }
 
 /// The machines of a scenario on `plant`, in `dtp up`'s start order.

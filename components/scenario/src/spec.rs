@@ -3,14 +3,14 @@
 
 use std::path::Path;
 
+use dtp_interfaces::rotation;
 use dtp_interfaces::{Disturbance, DisturbanceKind, EeStateRate, Timing};
 use dtp_planner::peer::ScheduledGoal;
 use dtp_planner::{PlannerConfig, Scheme};
-use dtp_selector::rotation;
 use dtp_selector::SelectorParams;
 use serde::{Deserialize, Serialize};
 
-use crate::params::{Params, RobotSpec};
+use dtp_params::{Params, RobotSpec};
 
 /// Which plant the in-process runner drives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -588,11 +588,37 @@ impl Scenario {
     /// baseline scheme lets the controller follow a reference however far
     /// (1 m), so that it shows what the paper's baseline does to a person
     /// holding the arm.
-    fn safety(&self) -> crate::params::Safety {
-        let mut s = crate::params::Safety::default();
+    fn safety(&self) -> dtp_params::Safety {
+        let mut s = dtp_params::Safety::default();
         if self.scheme == Scheme::Baseline {
             s.controller.max_reference_offset = Some(1.0);
         }
         s
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// `deploy/params/interrupted.json` (the real-time Python test starts
+    /// from it) is the built-in interrupted scenario's parameters as `dtp up`
+    /// writes them (q0 filled in; the URDF path aside).
+    #[test]
+    fn the_shipped_interrupted_params_file_is_the_builtin_scenarios() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/params/interrupted.json"
+        );
+        let mut file: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let mut p = Scenario::builtin("interrupted").unwrap().params();
+        p.sim = p.sim_config(6);
+        let mut want = serde_json::to_value(&p).unwrap();
+        for v in [&mut file, &mut want] {
+            v["robot"].as_object_mut().unwrap().remove("urdf");
+        }
+        assert_eq!(file, want, "regenerate deploy/params/interrupted.json");
     }
 }

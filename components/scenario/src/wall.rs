@@ -9,10 +9,10 @@
 //! once on a loaded machine can be replayed and tested exactly: the test
 //! names the seed. Nothing here reads a clock or does I/O.
 //!
-//! What it models, as the shells do it (`dtp_peer::shell`):
-//! - each machine's timer ticks every [`Machine::tick_period`]; a tick more
-//!   than one period late is followed at once by one more and the period
-//!   restarts from there (the shell's "skip ticks");
+//! Each machine runs under the one runtime's driver (`dtp_runtime`), as in
+//! the zenoh shell; what this transport models is the host and the network:
+//! - each machine's timer ticks every [`Machine::tick_period`], paced by
+//!   the runtime's [`Pacer`] as the shell paces it;
 //! - a published message reaches every other subscriber of its topic after
 //!   a latency; a poll's query reaches the serving machine, its answer comes
 //!   back, and `Polled` follows the last answer or the poll's timeout;
@@ -24,15 +24,16 @@
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap};
 
-use dtp_interfaces::{Action, Event, Machine, Query, QueryId, Service, TimeMode};
+use dtp_interfaces::{Event, Machine, Msg, Query, QueryId, Recording, Service, TimeMode};
+use dtp_runtime::{ns, Driver, Pacer, Transport};
 use dtp_sim::peer::SimPeerConfig;
 
-use crate::machines;
-use crate::params::Params;
-use crate::recording::{trace_from_realtime, Recording};
+use crate::recording::trace_from_realtime;
 use crate::report::Trace;
-use crate::runner::{answer_now, subscribers, RunError};
+use crate::runner::{subscribers, RunError};
 use crate::spec::Scenario;
+use dtp_params::machines;
+use dtp_params::Params;
 
 /// What the host does to the machines; all times in seconds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,10 +79,6 @@ impl Default for Conditions {
 /// Time in the event queue: integer nanoseconds (exact ordering).
 type Ns = u64;
 
-fn ns(t: f64) -> Ns {
-    (t.max(0.0) * 1e9).round() as Ns
-}
-
 fn s(t: Ns) -> f64 {
     t as f64 * 1e-9
 }
@@ -108,62 +105,24 @@ struct OpenPoll {
 /// A stall: of one node (`None`: all), from, to.
 type Stall = (Option<usize>, Ns, Ns);
 
-/// The machines on a virtual wall clock.
-pub struct VirtualWall {
-    nodes: Vec<Box<dyn Machine>>,
-    subs: Vec<Vec<usize>>,
+/// The network and the host: the event queue, deliveries with their
+/// latencies and drops, polls in flight.
+struct Net {
     queue: BinaryHeap<Reverse<(Ns, u64, usize)>>,
     due: HashMap<u64, Due>,
     seq: u64,
-    /// Until when each node is stalled (or busy: the planner's runs).
-    stalled_until: Vec<Ns>,
-    /// Each node's next timer tick as scheduled.
-    next_tick: Vec<Ns>,
-    stalls: Vec<Stall>,
-    next_stall: usize,
+    /// Subscribers of each topic, and the services of each node.
+    subs: Vec<Vec<usize>>,
+    services: Vec<&'static [Service]>,
     /// Query id → poll id.
     queries: HashMap<QueryId, u64>,
     polls: HashMap<u64, OpenPoll>,
     next_id: u64,
     cond: Conditions,
     rng: u64,
-    /// Index of the planner (its runs take `planner_compute`).
-    planner: Option<usize>,
-    /// Every message published.
-    pub recording: Recording,
-    /// Every log line: time, peer, text.
-    pub log: Vec<(f64, &'static str, String)>,
-    /// Stalls applied: node (`None`: all), start and end, s.
-    pub stalls_applied: Vec<(Option<&'static str>, f64, f64)>,
 }
 
-impl VirtualWall {
-    pub fn new(nodes: Vec<Box<dyn Machine>>, cond: Conditions) -> Self {
-        let subs = subscribers(&nodes);
-        let planner = nodes.iter().position(|n| n.name() == "planner");
-        let n = nodes.len();
-        VirtualWall {
-            nodes,
-            subs,
-            queue: BinaryHeap::new(),
-            due: HashMap::new(),
-            seq: 0,
-            stalled_until: vec![0; n],
-            next_tick: vec![0; n],
-            stalls: Vec::new(),
-            next_stall: 0,
-            queries: HashMap::new(),
-            polls: HashMap::new(),
-            next_id: 1,
-            cond,
-            rng: cond.seed ^ 0x5DEE_CE66_D1CE_4E5B,
-            planner,
-            recording: Recording::default(),
-            log: Vec::new(),
-            stalls_applied: Vec::new(),
-        }
-    }
-
+impl Net {
     /// Uniform in [0, 1) (splitmix64).
     fn uniform(&mut self) -> f64 {
         self.rng = self.rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -189,6 +148,149 @@ impl VirtualWall {
         self.next_id += 1;
         self.next_id
     }
+}
+
+/// The virtual wall clock as node `node`'s transport: the event is handled
+/// at `now`, its actions performed at `then` (later for the planner's run).
+struct WallIo<'a> {
+    net: &'a mut Net,
+    recording: &'a mut Recording,
+    log: &'a mut Vec<(f64, &'static str, String)>,
+    node: usize,
+    now: Ns,
+    then: Ns,
+}
+
+impl Transport for WallIo<'_> {
+    /// `now` at the first reading (the event), `then` after.
+    fn now(&mut self) -> f64 {
+        let t = self.now;
+        self.now = self.then;
+        s(t)
+    }
+    fn publish(&mut self, m: Msg) {
+        self.recording.record(&m);
+        // Not back to the sender's own session (zenoh's `Locality::Remote`).
+        let to = std::mem::take(&mut self.net.subs[m.topic().index()]);
+        for &j in to.iter().filter(|&&j| j != self.node) {
+            if self.net.cond.drop > 0.0 && self.net.uniform() < self.net.cond.drop {
+                continue;
+            }
+            let at = self.then + self.net.latency();
+            self.net.push(at, j, Due::Event(Event::Message(m.clone())));
+        }
+        self.net.subs[m.topic().index()] = to;
+    }
+    fn reply(&mut self, to: QueryId, reply: Option<dtp_interfaces::Reply>) {
+        if let Some(poll) = self.net.queries.remove(&to) {
+            if let Some(asker) = self.net.polls.get(&poll).map(|p| p.asker) {
+                let at = self.then + self.net.latency();
+                self.net.push(at, asker, Due::Answer(poll, reply));
+            }
+        }
+    }
+    fn request(&mut self, service: Service, timeout: f64) {
+        let (i, t) = (self.node, self.then);
+        let net = &mut *self.net;
+        let poll = net.new_id();
+        let servers: Vec<usize> = (0..net.services.len())
+            .filter(|&j| j != i && net.services[j].contains(&service))
+            .collect();
+        for &j in &servers {
+            let id = net.new_id();
+            net.queries.insert(id, poll);
+            let at = t + net.latency();
+            let query = Query::plain(service);
+            net.push(at, j, Due::Event(Event::Query { id, query }));
+        }
+        if servers.is_empty() {
+            let at = t + net.latency();
+            net.push(at, i, Due::Event(Event::Polled(service)));
+        } else {
+            net.polls.insert(
+                poll,
+                OpenPoll {
+                    asker: i,
+                    service,
+                    waiting: servers.len(),
+                },
+            );
+            net.push(t + ns(timeout), i, Due::PollTimeout(poll));
+        }
+    }
+    fn log(&mut self, peer: &'static str, _level: dtp_interfaces::Level, text: String) {
+        self.log.push((s(self.then), peer, text));
+    }
+}
+
+/// The machines on a virtual wall clock, each under its [`Driver`].
+pub struct VirtualWall {
+    nodes: Vec<Driver<Box<dyn Machine>>>,
+    /// Each node's timer.
+    pacers: Vec<Option<Pacer>>,
+    net: Net,
+    /// Until when each node is stalled (or busy: the planner's runs).
+    stalled_until: Vec<Ns>,
+    stalls: Vec<Stall>,
+    next_stall: usize,
+    /// Index of the planner (its runs take `planner_compute`).
+    planner: Option<usize>,
+    /// Every message published.
+    pub recording: Recording,
+    /// Every log line: time, peer, text.
+    pub log: Vec<(f64, &'static str, String)>,
+    /// Stalls applied: node (`None`: all), start and end, s.
+    pub stalls_applied: Vec<(Option<&'static str>, f64, f64)>,
+}
+
+impl VirtualWall {
+    pub fn new(nodes: Vec<Box<dyn Machine>>, cond: Conditions) -> Self {
+        let planner = nodes.iter().position(|n| n.name() == "planner");
+        let n = nodes.len();
+        VirtualWall {
+            net: Net {
+                queue: BinaryHeap::new(),
+                due: HashMap::new(),
+                seq: 0,
+                subs: subscribers(&nodes),
+                services: nodes.iter().map(|n| n.services()).collect(),
+                queries: HashMap::new(),
+                polls: HashMap::new(),
+                next_id: 1,
+                cond,
+                rng: cond.seed ^ 0x5DEE_CE66_D1CE_4E5B,
+            },
+            nodes: nodes.into_iter().map(Driver::new).collect(),
+            pacers: vec![None; n],
+            stalled_until: vec![0; n],
+            stalls: Vec::new(),
+            next_stall: 0,
+            planner,
+            recording: Recording::default(),
+            log: Vec::new(),
+            stalls_applied: Vec::new(),
+        }
+    }
+
+    /// Runs `f` on node `i`'s driver, handled at `now`, its actions
+    /// performed at `then`.
+    fn with<R>(
+        &mut self,
+        i: usize,
+        now: Ns,
+        then: Ns,
+        f: impl FnOnce(&mut Driver<Box<dyn Machine>>, &mut WallIo) -> R,
+    ) -> R {
+        let mut io = WallIo {
+            net: &mut self.net,
+            recording: &mut self.recording,
+            log: &mut self.log,
+            node: i,
+            now,
+            then,
+        };
+        f(&mut self.nodes[i], &mut io)
+    }
 
     /// Runs the machines from `t = 0` until `stop` says so (asked at every
     /// event with the time, s, and the recording) or `until` s; the sim
@@ -201,19 +303,21 @@ impl VirtualWall {
     ) {
         let end = ns(until);
         for i in 0..self.nodes.len() {
-            let at = if self.nodes[i].name() == "sim" {
+            let at = if self.nodes[i].machine().name() == "sim" {
                 ns(sim_start)
             } else {
                 0
             };
-            self.push(at, i, Due::Event(Event::Start));
-            if let Some(p) = self.nodes[i].tick_period() {
-                self.next_tick[i] = at + ns(p);
-                self.push(at + ns(p), i, Due::Tick);
+            self.net.push(at, i, Due::Event(Event::Start));
+            if let Some(p) = self.nodes[i].machine().tick_period() {
+                // The first tick right after the start, as in the shell.
+                let pacer = Pacer::new(at, ns(p));
+                self.net.push(pacer.due(), i, Due::Tick);
+                self.pacers[i] = Some(pacer);
             }
         }
         self.draw_stalls(end);
-        while let Some(Reverse((t, seq, i))) = self.queue.pop() {
+        while let Some(Reverse((t, seq, i))) = self.net.queue.pop() {
             if t > end || stop(s(t), &self.recording) {
                 break;
             }
@@ -227,15 +331,17 @@ impl VirtualWall {
                         *until = (*until).max(to);
                     }
                 }
-                let name = who.map(|w| self.nodes[w].name());
+                let name = who.map(|w| self.nodes[w].machine().name());
                 self.stalls_applied.push((name, s(from), s(to)));
             }
             if t < self.stalled_until[i] {
                 // Handled once the stall is over, in arrival order.
-                self.queue.push(Reverse((self.stalled_until[i], seq, i)));
+                self.net
+                    .queue
+                    .push(Reverse((self.stalled_until[i], seq, i)));
                 continue;
             }
-            if let Some(due) = self.due.remove(&seq) {
+            if let Some(due) = self.net.due.remove(&seq) {
                 self.handle(t, i, due);
             }
         }
@@ -244,22 +350,23 @@ impl VirtualWall {
     /// Draws the stalls of the run (Poisson arrivals at the given rates).
     fn draw_stalls(&mut self, end: Ns) {
         let n = self.nodes.len();
+        let cond = self.net.cond;
         let mut stalls = Vec::new();
         for (rate, max, host) in [
-            (self.cond.stall_rate, self.cond.stall_max, false),
-            (self.cond.host_stall_rate, self.cond.host_stall_max, true),
+            (cond.stall_rate, cond.stall_max, false),
+            (cond.host_stall_rate, cond.host_stall_max, true),
         ] {
             if rate <= 0.0 || max <= 0.0 {
                 continue;
             }
             let mut t = 0.0;
             loop {
-                t += -(1.0 - self.uniform()).ln() / rate;
+                t += -(1.0 - self.net.uniform()).ln() / rate;
                 if ns(t) > end {
                     break;
                 }
-                let len = max * self.uniform();
-                let who = (!host).then(|| ((self.uniform() * n as f64) as usize).min(n - 1));
+                let len = max * self.net.uniform();
+                let who = (!host).then(|| ((self.net.uniform() * n as f64) as usize).min(n - 1));
                 stalls.push((who, ns(t), ns(t + len)));
             }
         }
@@ -270,144 +377,65 @@ impl VirtualWall {
     fn handle(&mut self, t: Ns, i: usize, due: Due) {
         match due {
             Due::Event(Event::Polled(service)) => self.polled(t, i, service),
-            Due::Event(ev) => {
-                let mut out = Vec::new();
-                self.nodes[i].handle(s(t), ev, &mut out);
-                self.perform(t, i, out);
-            }
-            Due::Tick => {
-                let mut out = Vec::new();
-                self.nodes[i].handle(s(t), Event::Tick, &mut out);
-                self.perform(t, i, out);
-                let mut out = Vec::new();
-                self.nodes[i].after_tick(s(t), &mut out);
-                self.perform(t, i, out);
-                // The shell's pacing: one period on, or now when more than
-                // one period late.
-                let p = self.nodes[i].tick_period().map_or(0, ns);
-                let mut next = self.next_tick[i] + p;
-                if next < t && t - next > p {
-                    next = t;
+            Due::Event(Event::Start) => {
+                let asks = self.with(i, t, t, |d, io| d.start(io));
+                // Answered before anything else reaches the machine.
+                for service in asks {
+                    for j in 0..self.nodes.len() {
+                        if j == i || !self.nodes[j].machine().services().contains(&service) {
+                            continue;
+                        }
+                        let id = self.net.new_id();
+                        let replies = self.with(j, t, t, |d, io| d.answer_now(id, service, io));
+                        for r in replies {
+                            self.with(i, t, t, |d, io| d.answer(r, io));
+                        }
+                    }
                 }
-                self.next_tick[i] = next;
-                self.push(next.max(t), i, Due::Tick);
+                self.with(i, t, t, |d, io| d.open(io));
+            }
+            Due::Event(ev) => self.with(i, t, t, |d, io| d.input(ev, io)),
+            Due::Tick => {
+                self.with(i, t, t, |d, io| d.tick(io));
+                if let Some(pacer) = &mut self.pacers[i] {
+                    let next = pacer.ticked(t);
+                    self.net.push(next, i, Due::Tick);
+                }
             }
             Due::Answer(poll, reply) => {
-                let Some(p) = self.polls.get_mut(&poll) else {
+                let Some(p) = self.net.polls.get_mut(&poll) else {
                     return; // the poll timed out: a late answer is dropped
                 };
                 p.waiting = p.waiting.saturating_sub(1);
                 let (done, service) = (p.waiting == 0, p.service);
                 if let Some(r) = reply {
-                    let mut out = Vec::new();
-                    self.nodes[i].handle(s(t), Event::Answer(r), &mut out);
-                    self.perform(t, i, out);
+                    self.with(i, t, t, |d, io| d.answer(r, io));
                 }
                 if done {
-                    self.polls.remove(&poll);
+                    self.net.polls.remove(&poll);
                     self.polled(t, i, service);
                 }
             }
             Due::PollTimeout(poll) => {
-                if let Some(p) = self.polls.remove(&poll) {
+                if let Some(p) = self.net.polls.remove(&poll) {
                     self.polled(t, i, p.service);
                 }
             }
         }
     }
 
-    /// A poll is over: `Polled`, then `after_tick`. The planner's run takes
+    /// A poll is over: `Polled`, then the stamp. The planner's run takes
     /// `planner_compute`: its actions are out, and it handles anything
     /// else, only then.
     fn polled(&mut self, t: Ns, i: usize, service: Service) {
-        let mut out = Vec::new();
-        self.nodes[i].handle(s(t), Event::Polled(service), &mut out);
         let done = if Some(i) == self.planner {
-            let done = t + ns(self.cond.planner_compute);
+            let done = t + ns(self.net.cond.planner_compute);
             self.stalled_until[i] = self.stalled_until[i].max(done);
             done
         } else {
             t
         };
-        self.perform(done, i, out);
-        let mut out = Vec::new();
-        self.nodes[i].after_tick(s(done), &mut out);
-        self.perform(done, i, out);
-    }
-
-    fn perform(&mut self, t: Ns, i: usize, out: Vec<Action>) {
-        for a in out {
-            match a {
-                Action::Publish(m) => {
-                    self.recording.record(&m);
-                    let to: Vec<usize> = self.subs[m.topic().index()]
-                        .iter()
-                        .copied()
-                        .filter(|&j| j != i)
-                        .collect();
-                    for j in to {
-                        if self.cond.drop > 0.0 && self.uniform() < self.cond.drop {
-                            continue;
-                        }
-                        let at = t + self.latency();
-                        self.push(at, j, Due::Event(Event::Message(m.clone())));
-                    }
-                }
-                Action::Poll { service, timeout } => {
-                    let poll = self.new_id();
-                    let servers: Vec<usize> = (0..self.nodes.len())
-                        .filter(|&j| j != i && self.nodes[j].services().contains(&service))
-                        .collect();
-                    for &j in &servers {
-                        let id = self.new_id();
-                        self.queries.insert(id, poll);
-                        let at = t + self.latency();
-                        let query = Query::plain(service);
-                        self.push(at, j, Due::Event(Event::Query { id, query }));
-                    }
-                    if servers.is_empty() {
-                        let at = t + self.latency();
-                        self.push(at, i, Due::Event(Event::Polled(service)));
-                    } else {
-                        self.polls.insert(
-                            poll,
-                            OpenPoll {
-                                asker: i,
-                                service,
-                                waiting: servers.len(),
-                            },
-                        );
-                        self.push(t + ns(timeout), i, Due::PollTimeout(poll));
-                    }
-                }
-                Action::Ask(service) => {
-                    // At start only: answered before the next event.
-                    for j in 0..self.nodes.len() {
-                        if j == i || !self.nodes[j].services().contains(&service) {
-                            continue;
-                        }
-                        let id = self.new_id();
-                        let (replies, rest) = answer_now(&mut *self.nodes[j], s(t), id, service);
-                        self.perform(t, j, rest);
-                        for r in replies {
-                            let mut out = Vec::new();
-                            self.nodes[i].handle(s(t), Event::Answer(r), &mut out);
-                            self.perform(t, i, out);
-                        }
-                    }
-                }
-                Action::Reply { to, reply } => {
-                    if let Some(poll) = self.queries.remove(&to) {
-                        if let Some(asker) = self.polls.get(&poll).map(|p| p.asker) {
-                            let at = t + self.latency();
-                            self.push(at, asker, Due::Answer(poll, reply));
-                        }
-                    }
-                }
-                Action::Log { text, .. } => self.log.push((s(t), self.nodes[i].name(), text)),
-                Action::Exit { .. } => {}
-            }
-        }
+        self.with(i, t, done, |d, io| d.polled(service, io));
     }
 }
 

@@ -4,10 +4,11 @@
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use dtp_interfaces::schedule::us;
+use dtp_interfaces::Recording;
 use dtp_interfaces::Schedule;
 use dtp_scenario::recording::lockstep_complete_until;
 use dtp_scenario::runner::{scenario_machines, Bus};
-use dtp_scenario::{trace_from_lockstep, PlantKind, Recording, Scenario, TraceError};
+use dtp_scenario::{trace_from_lockstep, PlantKind, Scenario, TraceError};
 
 fn whole(run_time: f64) -> (Scenario, Schedule, Recording) {
     let mut sc = Scenario::builtin("interrupted").unwrap();

@@ -5,9 +5,10 @@
 //! instead of 1000.
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
+use dtp_interfaces::Recording;
 use dtp_interfaces::{EeStateRate, Schedule};
 use dtp_scenario::runner::{scenario_machines, Bus};
-use dtp_scenario::{trace_from_lockstep, PlantKind, Recording, Scenario};
+use dtp_scenario::{trace_from_lockstep, PlantKind, Scenario};
 
 fn run(planner_hz: f64, goal_time: f64, ee_state: EeStateRate) -> (Scenario, Recording) {
     let mut sc = Scenario::builtin("interrupted").unwrap();

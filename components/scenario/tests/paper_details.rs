@@ -212,9 +212,9 @@ fn random_computation_time_is_reproducible_and_the_estimate_follows_it() {
 
 /// The machines of `sc` built from `p` (the scenario's own parameters,
 /// changed), run in process; as `dtp_scenario::runner::scenario_machines`.
-fn go_with(sc: &Scenario, p: &dtp_scenario::Params) -> Summary {
+fn go_with(sc: &Scenario, p: &dtp_params::Params) -> Summary {
     use dtp_interfaces::TimeMode;
-    use dtp_scenario::machines;
+    use dtp_params::machines;
     let mode = TimeMode::Sim;
     let nodes: Vec<Box<dyn dtp_interfaces::Machine>> = vec![
         Box::new(machines::planner(p, mode).unwrap()),

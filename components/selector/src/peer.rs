@@ -30,7 +30,7 @@
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
 use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
-use dtp_interfaces::schedule::{secs, us};
+use dtp_interfaces::schedule::{secs, tick_at, us};
 use dtp_interfaces::{
     Action, ActiveGoal, EeState, Event, FaultKind, Horizon, LockState, Machine, Msg, PeerState,
     PlannerStatus, Query, Reference, Reply, Schedule, Service, TimeMode, Timing, Topic,
@@ -222,16 +222,17 @@ impl SelectorMachine {
             self.status_at = Some(now);
             return;
         }
-        let p = us(st.t);
-        let on_grid = (st.t - secs(p)).abs() <= 1e-9 && p.is_multiple_of(self.sched.mpc_us);
         // Runs come for the windows the selector is at (or the planner's
         // backlog, at most its latency ahead).
-        let ahead = self
-            .latest_ee
-            .is_some_and(|e| p > us(e.t) + self.sched.delay_us + 2 * self.sched.mpc_us);
-        if !on_grid || ahead {
+        let p = tick_at(st.t, self.sched.mpc_us).filter(|&p| {
+            self.latest_ee
+                .is_none_or(|e| p <= us(e.t) + self.sched.delay_us + 2 * self.sched.mpc_us)
+        });
+        let Some(p) = p else {
             self.health.dropped(DropReason::OutOfStep);
-        } else if self.consumed.is_some_and(|c| p <= c) {
+            return;
+        };
+        if self.consumed.is_some_and(|c| p <= c) {
             self.health.dropped(DropReason::OutOfOrder);
         } else {
             self.runs.insert(p, (st.horizon_id, st.goal_id));
@@ -252,7 +253,7 @@ impl SelectorMachine {
             return;
         }
         let k = self.sched.step_of(ee.t);
-        let on_grid = (ee.t - k as f64 * self.sched.dt()).abs() <= 1e-9 && ee.t >= 0.0;
+        let on_grid = self.sched.step_at(ee.t).is_some();
         // The next window, a repeat of the last, or the window waited on.
         let expected = match (&self.work, &self.done) {
             (Some(w), _) => k == w.k,

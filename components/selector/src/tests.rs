@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 use super::*;
-use dtp_interfaces::HorizonKind;
+use dtp_interfaces::{HorizonKind, STATE_DIM};
 use proptest::prelude::*;
 
 /// A horizon moving along X at constant speed `v` from `x0` over [t0, t0 + T].
@@ -232,7 +232,7 @@ fn spin(id: u64, t0: f64, big_t: f64, w: f64, origin: [f64; 4]) -> Horizon {
 
 #[test]
 fn the_reference_orientation_follows_the_rotation_plan() {
-    use crate::rotation::{angle_between, exp, mul};
+    use dtp_interfaces::rotation::{angle_between, exp, mul};
     let origin = exp(&[0.3, -0.2, 0.1]);
     let mut s = Selector::new(&SelectorConfig::default(), 12).unwrap();
     // Before a rotation plan: the first measured orientation is held.
@@ -259,7 +259,7 @@ fn the_reference_orientation_follows_the_rotation_plan() {
 
 #[test]
 fn locks_when_the_orientation_error_reaches_theta_max() {
-    use crate::rotation::{angle_between, exp, mul};
+    use dtp_interfaces::rotation::{angle_between, exp, mul};
     let origin = [0.0, 0.0, 0.0, 1.0];
     let cfg = SelectorConfig {
         theta_max: 0.1,

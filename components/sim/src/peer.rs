@@ -29,6 +29,7 @@
 //!   commands.
 
 use dtp_interfaces::health::{DropReason, HealthMonitor, HEALTH_PERIOD};
+use dtp_interfaces::schedule::GRID_TOL;
 use dtp_interfaces::{
     Action, Clock, Disturbance, Event, FaultKind, JointState, Machine, Msg, PeerState, TimeMode,
     Topic, TorqueCommand,
@@ -393,7 +394,7 @@ impl SimMachine {
             self.latest_tau.copy_from_slice(&cmd.tau);
             return;
         }
-        if cmd.seq != self.current.seq || (cmd.t - self.current.t).abs() > 1e-9 {
+        if cmd.seq != self.current.seq || (cmd.t - self.current.t).abs() > GRID_TOL {
             // An answer to another step: a duplicate, or not for us.
             let why = if cmd.seq < self.current.seq {
                 DropReason::OutOfOrder

@@ -12,10 +12,10 @@ use dtp_interfaces::{
     Clock, Drops, Health, Horizon, HorizonKind, JointState, Msg, PeerState, TorqueCommand,
     STATE_DIM,
 };
+use dtp_params::Params;
 use dtp_planner::cases::{self, N};
 use dtp_planner::{HorizonSolver, Weights};
 use dtp_robot::arm6;
-use dtp_scenario::Params;
 use dtp_selector::Selector;
 use dtp_sim::Sim;
 use serde_json::{json, Value};

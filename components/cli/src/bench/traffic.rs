@@ -356,7 +356,8 @@ mod tests {
     use std::collections::{BTreeSet, HashSet};
 
     use dtp_interfaces::{Action, Event, Machine, TimeMode};
-    use dtp_scenario::{machines, Params};
+    use dtp_params::machines;
+    use dtp_params::Params;
     use dtp_sim::peer::SimPeerConfig;
 
     use super::*;

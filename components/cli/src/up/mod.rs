@@ -23,7 +23,8 @@ pub mod secure;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use dtp_scenario::{Params, Scenario};
+use dtp_params::Params;
+use dtp_scenario::Scenario;
 
 pub use launch::{free_ports, wait_alive, Launch, PeerProc, ARM, PEERS};
 pub use observe::{run_peers, RunOptions, RunOutcome, RunRecord, Watch};
@@ -56,7 +57,7 @@ pub struct Args {
     /// With --realtime: for a shared, non-real-time host (a CI VM, a
     /// laptop), whose stalls of up to ~50 ms are then no protective stop:
     /// the watchdogs loosened (torque timeout 60 ms, ...) and a softer wrist
-    /// (25 N·m/rad); README, "Shared hosts". Also with --params. Not for an
+    /// (25 N·m/rad); docs/safety.md, "Shared hosts". Also with --params. Not for an
     /// arm next to people.
     #[arg(long, requires = "realtime")]
     pub shared_host: bool,
@@ -105,28 +106,27 @@ pub struct Args {
     pub credentials: Option<PathBuf>,
     /// Run this command and every peer it launches on CPU N (Linux
     /// affinity, inherited): one arm's peers then pass each message on one
-    /// core, a fifth to a third less CPU on a 2-core VM (README, Performance). For
+    /// core, a fifth to a third less CPU on a 2-core VM (docs/performance.md). For
     /// several arms on one host give each its own CPU.
     #[arg(long, value_name = "N")]
     pub cpu: Option<usize>,
     /// Which EE states the controller publishes: every plant step (1 kHz,
     /// the default) or only those the selector and the planner act on (320
-    /// per second; a fifth less CPU for the arm, README, Performance).
+    /// per second; a fifth less CPU for the arm, docs/performance.md).
     /// Overrides the scenario's `rates.ee_state` (`timing.ee_state` of the
     /// peers' parameters, also with `--params`).
     #[arg(long, value_name = "RATE")]
     pub ee_state: Option<EeStateArg>,
     /// Run the four peers in one process on one zenoh session (`dtp arm`)
     /// instead of four: the same machines, keys and traffic, without a
-    /// thread wake-up or a loopback send between them (README,
-    /// Performance); they then fail together.
+    /// thread wake-up or a loopback send between them (docs/performance.md); they then fail together.
     #[arg(long, conflicts_with_all = ["secure", "sim"])]
     pub one_process: bool,
     /// What this command's observer subscribes to: `everything` (the
     /// summary, trace and plots) or `status` (wall clock: the planner's
     /// status and horizons and the peers' health only, so the arm runs as
     /// with nothing watching its 1 kHz streams; writes `status.json`
-    /// instead, README, Performance).
+    /// instead, docs/performance.md).
     #[arg(
         long,
         value_enum,

@@ -6,10 +6,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use dtp_interfaces::Recording;
 use dtp_interfaces::{EeState, Keys};
+use dtp_params::Params;
 use dtp_peer::observe::{wait_then_announce_linked, Observer, STATUS_ONLY};
 use dtp_peer::session::ZenohArgs;
-use dtp_scenario::{Params, Recording};
 
 use super::launch::{free_ports, Launch, PeerProc, PEERS};
 use super::secure::SecureRun;

@@ -3,8 +3,10 @@
 
 use std::collections::BTreeMap;
 
+use dtp_interfaces::Recording;
 use dtp_interfaces::{EeState, Health, HorizonKind, RunStatus, Schedule};
-use dtp_scenario::{trace_from_lockstep, trace_from_realtime, Params, PlantKind, Recording};
+use dtp_params::Params;
+use dtp_scenario::{trace_from_lockstep, trace_from_realtime, PlantKind};
 use dtp_scenario::{Scenario, Summary};
 use serde::Serialize;
 

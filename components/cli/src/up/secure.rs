@@ -885,7 +885,7 @@ mod tests {
     #[test]
     fn table_covers_every_machine() {
         use dtp_interfaces::Machine;
-        let params = dtp_scenario::Params::default();
+        let params = dtp_params::Params::default();
         let mode = dtp_interfaces::TimeMode::Sim;
         let check = |u: User, publications: &[Topic], services: &[Service]| {
             for t in publications {
@@ -895,18 +895,18 @@ mod tests {
                 assert!(u.serves().contains(s), "{} serves {s:?}", u.name());
             }
         };
-        let m = dtp_scenario::machines::planner(&params, mode).unwrap();
+        let m = dtp_params::machines::planner(&params, mode).unwrap();
         check(User::Planner, m.publications(), m.services());
-        let m = dtp_scenario::machines::selector(&params, mode).unwrap();
+        let m = dtp_params::machines::selector(&params, mode).unwrap();
         check(User::Selector, m.publications(), m.services());
-        let m = dtp_scenario::machines::controller(&params, mode).unwrap();
+        let m = dtp_params::machines::controller(&params, mode).unwrap();
         check(User::Controller, m.publications(), m.services());
         let cfg = dtp_sim::peer::SimPeerConfig {
             mode,
             until: 1.0,
             ..Default::default()
         };
-        let m = dtp_scenario::machines::sim(&params, cfg).unwrap();
+        let m = dtp_params::machines::sim(&params, cfg).unwrap();
         check(User::Sim, m.publications(), m.services());
     }
 

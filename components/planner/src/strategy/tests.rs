@@ -303,7 +303,7 @@ fn a_late_first_run_moves_a_time_optimal_final_time_out() {
 
 // ------------------------------------------------ orientation
 
-use dtp_selector::rotation::{angle_between, exp, log, mul};
+use dtp_interfaces::rotation::{angle_between, exp, log, mul};
 
 fn ee_q(t: f64, p: [f64; 3], q: [f64; 4], w: [f64; 3]) -> EeState {
     EeState {
@@ -453,7 +453,7 @@ fn integrating_the_planned_angular_velocity_gives_the_planned_orientation() {
     };
     let omega = |t: f64| {
         let (phi, dphi) = state(t);
-        dtp_selector::rotation::left_jacobian_mul(&phi, &dphi)
+        dtp_interfaces::rotation::left_jacobian_mul(&phi, &dphi)
     };
     let qdot = |q: [f64; 4], w: [f64; 3]| {
         let d = mul(&[w[0], w[1], w[2], 0.0], &q);

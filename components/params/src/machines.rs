@@ -12,7 +12,7 @@ use dtp_selector::Selector;
 use dtp_sim::peer::{SimMachine, SimPeerConfig};
 use dtp_sim::Sim;
 
-use crate::params::{Params, ParamsError};
+use crate::{Params, ParamsError};
 
 /// Why a machine could not be built (a bad parameter, named).
 #[derive(Debug, thiserror::Error)]

@@ -10,7 +10,7 @@
 //! and a peer alone on its session behaves as with a plain lock: every input
 //! is handled, with its actions performed, before the next one.
 //!
-//! No zenoh here: the shell ([`crate::shell`]) puts its core behind a gate;
+//! No zenoh here: the zenoh shell (`dtp_peer::shell`) puts its driver behind a gate;
 //! the tests below drive one with plain threads.
 
 use std::collections::VecDeque;

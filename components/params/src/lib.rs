@@ -1,7 +1,14 @@
 //! Peer parameters: one typed file shared by the four peers, so their rates
 //! (and hence the lockstep schedule) always agree. Every field has a
 //! documented default; unknown fields are refused; [`Params::validate`]
-//! names the bad field.
+//! names the bad field. [`machines`] builds the four peer machines from
+//! them: the zenoh peers, the in-process runner and the virtual wall clock
+//! all build them there.
+//!
+//! This crate is what a deployed peer links: no plotting, no transport;
+//! TOML and JSON5 files only with the `files` feature (JSON always).
+
+pub mod machines;
 
 use std::path::{Path, PathBuf};
 
@@ -182,23 +189,39 @@ impl Params {
         self
     }
 
-    /// Reads a toml (`.toml`) or json5 (anything else) file and validates it.
+    /// Reads a parameter file and validates it: TOML (`.toml`) or JSON5
+    /// (anything else) with the `files` feature, JSON without it.
     pub fn load(path: &Path) -> Result<Self, ParamsError> {
         let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Read {
             path: path.to_path_buf(),
             source,
         })?;
-        let parse = |msg: String| ParamsError::Parse {
-            path: path.to_path_buf(),
-            msg,
-        };
-        let p: Params = if path.extension().is_some_and(|e| e == "toml") {
-            toml::from_str(&text).map_err(|e| parse(e.to_string()))?
-        } else {
-            json5::from_str(&text).map_err(|e| parse(e.to_string()))?
-        };
+        let p =
+            Params::parse(&text, path.extension().is_some_and(|e| e == "toml")).map_err(|msg| {
+                ParamsError::Parse {
+                    path: path.to_path_buf(),
+                    msg,
+                }
+            })?;
         p.validate()?;
         Ok(p)
+    }
+
+    #[cfg(feature = "files")]
+    fn parse(text: &str, toml: bool) -> Result<Params, String> {
+        if toml {
+            toml::from_str(text).map_err(|e| e.to_string())
+        } else {
+            json5::from_str(text).map_err(|e| e.to_string())
+        }
+    }
+
+    #[cfg(not(feature = "files"))]
+    fn parse(text: &str, toml: bool) -> Result<Params, String> {
+        if toml {
+            return Err("TOML parameter files need dtp-params' `files` feature".into());
+        }
+        serde_json::from_str(text).map_err(|e| e.to_string())
     }
 
     /// Loads `path` or returns the defaults.
@@ -370,25 +393,5 @@ mod tests {
         let p: Params = json5::from_str("{robot: {urdf: '/nonexistent.urdf'}}").unwrap();
         let e = p.robot.load().unwrap_err().to_string();
         assert!(e.starts_with("robot.urdf /nonexistent.urdf"), "{e}");
-    }
-
-    /// `deploy/params/interrupted.json` (the real-time Python test starts
-    /// from it) is the built-in interrupted scenario's parameters as `dtp up`
-    /// writes them (q0 filled in; the URDF path aside).
-    #[test]
-    fn the_shipped_interrupted_params_file_is_the_builtin_scenarios() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../deploy/params/interrupted.json"
-        );
-        let mut file: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-        let mut p = crate::Scenario::builtin("interrupted").unwrap().params();
-        p.sim = p.sim_config(6);
-        let mut want = serde_json::to_value(&p).unwrap();
-        for v in [&mut file, &mut want] {
-            v["robot"].as_object_mut().unwrap().remove("urdf");
-        }
-        assert_eq!(file, want, "regenerate deploy/params/interrupted.json");
     }
 }

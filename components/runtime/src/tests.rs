@@ -1,0 +1,195 @@
+#![allow(clippy::unwrap_used)]
+
+use super::*;
+use dtp_interfaces::{Clock, Drops, Health, LockState, PeerState, Query};
+
+/// A machine that logs every event it gets and answers as told.
+struct Echo {
+    seen: Vec<String>,
+    stamps: Vec<f64>,
+}
+
+impl Machine for Echo {
+    fn name(&self) -> &'static str {
+        "selector"
+    }
+    fn subscriptions(&self) -> &'static [Topic] {
+        &[Topic::Clock, Topic::Lock, Topic::Health]
+    }
+    fn publications(&self) -> &'static [Topic] {
+        &[Topic::Lock, Topic::Health]
+    }
+    fn tick_period(&self) -> Option<f64> {
+        Some(0.01)
+    }
+    fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
+        self.seen.push(format!("{now}:{event:?}"));
+        match event {
+            Event::Start => {
+                out.push(Action::info("started"));
+                out.push(Action::Ask(Service::NewestHorizon));
+                out.push(Action::Publish(Msg::Clock(Clock { t: 0.0 }))); // not its own
+            }
+            Event::Query { id, .. } => out.push(Action::Reply {
+                to: id,
+                reply: Some(Reply::Lock(LockState::default())),
+            }),
+            Event::Tick => out.push(Action::Poll {
+                service: Service::NewestEe,
+                timeout: 0.1,
+            }),
+            Event::Polled(_) => out.push(Action::Ask(Service::NewestLock)),
+            _ => {}
+        }
+    }
+    fn after_tick(&mut self, now: f64, _out: &mut Vec<Action>) {
+        self.stamps.push(now);
+    }
+}
+
+#[derive(Default)]
+struct Io {
+    t: f64,
+    published: Vec<Msg>,
+    replies: Vec<(QueryId, Option<Reply>)>,
+    requests: Vec<Service>,
+    logs: Vec<String>,
+}
+
+impl Transport for Io {
+    fn now(&mut self) -> f64 {
+        self.t += 1.0;
+        self.t
+    }
+    fn publish(&mut self, msg: Msg) {
+        self.published.push(msg);
+    }
+    fn reply(&mut self, to: QueryId, reply: Option<Reply>) {
+        self.replies.push((to, reply));
+    }
+    fn request(&mut self, service: Service, _timeout: f64) {
+        self.requests.push(service);
+    }
+    fn log(&mut self, peer: &'static str, _level: Level, text: String) {
+        self.logs.push(format!("{peer}: {text}"));
+    }
+}
+
+fn driver() -> Driver<Echo> {
+    Driver::new(Echo {
+        seen: Vec::new(),
+        stamps: Vec::new(),
+    })
+}
+
+fn health(peer: &str) -> Msg {
+    Msg::Health(Health {
+        t: 0.0,
+        peer: peer.into(),
+        state: PeerState::Ok,
+        last_fault: None,
+        faults: 0,
+        dropped: Drops::default(),
+        deadlines_missed: 0,
+    })
+}
+
+#[test]
+fn events_before_the_barrier_wait_in_order_and_asks_come_first() {
+    let (mut d, mut io) = (driver(), Io::default());
+    d.input(Event::Message(Msg::Clock(Clock { t: 1.0 })), &mut io);
+    d.input(
+        Event::Query {
+            id: 7,
+            query: Query::NewestLock,
+        },
+        &mut io,
+    );
+    assert!(d.machine().seen.is_empty() && !d.is_open());
+    let asks = d.start(&mut io);
+    assert_eq!(asks, vec![Service::NewestHorizon]);
+    // The start's other actions are performed; a publication outside the
+    // machine's own is refused.
+    assert_eq!(io.logs[0], "selector: started");
+    assert!(
+        io.logs[1].contains("no publisher for Clock"),
+        "{:?}",
+        io.logs
+    );
+    assert!(io.published.is_empty());
+    d.answer(Reply::Lock(LockState::default()), &mut io);
+    d.open(&mut io);
+    assert!(d.is_open());
+    let kinds: Vec<&str> = d
+        .machine()
+        .seen
+        .iter()
+        .map(|s| s.split(':').nth(1).unwrap())
+        .collect();
+    assert_eq!(
+        kinds,
+        [
+            "Start",
+            "Answer(Lock(LockState { t",
+            "Message(Clock(Clock { t",
+            "Query { id"
+        ]
+    );
+    assert_eq!(io.replies.len(), 1);
+    assert_eq!(io.replies[0].0, 7);
+}
+
+#[test]
+fn a_machine_never_hears_itself() {
+    let (mut d, mut io) = (driver(), Io::default());
+    d.start(&mut io);
+    d.open(&mut io);
+    let n = d.machine().seen.len();
+    d.input(Event::Message(health("selector")), &mut io);
+    d.input(Event::Message(Msg::Lock(LockState::default())), &mut io);
+    assert_eq!(
+        d.machine().seen.len(),
+        n,
+        "its own health and lock are dropped"
+    );
+    d.input(Event::Message(health("planner")), &mut io);
+    d.input(Event::Message(Msg::Clock(Clock { t: 2.0 })), &mut io);
+    assert_eq!(d.machine().seen.len(), n + 2);
+}
+
+#[test]
+fn ticks_and_polls_are_stamped_after_their_actions_and_asks_outside_start_refused() {
+    let (mut d, mut io) = (driver(), Io::default());
+    d.start(&mut io);
+    d.open(&mut io);
+    d.tick(&mut io);
+    assert_eq!(io.requests, vec![Service::NewestEe]);
+    // Handled at one reading of the clock, stamped at the next.
+    let handled: f64 = d
+        .machine()
+        .seen
+        .last()
+        .unwrap()
+        .split(':')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(d.machine().stamps, vec![handled + 1.0]);
+    d.polled(Service::NewestEe, &mut io);
+    assert_eq!(d.machine().stamps.len(), 2);
+    assert!(io.logs.last().unwrap().contains("outside start ignored"));
+    assert!(io.requests.len() == 1, "an Ask is not a request");
+}
+
+#[test]
+fn the_pacer_skips_ticks_more_than_a_period_late() {
+    let mut p = Pacer::new(100, 10);
+    assert_eq!(p.due(), 100);
+    assert_eq!(p.ticked(101), 110); // on time
+    assert_eq!(p.ticked(125), 125); // 5 late: at once, the grid kept
+    assert_eq!(p.ticked(125), 130);
+    assert_eq!(p.ticked(160), 160); // 20 late: at once, the grid restarts
+    assert_eq!(p.ticked(160), 170);
+    assert_eq!(ns(0.001), 1_000_000);
+}
