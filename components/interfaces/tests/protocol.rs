@@ -25,6 +25,7 @@ fn docs_write_the_current_schema_version() {
         "deploy/README.md",
         "components/pysim/README.md",
         "components/record/README.md",
+        "docs/protocol.md",
     ];
     let mut found = 0;
     for doc in docs {
