@@ -150,8 +150,9 @@ impl Bus {
     /// Starts every node in order (each start's asks answered, then its
     /// barrier opened), then delivers messages until none is left;
     /// `on_joint` sees the time of every joint state. The bus never ticks:
-    /// in lockstep a tick changes nothing of a run but health reports
-    /// (`tests/lockstep_ticks.rs`).
+    /// in lockstep a machine's timer only reports health and resends what
+    /// a lost message would need, so the zenoh peers, which tick, equal
+    /// this bus bit for bit (`tests/zenoh_loopback.rs`).
     pub fn run(&mut self, mut on_joint: impl FnMut(f64)) {
         for i in 0..self.nodes.len() {
             let mut asks = Vec::new();
