@@ -22,6 +22,9 @@ fi
 cargo fmt --all -- --check
 cargo build --release --workspace --bins
 cargo clippy --release --workspace --all-targets -- -D warnings
+# dtp-params as a deployed peer links it: without its `files` feature
+# (JSON parameter files only; the workspace build always has the feature).
+cargo check --release -p dtp-params --no-default-features
 # `cargo install` as a user would, reusing this build (tests/installed_binary.rs).
 cargo install --quiet --path components/cli --root target/dtp-install --target-dir target --force
 cargo test --release --workspace --no-fail-fast

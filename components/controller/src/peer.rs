@@ -551,19 +551,17 @@ impl ControllerMachine {
             }
             return;
         }
-        let on_grid = tick_at(r.t, self.sched.sel_us);
-        let t_us = us(r.t);
+        // Ahead of the step by more than the selector can be (its ticks come
+        // a window ahead at most): not for this run.
+        let ahead = self.last_ee.is_some_and(|e| r.t > e.t + 1.0);
+        let Some(t_us) = tick_at(r.t, self.sched.sel_us).filter(|_| !ahead) else {
+            self.health.dropped(DropReason::OutOfStep);
+            return;
+        };
         let passed = self
             .answered
             .as_ref()
             .is_some_and(|a| t_us < self.sched.reference_tick_of_step(a.seq));
-        // Ahead of the step by more than the selector can be (its ticks come
-        // a window ahead at most): not for this run.
-        let ahead = self.last_ee.is_some_and(|e| r.t > e.t + 1.0);
-        if on_grid.is_none() || ahead {
-            self.health.dropped(DropReason::OutOfStep);
-            return;
-        }
         if passed {
             self.health.dropped(DropReason::OutOfOrder);
             return;

@@ -335,6 +335,41 @@ impl Params {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use dtp_interfaces::{Machine, TimeMode, Topic};
+
+    /// The runtime drops as a machine's own echo every message on a topic
+    /// it publishes (health: by the peer's name). That is right only while
+    /// every topic but health has one publisher among the four machines,
+    /// on either clock.
+    #[test]
+    fn every_topic_but_health_has_one_publisher() {
+        let p = Params::default();
+        for mode in [TimeMode::Sim, TimeMode::Wall] {
+            let sim = dtp_sim::peer::SimPeerConfig {
+                mode,
+                ..Default::default()
+            };
+            let ms: Vec<Box<dyn Machine>> = vec![
+                Box::new(machines::planner(&p, mode).unwrap()),
+                Box::new(machines::selector(&p, mode).unwrap()),
+                Box::new(machines::controller(&p, mode).unwrap()),
+                Box::new(machines::sim(&p, sim).unwrap()),
+            ];
+            for t in Topic::ALL.into_iter().filter(|&t| t != Topic::Health) {
+                let by: Vec<&str> = ms
+                    .iter()
+                    .filter(|m| m.publications().contains(&t))
+                    .map(|m| m.name())
+                    .collect();
+                assert!(by.len() <= 1, "{mode:?}: {t:?} published by {by:?}");
+            }
+            let all: Vec<Topic> = ms.iter().flat_map(|m| m.publications()).copied().collect();
+            assert!(
+                all.contains(&Topic::Health) && all.len() >= 8,
+                "{mode:?}: {all:?}"
+            );
+        }
+    }
 
     #[test]
     fn defaults_are_valid_and_round_trip() {

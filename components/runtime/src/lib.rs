@@ -73,14 +73,6 @@ impl<M: Machine> Driver<M> {
         &self.machine
     }
 
-    pub fn machine_mut(&mut self) -> &mut M {
-        &mut self.machine
-    }
-
-    pub fn into_machine(self) -> M {
-        self.machine
-    }
-
     /// The code of the machine's `Exit`, once it asked for one.
     pub fn exited(&self) -> Option<i32> {
         self.exit

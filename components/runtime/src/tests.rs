@@ -3,10 +3,23 @@
 use super::*;
 use dtp_interfaces::{Clock, Drops, Health, LockState, PeerState, Query};
 
-/// A machine that logs every event it gets and answers as told.
+/// A machine that keeps every event it gets (its kind and `now`) and
+/// answers as told.
 struct Echo {
-    seen: Vec<String>,
+    seen: Vec<(&'static str, f64)>,
     stamps: Vec<f64>,
+}
+
+fn kind(e: &Event) -> &'static str {
+    match e {
+        Event::Start => "start",
+        Event::Message(_) => "message",
+        Event::Query { .. } => "query",
+        Event::Answer(_) => "answer",
+        Event::Polled(_) => "polled",
+        Event::Tick => "tick",
+        Event::Malformed(_) => "malformed",
+    }
 }
 
 impl Machine for Echo {
@@ -23,7 +36,7 @@ impl Machine for Echo {
         Some(0.01)
     }
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
-        self.seen.push(format!("{now}:{event:?}"));
+        self.seen.push((kind(&event), now));
         match event {
             Event::Start => {
                 out.push(Action::info("started"));
@@ -120,21 +133,8 @@ fn events_before_the_barrier_wait_in_order_and_asks_come_first() {
     d.answer(Reply::Lock(LockState::default()), &mut io);
     d.open(&mut io);
     assert!(d.is_open());
-    let kinds: Vec<&str> = d
-        .machine()
-        .seen
-        .iter()
-        .map(|s| s.split(':').nth(1).unwrap())
-        .collect();
-    assert_eq!(
-        kinds,
-        [
-            "Start",
-            "Answer(Lock(LockState { t",
-            "Message(Clock(Clock { t",
-            "Query { id"
-        ]
-    );
+    let kinds: Vec<&str> = d.machine().seen.iter().map(|s| s.0).collect();
+    assert_eq!(kinds, ["start", "answer", "message", "query"]);
     assert_eq!(io.replies.len(), 1);
     assert_eq!(io.replies[0].0, 7);
 }
@@ -165,16 +165,7 @@ fn ticks_and_polls_are_stamped_after_their_actions_and_asks_outside_start_refuse
     d.tick(&mut io);
     assert_eq!(io.requests, vec![Service::NewestEe]);
     // Handled at one reading of the clock, stamped at the next.
-    let handled: f64 = d
-        .machine()
-        .seen
-        .last()
-        .unwrap()
-        .split(':')
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let handled = d.machine().seen.last().unwrap().1;
     assert_eq!(d.machine().stamps, vec![handled + 1.0]);
     d.polled(Service::NewestEe, &mut io);
     assert_eq!(d.machine().stamps.len(), 2);
