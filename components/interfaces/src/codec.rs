@@ -897,7 +897,7 @@ const DROP_FIELDS: &[Field] = &[
     f(
         "out_of_order",
         Ty::U64,
-        "older than what the peer has, or a duplicate",
+        "older than what the peer has (a copy of a message already taken is no drop)",
     ),
     f("refused", Ty::U64, "well formed but refused"),
 ];

@@ -495,7 +495,8 @@ pub struct Drops {
     /// Lockstep: a time or `seq` that cannot belong to the current step
     /// (ahead of the clock, behind the window, off the schedule's grid).
     pub out_of_step: u64,
-    /// Older than what the peer already has, or a duplicate.
+    /// Older than what the peer already has. (A copy of a message already
+    /// taken — a re-send, a duplicate delivery — is no drop: nothing is lost.)
     pub out_of_order: u64,
     /// Well formed but refused (a reference too far away, a torque of the
     /// wrong size, a horizon for another goal, a stale input).

@@ -226,6 +226,8 @@ class State:
         self.core = core
         self.current = core.state
         self.last_progress = time.monotonic()
+        # Lockstep: the command the last step was taken on.
+        self.taken = None
         self.until = until
         self.latest_tau = [0.0] * core.model.dof
         self.disturbances = list(disturbances)
@@ -279,11 +281,14 @@ class State:
                 # Only a command answering a recent joint state of ours, on time.
                 self.watchdog.on_torque(arrived, cmd, self.offset)
                 return
+            if cmd == self.taken:
+                return  # a copy of the command already stepped on: nothing lost
             if cmd["seq"] != self.current.seq or abs(cmd["t"] - self.current.t) > 1e-9:
-                # An answer to another step: a duplicate, or not for us.
+                # An answer to another step: an older one, or not for us.
                 self.health.drop("out_of_order" if cmd["seq"] < self.current.seq else "out_of_step")
                 return
             if self.step(cmd["tau"]):
+                self.taken = cmd
                 self.publish()
 
     def wall_tick(self):

@@ -192,7 +192,10 @@ impl SelectorMachine {
     fn on_horizon(&mut self, now: f64, h: Horizon, out: &mut Vec<Action>) {
         if self.lockstep() {
             let c = self.horizons.entry(h.id).or_default();
-            if c.len() < PER_ID && !c.contains(&h) {
+            if c.contains(&h) {
+                // A copy of one kept (the planner's re-send or the
+                // transport's duplicate): nothing lost.
+            } else if c.len() < PER_ID {
                 c.push(h);
             } else {
                 self.health.dropped(DropReason::Refused);

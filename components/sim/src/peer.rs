@@ -186,6 +186,9 @@ pub struct SimMachine {
     /// Joint state to answer (lockstep) / last published (real time).
     current: JointState,
     last_progress: f64,
+    /// Lockstep: the command the last step was taken on (a copy of it is
+    /// the controller's re-send or the transport's duplicate: nothing lost).
+    taken: Option<TorqueCommand>,
     latest_tau: Vec<f64>,
     disturbances: Vec<Disturbance>,
     /// Active time minus simulator time (real time only).
@@ -245,6 +248,7 @@ impl SimMachine {
             core,
             cfg,
             last_progress: 0.0,
+            taken: None,
             latest_tau: vec![0.0; dof],
             disturbances: disturbances.to_vec(),
             offset: 0.0,
@@ -394,8 +398,11 @@ impl SimMachine {
             self.latest_tau.copy_from_slice(&cmd.tau);
             return;
         }
+        if self.taken.as_ref() == Some(&cmd) {
+            return; // a copy of the command already stepped on
+        }
         if cmd.seq != self.current.seq || (cmd.t - self.current.t).abs() > GRID_TOL {
-            // An answer to another step: a duplicate, or not for us.
+            // An answer to another step: an older one, or not for us.
             let why = if cmd.seq < self.current.seq {
                 DropReason::OutOfOrder
             } else {
@@ -405,6 +412,7 @@ impl SimMachine {
             return;
         }
         if self.step(now, &cmd.tau, out) {
+            self.taken = Some(cmd);
             self.publish(now, out);
         }
     }

@@ -141,6 +141,10 @@ fn a_tick_waits_for_the_planner_outcome_it_must_see_in_any_order() {
         let r = refs(&feed(&mut m, b));
         assert_eq!(r.len(), 1, "the tick ran");
         assert_eq!(r[0].horizon_id, 1, "with the horizon adopted");
+        // A copy of the horizon (a re-send, a duplicate delivery) changes
+        // nothing and is no drop.
+        assert!(feed(&mut m, Msg::Horizon(horizon(1, 0.03))).is_empty());
+        assert_eq!(m.health.report(0.0).dropped.total(), 0);
         // An EE state of a later window while nothing is missing: runs.
         assert!(feed(&mut m, Msg::EeState(ee(16))).is_empty());
         assert!(feed(&mut m, Msg::EeState(ee(17))).is_empty());

@@ -63,9 +63,15 @@ fn lockstep_publishes_state_zero_then_steps_on_each_answer_only() {
     let mut truth = core();
     let want = truth.step(&[1.0; 6]).expect("step").clone();
     assert_eq!(js, vec![want]);
-    // A duplicate answer to step 0, or an answer to a future step: ignored.
+    // A copy of the answer to step 0 (a re-send, a duplicate delivery):
+    // ignored and no drop; another answer to step 0 or one to a future
+    // step: ignored and counted.
+    let drops = |m: &SimMachine| m.health.report(0.0).dropped;
     assert!(joints(&handle(&mut m, 0.0, Event::Message(torque(0, 1.0)))).is_empty());
+    assert_eq!(drops(&m).total(), 0);
+    assert!(joints(&handle(&mut m, 0.0, Event::Message(torque(0, 2.0)))).is_empty());
     assert!(joints(&handle(&mut m, 0.0, Event::Message(torque(7, 1.0)))).is_empty());
+    assert_eq!((drops(&m).out_of_order, drops(&m).out_of_step), (1, 1));
     assert_eq!(m.core().state().seq, 1);
 }
 
