@@ -8,7 +8,7 @@ use std::process::Command;
 
 /// Each workspace crate's layer; a crate may depend only on crates of a
 /// lower layer (dev-dependencies aside: a test may use anything).
-const LAYERS: [(&str, u8); 13] = [
+const LAYERS: [(&str, u8); 14] = [
     ("dtp-interfaces", 0),
     ("dtp-robot", 0),
     ("dtp-planner", 1),
@@ -21,7 +21,8 @@ const LAYERS: [(&str, u8); 13] = [
     ("dtp-scenario", 3),
     ("dtp-record", 4),
     ("dtp", 5),
-    ("dtp-system-tests", 6),
+    ("dtp-bench", 6),
+    ("dtp-system-tests", 7),
 ];
 
 fn cargo(args: &[&str]) -> String {

@@ -1,8 +1,8 @@
-"""Python anchors of `dtp bench`: the same work through the tools a user would
+"""Python anchors of `dtp-bench`: the same work through the tools a user would
 otherwise pick, timed in the same run as dtp's own figures.
 
 Reads one JSON job (a file path as the only argument), prints one JSON object.
-The job, written by `dtp bench`:
+The job, written by `dtp-bench`:
 
 - ``qp_sets``: ``[{"name", "horizons": [[axis QP × 3], …]}]``: every horizon
   as the three per-axis QPs dtp's planner builds (``HorizonSolver::export_qps``:

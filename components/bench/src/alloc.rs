@@ -1,7 +1,7 @@
-//! Counting allocations for `dtp bench`'s codec rows: a global allocator
+//! Counting allocations for `dtp-bench`'s codec rows: a global allocator
 //! that forwards to the system one and, only while counting is switched on,
-//! adds one per allocation (and reallocation). The `dtp` binary installs it
-//! (`main.rs`); switched off, it costs one relaxed atomic load per call.
+//! adds one per allocation (and reallocation). The `dtp-bench` binary installs
+//! it (`main.rs`); switched off, it costs one relaxed atomic load per call.
 
 #![allow(unsafe_code)] // implementing `GlobalAlloc` is unsafe by definition
 

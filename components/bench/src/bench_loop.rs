@@ -1,4 +1,4 @@
-//! `dtp bench-loop`: latency of the 1 kHz loop over zenoh, with the peers
+//! `dtp-bench loop`: latency of the 1 kHz loop over zenoh, with the peers
 //! running. This process plays the simulator (the `dtp-sim` core, paced on
 //! the wall clock every `dt`); the controller, selector and planner run as
 //! separate `dtp` processes in real-time mode on loopback, with a goal so the
@@ -18,7 +18,7 @@ use dtp_peer::zenoh::sample::Locality;
 use dtp_planner::peer::ScheduledGoal;
 use dtp_sim::Sim;
 
-use crate::up::{free_ports, wait_alive, PeerProc};
+use dtp::up::{free_ports, wait_alive, PeerProc};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -47,7 +47,7 @@ pub struct LoopStats {
     pub missed: usize,
     pub missed_share: f64,
     pub peers: Vec<String>,
-    /// Every round trip measured, µs (for `dtp bench`).
+    /// Every round trip measured, µs (for the bench table).
     #[serde(skip)]
     pub rtts_us: Vec<f64>,
     /// Sizes of the joint state and torque payloads, bytes.
@@ -65,7 +65,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 pub fn run(a: Args) -> i32 {
     dtp_peer::init_log();
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        eprintln!("dtp bench-loop: --seconds: must be a finite number > 0");
+        eprintln!("dtp-bench loop: --seconds: must be a finite number > 0");
         return 2;
     }
     match bench(&a) {
@@ -87,7 +87,7 @@ pub fn run(a: Args) -> i32 {
             0
         }
         Err(e) => {
-            eprintln!("dtp bench-loop: {e:#}");
+            eprintln!("dtp-bench loop: {e:#}");
             1
         }
     }
@@ -113,7 +113,7 @@ pub fn bench(a: &Args) -> anyhow::Result<LoopStats> {
         vec!["planner", "selector", "controller"]
     };
     let ports = free_ports(peers.len() + 1);
-    let exe = std::env::current_exe()?;
+    let exe = crate::dtp_exe()?;
     let epoch = dtp_peer::wall_now(0.0);
     let mut procs = Vec::new();
     for (i, name) in peers.iter().enumerate() {

@@ -13,7 +13,7 @@ use anyhow::Context;
 use serde_json::{json, Value};
 
 use super::stats::{Row, Stats};
-use crate::up::{ARM, PEERS};
+use dtp::up::{ARM, PEERS};
 
 /// USER_HZ; 100 on Linux.
 const TICKS: f64 = 100.0;
@@ -35,12 +35,10 @@ fn role(pid: u32) -> Option<String> {
         .split(|b| *b == 0)
         .map(|a| String::from_utf8_lossy(a).into_owned())
         .collect();
-    let sub = args.get(1)?;
-    if sub == "bench" {
-        if let Some(i) = args.iter().position(|a| a == "--traffic-role") {
-            return args.get(i + 1).cloned();
-        }
+    if let Some(i) = args.iter().position(|a| a == "--traffic-role") {
+        return args.get(i + 1).cloned();
     }
+    let sub = args.get(1)?;
     Some(if PEERS.contains(&sub.as_str()) || sub == ARM {
         sub.clone()
     } else {
@@ -85,12 +83,22 @@ impl Knobs {
     }
 }
 
-/// `dtp up` arguments of one arm on the wall clock (with `bare_zenoh`, the
-/// `dtp bench` arguments of its traffic's observer instead).
+/// `dtp up` of one arm on the wall clock (with `bare_zenoh`, this
+/// binary as its traffic's observer instead).
+fn up_command(robot: &str, out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Command> {
+    let mut c = Command::new(if k.bare_zenoh {
+        std::env::current_exe().context("current_exe")?
+    } else {
+        crate::dtp_exe()?
+    });
+    c.args(up_args(robot, out, seconds, k));
+    Ok(c)
+}
+
+/// The arguments of [`up_command`].
 fn up_args(robot: &str, out: &Path, seconds: f64, k: Knobs) -> Vec<String> {
     if k.bare_zenoh {
         return vec![
-            "bench".into(),
             "--traffic-seconds".into(),
             format!("{seconds}"),
             "--work".into(),
@@ -257,10 +265,8 @@ fn rows_for(out: &Path, seconds: f64, k: Knobs) -> Vec<Row> {
 }
 
 fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
-    let exe = std::env::current_exe()?;
     let roles = k.roles();
-    let mut child = Command::new(&exe)
-        .args(up_args("bench", &out.join("cpu"), seconds, k))
+    let mut child = up_command("bench", &out.join("cpu"), seconds, k)?
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -405,9 +411,9 @@ fn measure(out: &Path, seconds: f64, k: Knobs) -> anyhow::Result<Vec<Row>> {
 /// stopping at the first that fails.
 pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: Knobs) -> Vec<Row> {
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
-    let exe = match std::env::current_exe() {
+    let exe = match crate::dtp_exe() {
         Ok(e) => e,
-        Err(e) => return vec![Row::new("arms.carried", "arms", "arms").skip(e.to_string())],
+        Err(e) => return vec![Row::new("arms.carried", "arms", "arms").skip(format!("{e:#}"))],
     };
     let mut carried = 0;
     let mut tried = Vec::new();

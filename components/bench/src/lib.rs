@@ -1,5 +1,8 @@
-//! `dtp bench`: every hot path side by side with the tool a user would
-//! otherwise pick, in one run, one table and one `bench.json` (issue 10).
+//! `dtp-bench`: every hot path side by side with the tool a user would
+//! otherwise pick, in one run, one table and one `bench.json`; and
+//! `dtp-bench loop`, the 1 kHz loop over zenoh ([`bench_loop`]). A binary
+//! of its own beside `dtp` (which it runs for the peers and `dtp up`), so
+//! the product binary carries neither its code nor its counting allocator.
 //! Every figure is p50 / p99 / max, every comparison a ratio of two rows
 //! measured in the same run. Measurement code lives here, not in the cores:
 //! it calls their public APIs.
@@ -16,11 +19,12 @@
 //!   and of the same traffic through zenoh alone ([`traffic`]), its floor;
 //! - `arms`: how many arms run side by side (slow; not in `--quick`).
 //!
-//! Python anchors run `components/cli/bench/anchors.py` (embedded, written to
+//! Python anchors run `components/bench/anchors.py` (embedded, written to
 //! the output folder) with `--python` or `./.venv/bin/python`; nothing is
 //! installed. A row without numbers says why (`skipped`).
 
 pub mod alloc;
+pub mod bench_loop;
 pub mod codec;
 pub mod cores;
 pub mod cpu;
@@ -37,7 +41,19 @@ use serde_json::{json, Value};
 use stats::Row;
 
 /// The anchors' script, shipped in the binary.
-const ANCHORS_PY: &str = include_str!("../../bench/anchors.py");
+const ANCHORS_PY: &str = include_str!("../anchors.py");
+
+/// The `dtp` binary beside this one: the peers and `dtp up` the rows run.
+pub fn dtp_exe() -> anyhow::Result<PathBuf> {
+    let me = std::env::current_exe().context("current_exe")?;
+    let dtp = me.with_file_name("dtp");
+    anyhow::ensure!(
+        dtp.is_file(),
+        "dtp-bench runs the dtp binary installed beside it, and {} is missing",
+        dtp.display()
+    );
+    Ok(dtp)
+}
 
 /// Row groups, in table order.
 pub const GROUPS: [&str; 6] = ["horizon", "cores", "codec", "loop", "cpu", "arms"];
@@ -104,7 +120,7 @@ pub fn run(a: Args) -> i32 {
         return match net::echo(p, a.echo_reply_bytes) {
             Ok(()) => 0,
             Err(e) => {
-                eprintln!("dtp bench --echo-listen: {e:#}");
+                eprintln!("dtp-bench --echo-listen: {e:#}");
                 1
             }
         };
@@ -118,7 +134,7 @@ pub fn run(a: Args) -> i32 {
         return match r {
             Ok(()) => 0,
             Err(e) => {
-                eprintln!("dtp bench (traffic): {e:#}");
+                eprintln!("dtp-bench (traffic): {e:#}");
                 1
             }
         };
@@ -130,7 +146,7 @@ pub fn run(a: Args) -> i32 {
     };
     if let Some(g) = groups.iter().find(|g| !GROUPS.contains(&g.as_str())) {
         eprintln!(
-            "dtp bench: --rows: unknown group {g} (one of {})",
+            "dtp-bench: --rows: unknown group {g} (one of {})",
             GROUPS.join(", ")
         );
         return 2;
@@ -138,7 +154,7 @@ pub fn run(a: Args) -> i32 {
     match bench(&a, &groups) {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("dtp bench: {e:#}");
+            eprintln!("dtp-bench: {e:#}");
             1
         }
     }
@@ -229,7 +245,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
     let mut skipped_groups = Vec::new();
 
     if on("horizon") {
-        eprintln!("dtp bench: horizon solves…");
+        eprintln!("dtp-bench: horizon solves…");
         let sets = horizon::sets();
         let sizes = if q {
             horizon::Sizes {
@@ -252,7 +268,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
         job["qp_passes"] = json!(passes);
         job["cold_passes"] = json!(cold);
         job["cvxpy_passes"] = json!(cvx);
-        eprintln!("dtp bench: the same QPs in Python…");
+        eprintln!("dtp-bench: the same QPs in Python…");
         let ans = anchors(&py, &work, &job);
         rows.extend(horizon::anchor_rows(
             &sets,
@@ -261,7 +277,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
     }
     let mut msgs = Vec::new();
     if on("cores") || on("codec") {
-        eprintln!("dtp bench: cores…");
+        eprintln!("dtp-bench: cores…");
         let m = cores::measure(if q { 3000 } else { 20000 })?;
         if on("cores") {
             let job = cores::job(&work, &m, if q { 5000 } else { 50000 })?;
@@ -273,22 +289,22 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
         msgs = m.msgs;
     }
     if on("codec") {
-        eprintln!("dtp bench: codec…");
+        eprintln!("dtp-bench: codec…");
         rows.extend(codec::rows(&msgs, if q { 2000 } else { 20000 }));
     }
     if on("loop") {
-        eprintln!("dtp bench: the 1 kHz loop over zenoh, and the bare ping-pong…");
+        eprintln!("dtp-bench: the 1 kHz loop over zenoh, and the bare ping-pong…");
         rows.extend(net::rows(&work.join("net"), if q { 3.0 } else { 10.0 }));
     }
     if on("cpu") {
-        eprintln!("dtp bench: CPU of dtp up --realtime…");
+        eprintln!("dtp-bench: CPU of dtp up --realtime…");
         rows.extend(cpu::rows(&work, if q { 4.0 } else { 10.0 }));
     }
     if on("arms") {
         if q {
             skipped_groups.push(json!({"group": "arms", "reason": "not in --quick"}));
         } else {
-            eprintln!("dtp bench: arms side by side…");
+            eprintln!("dtp-bench: arms side by side…");
             rows.extend(cpu::arms_rows(
                 &work.join("arms"),
                 &match (a.arms.is_empty(), a.one_process, a.watch_status) {
@@ -318,7 +334,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
     }
     let doc = json!({
         "schema": 1,
-        "command": "dtp bench",
+        "command": "dtp-bench",
         "quick": q,
         "groups": groups,
         "python": py.as_ref().map(|p| p.display().to_string()).unwrap_or_default(),
@@ -330,7 +346,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
     print!("{}", table(&doc, &rows));
     std::fs::write(&a.out, serde_json::to_string_pretty(&doc)?)
         .with_context(|| a.out.display().to_string())?;
-    eprintln!("dtp bench: wrote {}", a.out.display());
+    eprintln!("dtp-bench: wrote {}", a.out.display());
     Ok(())
 }
 

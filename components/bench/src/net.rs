@@ -1,4 +1,4 @@
-//! The 1 kHz loop over zenoh (`dtp bench-loop`'s measurement: this process
+//! The 1 kHz loop over zenoh (`dtp-bench loop`'s measurement: this process
 //! plays the sim, the controller, selector and planner are live peer
 //! processes) against its transport floor: a bare zenoh ping-pong, paced the
 //! same way, with the same payload sizes, between this process and one echo
@@ -19,7 +19,7 @@ use zenoh::Wait;
 
 use super::stats::Row;
 use crate::bench_loop;
-use crate::up::{free_ports, PeerProc};
+use dtp::up::{free_ports, PeerProc};
 
 const PING: &str = "dtp/bench/ping";
 const PONG: &str = "dtp/bench/pong";
@@ -36,7 +36,7 @@ fn publisher(
         .map_err(|e| anyhow::anyhow!("declaring a publisher on {key}: {e}"))
 }
 
-/// The echo process (`dtp bench --echo-listen PORT --echo-reply-bytes N`):
+/// The echo process (`dtp-bench --echo-listen PORT --echo-reply-bytes N`):
 /// answers every ping with N bytes until its stdin closes.
 pub fn echo(listen: u16, reply_bytes: usize) -> anyhow::Result<()> {
     let s = ZenohArgs::loopback(Some(listen), &[]).open()?;
@@ -49,7 +49,7 @@ pub fn echo(listen: u16, reply_bytes: usize) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the ping subscriber: {e}"))?;
-    // Until `dtp bench` closes our stdin.
+    // Until `dtp-bench` closes our stdin.
     let mut sink = Vec::new();
     let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
     Ok(())
@@ -74,7 +74,7 @@ fn ping_pong(
         "--echo-reply-bytes".into(),
         pong_bytes.to_string(),
     ];
-    let mut echo = PeerProc::spawn(&exe, "bench", &args, &out.join("echo.log"))?;
+    let mut echo = PeerProc::spawn_program(&exe, &[], "echo", &args, &out.join("echo.log"))?;
     let s = ZenohArgs::loopback(Some(ports[1]), &ports[..1]).open()?;
     let ping = publisher(&s, PING)?;
     let (tx, rx) = mpsc::channel::<Instant>();

@@ -1,7 +1,7 @@
 //! The arm's traffic through zenoh alone: the CPU floor under the CPU rows.
 //!
-//! Four processes (`dtp bench --traffic-role <peer>`) and an observer
-//! (`dtp bench --traffic-observer`, which starts them, as `dtp up` starts
+//! Four processes (`dtp-bench --traffic-role <peer>`) and an observer
+//! (`dtp-bench --traffic-observer`, which starts them, as `dtp up` starts
 //! the peers) declare on their sessions what the four peers and `dtp up`
 //! declare on the wall clock with the defaults, and send what the peers
 //! send, when they send it, with payloads of the sizes the peers' messages
@@ -47,7 +47,7 @@ use dtp_peer::session::ZenohArgs;
 use dtp_peer::zenoh::sample::Locality;
 use dtp_peer::zenoh::Wait;
 
-use crate::up::{free_ports, wait_alive, PeerProc, PEERS};
+use dtp::up::{free_ports, wait_alive, PeerProc, PEERS};
 
 /// Payload sizes, bytes: the means of a `dtp up --realtime --scenario
 /// interrupted --record` run of the arm (read from its MCAP file).
@@ -175,7 +175,7 @@ fn session(own: usize, ports: &[u16]) -> anyhow::Result<dtp_peer::zenoh::Session
     Ok(ZenohArgs::loopback(Some(ports[own]), &others).open()?)
 }
 
-/// One peer's traffic (`dtp bench --traffic-role NAME --traffic-ports …`),
+/// One peer's traffic (`dtp-bench --traffic-role NAME --traffic-ports …`),
 /// until its stdin closes.
 pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
     let r = role(name).with_context(|| format!("no traffic role {name:?}"))?;
@@ -280,7 +280,7 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The observer (`dtp bench --traffic-observer --traffic-seconds S`): starts
+/// The observer (`dtp-bench --traffic-observer --traffic-seconds S`): starts
 /// the four roles on a full mesh, waits until they are alive, counts what it
 /// receives for `seconds`, stops them and writes the rates per topic
 /// (messages a second) to `out/traffic.json`.
@@ -295,9 +295,10 @@ pub fn observer(out: &Path, seconds: f64) -> anyhow::Result<()> {
         .join(",");
     let mut procs = Vec::new();
     for p in PEERS {
-        procs.push(PeerProc::spawn(
+        procs.push(PeerProc::spawn_program(
             &exe,
-            "bench",
+            &[],
+            p,
             &[
                 "--traffic-role".into(),
                 p.to_string(),

@@ -1,9 +1,9 @@
 //! Allocations on the 1 kHz path: decoding (and cloning) a joint state or a
 //! torque command of up to 8 joints allocates nothing, an EE state neither.
-//! Counted by `dtp bench`'s counting allocator, installed in this test
+//! Counted by `dtp-bench`'s counting allocator, installed in this test
 //! binary (one test: no other thread allocates meanwhile).
 
-use dtp::bench::alloc::{count, Counting};
+use dtp_bench::alloc::{count, Counting};
 use dtp_interfaces::{codec, EeState, JointState, JointVec, TorqueCommand};
 
 #[global_allocator]

@@ -1,4 +1,4 @@
-//! `dtp bench --quick` as a user runs it: the JSON it writes has the
+//! `dtp-bench --quick` as a user runs it: the JSON it writes has the
 //! documented structure, every row either has numbers or says why not, and
 //! every ratio is finite. No timing is asserted: performance is measured by
 //! the command, not timed by tests.
@@ -16,8 +16,8 @@ fn quick_bench_writes_a_complete_table() {
     let _ = std::fs::remove_dir_all(&work);
     std::fs::create_dir_all(&work).unwrap();
     let out = work.join("bench.json");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dtp"));
-    cmd.args(["bench", "--quick", "--out"])
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dtp-bench"));
+    cmd.args(["--quick", "--out"])
         .arg(&out)
         .arg("--work")
         .arg(work.join("work"));
@@ -30,7 +30,7 @@ fn quick_bench_writes_a_complete_table() {
     }
     let o = cmd.output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "dtp bench failed:\n{stderr}");
+    assert!(o.status.success(), "dtp-bench failed:\n{stderr}");
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(
         table.contains("| row | unit | p50 | p99 | max |"),

@@ -3,8 +3,6 @@
 //! (`dtp planner|selector|controller|sim`) are `dtp_peer`'s. Exit codes: 0
 //! success, 1 runtime failure, 2 bad input.
 
-pub mod bench;
-pub mod bench_loop;
 pub mod goal;
 pub mod interfaces_cmd;
 pub mod plan_cmd;
@@ -57,10 +55,6 @@ pub enum Command {
     Interfaces(crate::interfaces_cmd::Args),
     /// The health of a running system: each peer's state, last fault, drops.
     Status(status::Args),
-    /// Every hot path against the tools a user would otherwise pick: one table, bench.json.
-    Bench(crate::bench::Args),
-    /// Measure the 1 kHz sim -> controller -> sim loop over zenoh.
-    BenchLoop(crate::bench_loop::Args),
     /// Record a running system into an MCAP file (until Ctrl-C or --until).
     Record(crate::record_cmd::Args),
     /// Summary, trace and plots of a recording (as `dtp up` writes them).
@@ -86,8 +80,6 @@ pub fn dispatch(cli: Cli) -> i32 {
         Command::Goal(a) => goal::run(a),
         Command::Interfaces(a) => interfaces_cmd::run(a),
         Command::Status(a) => status::run(a),
-        Command::Bench(a) => bench::run(a),
-        Command::BenchLoop(a) => bench_loop::run(a),
         Command::Record(a) => record_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
         Command::Replay(a) => replay_cmd::run(a),

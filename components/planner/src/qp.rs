@@ -1092,7 +1092,7 @@ impl HorizonSolver {
 
     /// The QPs Clarabel solves for `pb`, one per axis, exactly as this solver
     /// builds them (scaled units, see the module docs), for solving the same
-    /// problems elsewhere (`dtp bench` feeds them to Clarabel's and cvxpy's
+    /// problems elsewhere (`dtp-bench` feeds them to Clarabel's and cvxpy's
     /// Python APIs). The solution's first N+1 entries times
     /// [`ExportedQp::u_scale`] are the axis' jerks in physical units.
     pub fn export_qps(&mut self, pb: &HorizonProblem) -> Result<[ExportedQp; 3], QpError> {
