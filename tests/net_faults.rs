@@ -1,5 +1,4 @@
-//! Network faults between two hosts, on the wall clock (issue 9, "Tests",
-//! last bullet). The four peers are started by hand (`dtp planner|selector|
+//! Network faults between two hosts, on the wall clock. The four peers are started by hand (`dtp planner|selector|
 //! controller|sim` with zenoh flags, `--time wall`, one `--epoch`) in two
 //! network namespaces joined by a veth pair (`dtp_system_tests::netns`);
 //! every peer listens on its host's address, the others connect to it
@@ -23,10 +22,12 @@
 //! - controller–sim link cut for 0.5 s: protective stop for the torque
 //!   timeout, at rest within 50 ms of it, drift ≤ 0.02 rad, resumes on the
 //!   fresh stream after the heal (tip speed ≤ 0.25 m/s), reaches the target;
-//! - a short sweep of loss (‰ per direction, both directions) and one-way
-//!   delay on the controller–sim path, printed as a table: the clean points
-//!   complete, every point completes or ends safe (stopped or at rest, tip
-//!   speed ≤ 0.25 m/s, finite torques).
+//! - packet loss (‰ per direction, both directions) and the proxy's
+//!   one-way delay on the controller–sim path, printed as a table: the
+//!   clean points complete, every point completes or ends safe (stopped or
+//!   at rest, tip speed ≤ 0.25 m/s, finite torques); the delays in between
+//!   and message loss are swept in virtual time
+//!   (components/scenario/tests/wall_link.rs).
 //!
 //! The runs use the shared-host parameters (`Params::shared_host`: torque
 //! timeout 60 ms, 60 of 100 commands may be missing, a softer wrist, ...),
@@ -961,15 +962,14 @@ fn loss_and_delay_on_the_controller_sim_path_complete_or_end_safe() {
     // With the shared-host watchdogs (a CI VM's stalls are not the link's),
     // and 2 ms with the defaults: every command then misses the 3 ms
     // deadline, whatever the host.
+    // The delays in between and message loss are swept in virtual time
+    // (components/scenario/tests/wall_link.rs); here what only a real link
+    // shows: TCP under packet loss, and the proxy's delay.
     let points = [
         (Condition::Loss(0), false),
-        (Condition::Loss(5), false),
         (Condition::Loss(10), false),
         (Condition::Loss(20), false),
         (Condition::Delay(0), false),
-        (Condition::Delay(1), false),
-        (Condition::Delay(2), false),
-        (Condition::Delay(5), false),
         (Condition::Delay(2), true),
     ];
     let outcomes: Vec<Outcome> = points
@@ -1020,10 +1020,10 @@ fn loss_and_delay_on_the_controller_sim_path_complete_or_end_safe() {
         }
     }
     assert!(outcomes[0].completed.is_some(), "the clean direct path");
-    assert!(outcomes[4].completed.is_some(), "the proxy without delay");
+    assert!(outcomes[3].completed.is_some(), "the proxy without delay");
     // 4 ms round trip against the default 3 ms deadline: no command is
     // ever on time, the arm never leaves its start hold.
-    let d = &outcomes[8];
+    let d = &outcomes[4];
     assert!(
         d.completed.is_none() && d.ends == PeerState::Stopped && d.at_rest && d.stops == 0,
         "{}: completed {:?}, ends {:?}, at rest {}, {} stops",

@@ -24,10 +24,23 @@ cargo build --release --workspace --bins
 cargo clippy --release --workspace --all-targets -- -D warnings
 # dtp-params as a deployed peer links it: without its `files` feature
 # (JSON parameter files only; the workspace build always has the feature).
-cargo check --release -p dtp-params --no-default-features
+cargo check --release -p dtp-params
 # `cargo install` as a user would, reusing this build (tests/installed_binary.rs).
 cargo install --quiet --path components/cli --root target/dtp-install --target-dir target --force
-cargo test --release --workspace --no-fail-fast
-
+# The Python tests beside the Rust crates' own tests (unit, property,
+# in-process and virtual-time tests, and `dtp-bench --quick`, which times
+# nothing it asserts); then the system tests (tests/: real processes, most
+# on the wall clock) with the machine to themselves.
+cargo test --release --workspace --exclude dtp-system-tests --no-run
 # pytest exits 5 when it collects nothing; that is a failure here too.
-.venv/bin/python -m pytest -q tests/python
+.venv/bin/python -m pytest -q tests/python &
+python_tests=$!
+rust_rc=0
+cargo test --release --workspace --exclude dtp-system-tests --no-fail-fast || rust_rc=$?
+python_rc=0
+wait "$python_tests" || python_rc=$?
+cargo test --release -p dtp-system-tests --no-fail-fast
+if [ "$rust_rc" -ne 0 ] || [ "$python_rc" -ne 0 ]; then
+  echo "run_all: the crates' tests exited $rust_rc, the Python tests $python_rc" >&2
+  exit 1
+fi

@@ -13,8 +13,8 @@
 //!   every queryable.
 //!
 //! In lockstep the outcome is bit-identical to the same run without
-//! `--secure` and without attackers; on the wall clock it is the same within
-//! run-to-run noise. The operator's own goal and push (allowed) take effect,
+//! `--secure` and without attackers; on the wall clock it is the same as the
+//! unattacked run on the virtual wall clock within run-to-run noise. The operator's own goal and push (allowed) take effect,
 //! which shows that the same puts would reach the peers if the access
 //! control let them.
 
@@ -32,6 +32,8 @@ use std::time::{Duration, Instant};
 
 use dtp_interfaces::{codec, Disturbance, DisturbanceKind, Goal, Keys};
 use dtp_peer::zenoh::{self, Wait};
+use dtp_scenario::wall::{self, Conditions};
+use dtp_scenario::{summarize, Scenario};
 use serde_json::Value;
 
 /// The tests of this file take turns: the wall-clock comparison must not
@@ -510,12 +512,16 @@ fn lockstep_attackers_change_nothing() {
 #[test]
 fn wall_clock_attackers_change_nothing() {
     let _turn = one_at_a_time();
-    let plain = Up::start("secure-plain-rt", "interrupted", false, true, &[])
-        .finish(Duration::from_secs(180));
+    // The run unattacked: the same four wall-clock machines and parameters
+    // on the virtual wall clock of an unloaded host (`dtp_scenario::wall`).
+    let sc = Scenario::builtin("interrupted").unwrap();
+    let (trace, _) =
+        wall::run_with(&sc, &sc.params().shared_host(), Conditions::default()).unwrap();
+    let plain = serde_json::to_value(summarize(&trace)).unwrap();
     let (secure, seen) = attacked_run("secure-attacked-rt", "interrupted", true);
     // On the wall clock the sim publishes no clock.
     assert_observer_saw(&seen, &MAIN_KEYS[..7]);
-    let (a, b) = (&plain.summary, &secure.summary);
+    let (a, b) = (&plain, &secure.summary);
     eprintln!("plain:  {a}\nsecure: {b}");
     assert_eq!(a["reached"], Value::Bool(true));
     assert_eq!(b["reached"], Value::Bool(true));
@@ -533,11 +539,11 @@ fn wall_clock_attackers_change_nothing() {
             assert_eq!(h["dropped"][why], 0, "the {peer} dropped {why} messages");
         }
     }
-    // Plain wall-clock runs alone complete at 17.2–19.5 s here (three or
-    // four locked MPC runs, depending on where the hold falls). The three
-    // attacking threads load this host too; when that costs the sim
-    // protective stops (reported in the summary), each stop holds the arm
-    // and the motion completes later, as it should.
+    // Real wall-clock runs complete within a second or two of the virtual
+    // one (three or four locked MPC runs, depending on where the hold
+    // falls). The three attacking threads load this host too; when that
+    // costs the sim protective stops (reported in the summary), each stop
+    // holds the arm and the motion completes later, as it should.
     let stops = |v: &Value| v["faults"]["sim"]["faults"].as_u64().unwrap_or(0);
     let dt = f(b, "completion_time_s") - f(a, "completion_time_s");
     let extra_stops = stops(b).saturating_sub(stops(a));

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from dtp_pysim import codec
+from dtp_pysim import codec, peer
 from dtp_pysim.keys import KeyError_, Keys
 
 V = codec.protocol().schema_version  # the version this build speaks
@@ -160,6 +160,24 @@ def test_a_schema_the_decoder_does_not_understand_is_refused(tmp_path, raw, edit
     with pytest.raises(codec.ProtocolError) as e:
         load_modified(tmp_path, raw)
     assert needle in str(e.value)
+
+
+def test_the_sims_keys_come_from_the_topology(tmp_path, raw):
+    """The Python sim subscribes and publishes what the Rust sim machine's
+    manifest says (the file's topology), on each clock."""
+    proto = codec.protocol()
+    for lockstep in (True, False):
+        role = proto.role("sim", lockstep)
+        assert sorted(role["publishes"]) == sorted(peer.PUBLISHES)
+        assert sorted(role["subscribes"]) == ["disturbance", "torque"]
+        assert role["serves"] == [] and role["asks"] == []
+        assert [proto.payload(k) for k in role["subscribes"]] == ["TorqueCommand", "Disturbance"]
+    del raw["topology"]["sim"]["wall"]["subscribes"]
+    with pytest.raises(codec.ProtocolError, match="topology.sim.wall"):
+        load_modified(tmp_path, raw).role("sim", False)
+    del raw["topology"]
+    with pytest.raises(codec.ProtocolError, match="`topology` missing"):
+        load_modified(tmp_path, raw)
 
 
 def test_a_missing_protocol_file_is_one_clear_line(tmp_path):

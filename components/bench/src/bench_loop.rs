@@ -6,6 +6,7 @@
 //! round trip joint state → controller → torque, and counts a deadline miss
 //! when the torque is not back before the next step is due.
 
+use dtp_interfaces::PeerId;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -108,9 +109,11 @@ pub fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let params_path = a.out.join("params.json");
     std::fs::write(&params_path, serde_json::to_string_pretty(&params)?)?;
     let peers: Vec<&str> = if a.controller_only {
-        vec!["controller"]
+        vec![PeerId::Controller.name()]
     } else {
-        vec!["planner", "selector", "controller"]
+        [PeerId::Planner, PeerId::Selector, PeerId::Controller]
+            .map(PeerId::name)
+            .to_vec()
     };
     let ports = free_ports(peers.len() + 1);
     let exe = crate::dtp_exe()?;
@@ -139,7 +142,13 @@ pub fn bench(a: &Args) -> anyhow::Result<LoopStats> {
     let model = params.robot.load()?;
     let dof = model.dof();
     let mut sim = Sim::new(&params.sim_config(dof), model)?;
-    let js_out = publisher(&session, &keys, Topic::JointState, "sim", false)?;
+    let js_out = publisher(
+        &session,
+        &keys,
+        Topic::JointState,
+        PeerId::Sim.name(),
+        false,
+    )?;
     let (tx, rx) = mpsc::channel::<(TorqueCommand, Instant)>();
     let _sub = subscribe(&session, &keys, Topic::Torque, Locality::Remote, move |m| {
         if let Some(Msg::Torque(m)) = m {

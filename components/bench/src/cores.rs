@@ -8,6 +8,7 @@
 
 use anyhow::Context;
 use dtp_controller::Controller;
+use dtp_interfaces::PeerId;
 use dtp_interfaces::{
     Clock, Drops, Health, Horizon, HorizonKind, JointState, Msg, PeerState, TorqueCommand,
     STATE_DIM,
@@ -126,7 +127,7 @@ pub fn measure(steps: usize) -> anyhow::Result<Measured> {
         Msg::Horizon(horizon),
         Msg::Health(Health {
             t: js.t,
-            peer: "controller".into(),
+            peer: PeerId::Controller.name().into(),
             state: PeerState::default(),
             last_fault: None,
             faults: 0,

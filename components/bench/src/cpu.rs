@@ -4,6 +4,7 @@
 //! simulated second is the share of one core). The figures are over sliding
 //! 1 s windows after a 1 s warm-up; `dtp up` itself is the observer. And the arms count: N such runs side by side.
 
+use dtp_interfaces::PeerId;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -447,7 +448,7 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: K
                 // force (that needs the 1 kHz streams): no protective stop
                 // stands in for it.
                 let st = stdout.and_then(|o| serde_json::from_slice::<Value>(&o).ok());
-                let sim = st.as_ref().map(|s| &s["health"]["sim"]);
+                let sim = st.as_ref().map(|s| &s["health"][PeerId::Sim.name()]);
                 let missed = sim.and_then(|h| h["deadlines_missed"].as_f64());
                 let stops = sim.and_then(|h| h["faults"].as_u64());
                 let reached = st.as_ref().is_some_and(|s| s["reached"] == true);
@@ -463,7 +464,10 @@ pub fn arms_rows(out: &Path, counts: &[usize], seconds: f64, pin: bool, knobs: K
             let run = stdout.and_then(|o| serde_json::from_slice::<dtp_scenario::Summary>(&o).ok());
             match run {
                 Some(s) => {
-                    let missed = s.faults.get("sim").map_or(0, |h| h.deadlines_missed);
+                    let missed = s
+                        .faults
+                        .get(PeerId::Sim.name())
+                        .map_or(0, |h| h.deadlines_missed);
                     let share = missed as f64 / (seconds * 1000.0);
                     let pass = s.reached && share < 0.01 && s.max_interaction_force_n <= 60.0;
                     ok &= pass;

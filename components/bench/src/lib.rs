@@ -294,7 +294,7 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
     }
     if on("loop") {
         eprintln!("dtp-bench: the 1 kHz loop over zenoh, and the bare ping-pong…");
-        rows.extend(net::rows(&work.join("net"), if q { 3.0 } else { 10.0 }));
+        rows.extend(net::rows(&work.join("net"), if q { 2.0 } else { 10.0 }));
     }
     if on("cpu") {
         eprintln!("dtp-bench: CPU of dtp up --realtime…");

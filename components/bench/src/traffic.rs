@@ -9,8 +9,9 @@
 //! is what the arm's message pattern costs in zenoh and the kernel on this
 //! host, and the CPU rows' difference to it is dtp's own.
 //!
-//! The pattern, from the machines' `subscriptions`, `publications`,
-//! `services` and `tick_period` with the default parameters:
+//! The pattern: what each role subscribes and serves and its timer are its
+//! machine's manifest on the wall clock with the default parameters; when
+//! it puts what is written here:
 //! - sim: a 1 ms timer (the shell's pacing: absolute deadlines, sleep) puts
 //!   the joint state; subscribes the torque and the disturbance;
 //! - controller: puts the torque and the EE state from its joint-state
@@ -40,7 +41,7 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use dtp_interfaces::{Keys, Service, Topic};
+use dtp_interfaces::{Keys, Manifest, PeerId, Service, TimeMode, Topic};
 use dtp_peer::link::{publisher, ready_token};
 use dtp_peer::observe::RECORDED;
 use dtp_peer::session::ZenohArgs;
@@ -74,19 +75,15 @@ fn payload(t: Topic) -> Vec<u8> {
     vec![b' '; n]
 }
 
-/// What one role does (module docs).
+/// What one role does (module docs): its machine's manifest on the wall
+/// clock with the default parameters (what it subscribes and serves, its
+/// timer), and when it puts what.
 struct Role {
-    name: &'static str,
-    /// Timer period, s.
-    period: f64,
+    m: Manifest,
     /// Put at every tick.
     on_tick: &'static [Topic],
     /// Put from the callback of each message on this topic.
     reply_to: Option<(Topic, &'static [Topic])>,
-    /// Subscribed, nothing done.
-    listens: &'static [Topic],
-    /// Queryables, each answered with this topic's payload.
-    services: &'static [(Service, Topic)],
     /// At every tick, polls these services together and puts `on_polled`
     /// once all answered.
     polls: &'static [Service],
@@ -94,6 +91,10 @@ struct Role {
 }
 
 impl Role {
+    fn name(&self) -> &'static str {
+        self.m.peer.name()
+    }
+
     /// Every topic it puts.
     fn publications(&self) -> impl Iterator<Item = Topic> + '_ {
         self.on_tick
@@ -103,64 +104,68 @@ impl Role {
             .chain(&[Topic::Health])
             .copied()
     }
+
+    /// Subscribed, nothing done.
+    fn listens(&self) -> impl Iterator<Item = Topic> + '_ {
+        let reply = self.reply_to.map(|(t, _)| t);
+        self.m
+            .subscribes
+            .iter()
+            .copied()
+            .filter(move |t| Some(*t) != reply)
+    }
+
+    /// Queryables, each answered with the payload of the topic on the same
+    /// key (a goal with a planner status's).
+    fn services(&self) -> impl Iterator<Item = (Service, Topic)> + '_ {
+        self.m.serves.iter().map(|s| {
+            let t = Topic::ALL.into_iter().find(|t| t.name() == s.name());
+            (*s, t.unwrap_or(Topic::PlannerStatus))
+        })
+    }
+
+    /// Timer period, s.
+    fn period(&self) -> f64 {
+        self.m.tick_period.unwrap_or(1.0)
+    }
 }
 
 fn role(name: &str) -> Option<Role> {
+    let peer = PeerId::from_name(name)?;
+    let m = dtp_params::machines::manifests(&dtp_params::Params::default(), TimeMode::Wall)
+        .ok()?
+        .into_iter()
+        .find(|m| m.peer == peer)?;
     let none: &[Topic] = &[];
-    Some(match name {
-        "sim" => Role {
-            name: "sim",
-            period: 0.001,
+    Some(match peer {
+        PeerId::Sim => Role {
+            m,
             on_tick: &[Topic::JointState],
             reply_to: None,
-            listens: &[Topic::Torque, Topic::Disturbance],
-            services: &[],
             polls: &[],
             on_polled: none,
         },
-        "controller" => Role {
-            name: "controller",
-            period: 0.025,
+        PeerId::Controller => Role {
+            m,
             on_tick: none,
             reply_to: Some((Topic::JointState, &[Topic::Torque, Topic::EeState])),
-            listens: &[Topic::Reference, Topic::Health],
-            services: &[(Service::NewestEe, Topic::EeState)],
             polls: &[],
             on_polled: none,
         },
-        "selector" => Role {
-            name: "selector",
-            period: 1.0 / 320.0,
+        PeerId::Selector => Role {
+            m,
             on_tick: &[Topic::Lock, Topic::Reference],
             reply_to: None,
-            listens: &[
-                Topic::Horizon,
-                Topic::PlannerStatus,
-                Topic::EeState,
-                Topic::GoalActive,
-                Topic::Health,
-            ],
-            services: &[
-                (Service::NewestLock, Topic::Lock),
-                (Service::ActiveGoal, Topic::PlannerStatus),
-            ],
             polls: &[],
             on_polled: none,
         },
-        "planner" => Role {
-            name: "planner",
-            period: 0.2,
+        PeerId::Planner => Role {
+            m,
             on_tick: none,
             reply_to: None,
-            listens: none,
-            services: &[
-                (Service::Goal, Topic::PlannerStatus),
-                (Service::NewestHorizon, Topic::Horizon),
-            ],
             polls: &[Service::NewestEe, Service::NewestLock],
             on_polled: &[Topic::Horizon, Topic::PlannerStatus],
         },
-        _ => return None,
     })
 }
 
@@ -194,7 +199,7 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
     let s = session(i, ports)?;
     let mut pubs = BTreeMap::new();
     for t in r.publications() {
-        pubs.insert(t, (publisher(&s, &keys, t, r.name, true)?, payload(t)));
+        pubs.insert(t, (publisher(&s, &keys, t, r.name(), true)?, payload(t)));
     }
     let pubs = Arc::new(pubs);
     let put =
@@ -205,7 +210,7 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
             }
         };
     let mut subs = Vec::new();
-    for t in r.listens {
+    for t in r.listens() {
         subs.push(
             s.declare_subscriber(t.key(&keys))
                 .allowed_origin(Locality::Remote)
@@ -225,9 +230,9 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
         );
     }
     let mut queryables = Vec::new();
-    for (svc, t) in r.services {
+    for (svc, t) in r.services() {
         let key = svc.key(&keys);
-        let bytes = payload(*t);
+        let bytes = payload(t);
         queryables.push(
             s.declare_queryable(key.clone())
                 .callback(move |q| {
@@ -237,10 +242,10 @@ pub fn peer(name: &str, ports: &[u16]) -> anyhow::Result<()> {
                 .map_err(|e| anyhow::anyhow!("declaring a queryable: {e}"))?,
         );
     }
-    let _token = ready_token(&s, &keys, r.name)?;
+    let _token = ready_token(&s, &keys, r.name())?;
     let stop = dtp_peer::shell::Stop::new(true);
-    let period = Duration::from_secs_f64(r.period);
-    let health_every = (HEALTH_PERIOD / r.period - 1e-9).ceil().max(1.0) as u64;
+    let period = Duration::from_secs_f64(r.period());
+    let health_every = (HEALTH_PERIOD / r.period() - 1e-9).ceil().max(1.0) as u64;
     let (tx, rx) = mpsc::channel::<()>();
     let mut next = Instant::now();
     let mut k: u64 = 0;
@@ -354,77 +359,43 @@ pub fn observer(out: &Path, seconds: f64) -> anyhow::Result<()> {
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
-    use std::collections::{BTreeSet, HashSet};
+    use std::collections::BTreeSet;
 
-    use dtp_interfaces::{Action, Event, Machine, TimeMode};
+    use dtp_interfaces::{Action, Event, Machine};
     use dtp_params::machines;
     use dtp_params::Params;
-    use dtp_sim::peer::SimPeerConfig;
 
     use super::*;
 
-    fn declared(m: &dyn Machine) -> (BTreeSet<Topic>, BTreeSet<Topic>, HashSet<Service>, f64) {
-        (
-            m.subscriptions().iter().copied().collect(),
-            m.publications().iter().copied().collect(),
-            m.services().iter().copied().collect(),
-            m.tick_period().unwrap(),
-        )
-    }
-
-    /// The twin declares what the peers' machines declare on the wall clock
-    /// with the default parameters, and ticks at their periods: a machine
-    /// that subscribes, publishes or ticks differently fails here, so the
-    /// floor keeps following the arm it is the floor of.
+    /// The twin puts what the peers' machines publish on the wall clock
+    /// with the default parameters (what it leaves out is sent on events
+    /// only or in lockstep only), and polls what they ask.
     #[test]
-    fn each_role_declares_and_ticks_as_its_machine_does() {
+    fn each_role_puts_and_polls_as_its_machine_does() {
         let p = Params::default();
         let wall = TimeMode::Wall;
-        let sim = machines::sim(
-            &p,
-            SimPeerConfig {
-                mode: wall,
-                ..SimPeerConfig::default()
-            },
-        )
-        .unwrap();
-        let planner = machines::planner(&p, wall).unwrap();
-        let selector = machines::selector(&p, wall).unwrap();
-        let controller = machines::controller(&p, wall).unwrap();
-        let all: [&dyn Machine; 4] = [&planner, &selector, &controller, &sim];
-        for m in all {
-            let r = role(m.name()).unwrap();
-            let (subs, pubs, services, period) = declared(m);
-            let twin_subs: BTreeSet<Topic> = r
-                .listens
-                .iter()
-                .copied()
-                .chain(r.reply_to.map(|(t, _)| t))
-                .collect();
-            assert_eq!(twin_subs, subs, "{}: subscriptions", m.name());
+        for m in machines::manifests(&p, wall).unwrap() {
+            let r = role(m.peer.name()).unwrap();
+            assert_eq!(r.m, m);
             let twin_pubs: BTreeSet<Topic> = r.publications().collect();
-            // What the twin leaves out is sent on events only (a new goal)
-            // or in lockstep only (the sim's clock).
+            let pubs: BTreeSet<Topic> = m.publishes.iter().copied().collect();
             let event_only: BTreeSet<Topic> = pubs.difference(&twin_pubs).copied().collect();
             assert!(
                 twin_pubs.is_subset(&pubs),
                 "{}: {twin_pubs:?} vs {pubs:?}",
-                m.name()
+                m.peer
             );
             assert!(
                 event_only
                     .iter()
                     .all(|t| matches!(t, Topic::GoalActive | Topic::Clock)),
                 "{}: not sent by the twin: {event_only:?}",
-                m.name()
+                m.peer
             );
-            let twin_services: HashSet<Service> = r.services.iter().map(|(s, _)| *s).collect();
-            assert_eq!(twin_services, services, "{}: services", m.name());
-            assert!(
-                (r.period - period).abs() < 1e-12,
-                "{}: {period} s",
-                m.name()
-            );
+            assert!(r.polls.iter().all(|s| m.asks.contains(s)), "{}", m.peer);
+            if let Some((t, _)) = r.reply_to {
+                assert!(m.subscribes.contains(&t), "{}", m.peer);
+            }
         }
         for period in [
             p.safety.planner.health_period,
@@ -436,7 +407,7 @@ mod tests {
         }
         // The planner's machine polls, at a tick on the wall clock, what
         // the twin's planner polls.
-        let mut planner = planner;
+        let mut planner = machines::planner(&p, wall).unwrap();
         let mut out = Vec::new();
         planner.handle(0.0, Event::Start, &mut out);
         out.clear();

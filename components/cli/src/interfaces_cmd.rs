@@ -1,5 +1,6 @@
 //! `dtp interfaces`: the wire protocol, machine-readable (`--json`) or as a
-//! table for people.
+//! table for people. Who publishes, subscribes, serves and asks what comes
+//! from the peers' manifests with the default parameters.
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -18,8 +19,15 @@ pub fn run(a: Args) -> i32 {
             return 2;
         }
     };
+    let topology = match dtp_params::machines::topology(&dtp_params::Params::default()) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("dtp interfaces: {e}");
+            return 1;
+        }
+    };
     if a.json {
-        let d = dtp_interfaces::codec::describe(&keys);
+        let d = dtp_interfaces::codec::describe(&keys, &topology);
         println!("{}", serde_json::to_string_pretty(&d).unwrap_or_default());
         return 0;
     }
@@ -32,7 +40,7 @@ pub fn run(a: Args) -> i32 {
         "{:<28} {:<11} {:<40} {:<36} {:<26} payload",
         "key", "kind", "publisher", "subscribers", "rate"
     );
-    for k in keys.describe() {
+    for k in keys.describe(&topology) {
         let payload = match k.reply {
             Some(r) => format!("{} -> {r}", k.payload),
             None => k.payload.to_string(),
@@ -43,4 +51,23 @@ pub fn run(a: Args) -> i32 {
         );
     }
     0
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use dtp_interfaces::{codec::describe, Keys};
+
+    /// `protocol.json` (what other languages load: the Python simulator
+    /// does) is exactly what `dtp interfaces --json` prints.
+    #[test]
+    fn protocol_file_is_current() {
+        let text = include_str!("../../interfaces/protocol.json");
+        let t = dtp_params::machines::topology(&dtp_params::Params::default()).unwrap();
+        let want = serde_json::to_string_pretty(&describe(&Keys::default(), &t)).unwrap();
+        assert!(
+            text.trim_end() == want,
+            "components/interfaces/protocol.json is stale: run `dtp interfaces --json > components/interfaces/protocol.json`"
+        );
+    }
 }

@@ -60,6 +60,7 @@ use dtp_interfaces::{
     Action, EeState, Event, FaultKind, JointState, JointVec, Machine, Msg, PeerState, Query,
     Reference, Reply, Schedule, Service, TimeMode, Timing, Topic, TorqueCommand,
 };
+use dtp_interfaces::{Manifest, PeerId};
 use serde::{Deserialize, Serialize};
 
 use crate::{Controller, MomentumObserver};
@@ -218,7 +219,7 @@ impl ControllerMachine {
             arm_stopped: false,
             sim_stop: String::new(),
             tau: vec![0.0; dof],
-            health: HealthMonitor::new("controller", safety.health_period),
+            health: HealthMonitor::new(PeerId::Controller, safety.health_period),
             observer: None,
             observed_t: None,
             computed_t: None,
@@ -601,42 +602,33 @@ impl ControllerMachine {
 }
 
 impl Machine for ControllerMachine {
-    fn name(&self) -> &'static str {
-        "controller"
-    }
-
-    fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::JointState, Topic::Reference, Topic::Health]
-    }
-
-    fn publications(&self) -> &'static [Topic] {
-        &[Topic::Torque, Topic::EeState, Topic::Health]
-    }
-
-    fn services(&self) -> &'static [Service] {
-        &[Service::NewestEe]
+    fn manifest(&self) -> Manifest {
+        Manifest {
+            peer: PeerId::Controller,
+            subscribes: &[Topic::JointState, Topic::Reference, Topic::Health],
+            publishes: &[Topic::Torque, Topic::EeState, Topic::Health],
+            serves: &[Service::NewestEe],
+            asks: &[],
+            tick_period: Some(if self.lockstep() {
+                self.safety.health_period
+            } else {
+                self.safety
+                    .joint_state_timeout
+                    .min(self.safety.health_period)
+                    / 2.0
+            }),
+        }
     }
 
     fn drop_when_congested(&self) -> bool {
         !self.lockstep()
     }
 
-    fn tick_period(&self) -> Option<f64> {
-        Some(if self.lockstep() {
-            self.safety.health_period
-        } else {
-            self.safety
-                .joint_state_timeout
-                .min(self.safety.health_period)
-                / 2.0
-        })
-    }
-
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
         match event {
             Event::Message(Msg::JointState(js)) => self.on_joint(now, js, out),
             Event::Message(Msg::Reference(r)) => self.on_reference(now, r, out),
-            Event::Message(Msg::Health(h)) if h.peer == "sim" && !self.lockstep() => {
+            Event::Message(Msg::Health(h)) if h.peer == PeerId::Sim.name() && !self.lockstep() => {
                 self.arm_stopped = h.state == PeerState::Stopped;
                 if let (true, Some(f)) = (self.arm_stopped, &h.last_fault) {
                     self.sim_stop.clone_from(&f.detail);

@@ -1029,9 +1029,8 @@ pub fn json_schema<M: Message>() -> Value {
     s
 }
 
-/// Machine-readable description of the protocol: schema version, encoding,
-/// every key and a JSON Schema per message. `dtp interfaces --json` prints it.
-pub fn describe(keys: &crate::keys::Keys) -> Value {
+/// A JSON Schema per message type, by name.
+pub fn message_schemas() -> Map<String, Value> {
     let mut messages = Map::new();
     fn add<M: Message>(m: &mut Map<String, Value>) {
         m.insert(M::NAME.into(), json_schema::<M>());
@@ -1049,12 +1048,22 @@ pub fn describe(keys: &crate::keys::Keys) -> Value {
     add::<Clock>(&mut messages);
     add::<PlannerStatus>(&mut messages);
     add::<Health>(&mut messages);
+    messages
+}
+
+/// Machine-readable description of the protocol: schema version, encoding,
+/// every key with who publishes and subscribes it, the peers' manifests on
+/// both clocks (`topology`), and a JSON Schema per message. `dtp interfaces
+/// --json` prints it (with the default parameters' manifests).
+pub fn describe(keys: &crate::keys::Keys, topology: &crate::topology::Topology) -> Value {
+    let messages = message_schemas();
     serde_json::json!({
         "schema_version": SCHEMA_VERSION,
         "schema_field": SCHEMA_FIELD,
         "encoding": ENCODING,
         "key_base": keys.to_string(),
-        "keys": keys.describe(),
+        "keys": keys.describe(topology),
+        "topology": topology.to_json(),
         "messages": messages,
     })
 }

@@ -4,6 +4,7 @@
 
 use crate::machine::{Action, Msg};
 use crate::msg::{Drops, Fault, FaultKind, Health, PeerState};
+use crate::topology::PeerId;
 
 /// Why a message was dropped (see [`Drops`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -33,9 +34,9 @@ pub struct HealthMonitor {
 }
 
 impl HealthMonitor {
-    pub fn new(peer: &'static str, period: f64) -> Self {
+    pub fn new(peer: PeerId, period: f64) -> Self {
         HealthMonitor {
-            peer,
+            peer: peer.name(),
             period,
             state: PeerState::Ok,
             active: None,
@@ -190,7 +191,7 @@ mod tests {
 
     #[test]
     fn reports_periodically_and_at_once_on_a_change() {
-        let mut m = HealthMonitor::new("sim", 0.5);
+        let mut m = HealthMonitor::new(PeerId::Sim, 0.5);
         let mut out = Vec::new();
         m.publish_if_due(0.0, 0.0, &mut out);
         m.publish_if_due(0.2, 0.2, &mut out);

@@ -6,6 +6,9 @@
 
 use std::fmt;
 
+use crate::machine::{Service, Topic};
+use crate::topology::Topology;
+
 /// Default first chunk of every key.
 pub const DEFAULT_PREFIX: &str = "dtp";
 /// Default robot name.
@@ -88,8 +91,8 @@ pub struct KeyInfo {
     pub key: String,
     /// `"put"` (publish/subscribe) or `"query"` (queryable, get/reply).
     pub kind: &'static str,
-    pub publisher: &'static str,
-    pub subscribers: &'static str,
+    pub publisher: String,
+    pub subscribers: String,
     pub rate: &'static str,
     /// Message type of the payload (of the query payload for queries).
     pub payload: &'static str,
@@ -225,113 +228,103 @@ impl Keys {
         self.k("**")
     }
 
-    /// Every key with its publisher, subscribers, rate and payload.
-    pub fn describe(&self) -> Vec<KeyInfo> {
-        let put = |name, key, publisher, subscribers, rate, payload| KeyInfo {
-            name,
-            key,
+    /// Every key with its publisher, subscribers, rate and payload: the
+    /// peers' from their manifests (`topology`), the tools' and people's
+    /// named beside them.
+    pub fn describe(&self, topology: &Topology) -> Vec<KeyInfo> {
+        let join = |parts: [String; 2]| {
+            parts
+                .into_iter()
+                .filter(|p| !p.is_empty())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let queryable = |t: Topic| {
+            Service::ALL
+                .into_iter()
+                .filter(|s| *s != Service::Goal && s.name() == t.name())
+                .map(|s| {
+                    format!(
+                        " (also queryable: {}, asked by {})",
+                        topology.servers(s),
+                        topology.askers(s)
+                    )
+                })
+                .collect::<String>()
+        };
+        let put = |t: Topic, also_pub: &str, also_sub: &str, rate, payload| KeyInfo {
+            name: t.name(),
+            key: t.key_of(self, "<peer>"),
             kind: "put",
-            publisher,
-            subscribers,
+            publisher: join([topology.publishers(t), also_pub.into()]) + &queryable(t),
+            subscribers: join([topology.subscribers(t), also_sub.into()]),
             rate,
             payload,
             reply: None,
         };
         vec![
             put(
-                "horizon",
-                self.horizon(),
-                "planner (also queryable: newest horizon)",
-                "selector",
+                Topic::Horizon,
+                "",
+                "",
                 "<= planner_hz (5 Hz; one per MPC run)",
                 "Horizon",
             ),
+            put(Topic::Reference, "", "", "320 Hz", "Reference"),
+            put(Topic::Lock, "", "", "320 Hz", "LockState"),
             put(
-                "reference",
-                self.reference(),
-                "selector",
-                "controller",
-                "320 Hz",
-                "Reference",
-            ),
-            put(
-                "lock",
-                self.lock(),
-                "selector (also queryable: newest lock state, polled by the wall-clock planner)",
-                "planner (lockstep)",
-                "320 Hz",
-                "LockState",
-            ),
-            put(
-                "ee_state",
-                self.ee_state(),
-                "controller (also queryable: newest EE state, polled by the wall-clock planner)",
-                "selector, planner (lockstep)",
+                Topic::EeState,
+                "",
+                "",
                 "1 kHz (320 Hz: timing.ee_state = when_used)",
                 "EeState",
             ),
-            put(
-                "joint_state",
-                self.joint_state(),
-                "sim",
-                "controller",
-                "1 kHz",
-                "JointState",
-            ),
-            put(
-                "torque",
-                self.torque(),
-                "controller",
-                "sim",
-                "1 kHz",
-                "TorqueCommand",
-            ),
+            put(Topic::JointState, "", "", "1 kHz", "JointState"),
+            put(Topic::Torque, "", "", "1 kHz", "TorqueCommand"),
             KeyInfo {
-                name: "goal",
+                name: Service::Goal.name(),
                 key: self.goal(),
                 kind: "query",
-                publisher: "planner (queryable)",
-                subscribers: "dtp goal, dtp up (get)",
+                publisher: format!("{} (queryable)", topology.servers(Service::Goal)),
+                subscribers: join([
+                    topology.askers(Service::Goal),
+                    "dtp goal, dtp up (get)".into(),
+                ]),
                 rate: "on demand",
                 payload: "Goal",
                 reply: Some("GoalReply"),
             },
             put(
-                "goal_active",
-                self.goal_active(),
-                "planner (on acceptance); selector answers queries with the newest",
-                "selector",
-                "on demand",
+                Topic::GoalActive,
+                "",
+                "",
+                "on each accepted goal",
                 "ActiveGoal",
             ),
             put(
-                "disturbance",
-                self.disturbance(),
+                Topic::Disturbance,
                 "people, tests (e.g. zenoh-cli put)",
-                "sim",
+                "",
                 "on demand",
                 "Disturbance",
             ),
             put(
-                "clock",
-                self.clock(),
-                "sim (simulated-time mode)",
+                Topic::Clock,
+                "",
                 "observers",
-                "1 kHz simulated",
+                "1 kHz simulated (lockstep)",
                 "Clock",
             ),
             put(
-                "planner_status",
-                self.planner_status(),
-                "planner",
-                "selector (lockstep), dtp up",
+                Topic::PlannerStatus,
+                "",
+                "dtp up",
                 "planner_hz (5 Hz)",
                 "PlannerStatus",
             ),
             put(
-                "health",
-                self.health("<peer>"),
-                "each peer",
+                Topic::Health,
+                "",
                 "dtp status, dtp up, observers",
                 "2 Hz and on change",
                 "Health",
@@ -340,8 +333,8 @@ impl Keys {
                 name: "ready",
                 key: self.ready("<peer>"),
                 kind: "liveliness",
-                publisher: "each peer",
-                subscribers: "dtp up",
+                publisher: "each peer".into(),
+                subscribers: "dtp up".into(),
                 rate: "once",
                 payload: "none",
                 reply: None,
@@ -401,7 +394,7 @@ mod tests {
     #[test]
     fn keys_are_distinct() {
         let k = Keys::default();
-        let d = k.describe();
+        let d = k.describe(&crate::topology::Topology::silent());
         let mut keys: Vec<_> = d.iter().map(|i| i.key.clone()).collect();
         keys.sort();
         keys.dedup();

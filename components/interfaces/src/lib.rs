@@ -14,6 +14,7 @@ pub mod msg;
 pub mod recording;
 pub mod rotation;
 pub mod schedule;
+pub mod topology;
 
 pub use codec::{decode, encode, CodecError, Message, ENCODING, SCHEMA_VERSION};
 pub use interpolate::interpolate;
@@ -22,3 +23,4 @@ pub use machine::{Action, Event, Level, Machine, Msg, Query, QueryId, Reply, Ser
 pub use msg::*;
 pub use recording::Recording;
 pub use schedule::{EeStateRate, Schedule, TimeMode, Timing};
+pub use topology::{Manifest, PeerId, Topology};

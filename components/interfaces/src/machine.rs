@@ -12,6 +12,7 @@
 
 use crate::keys::Keys;
 use crate::msg::*;
+pub use crate::topology::Manifest;
 
 /// A put key of dtp, one per message stream (see [`Keys`] for who publishes
 /// and subscribes each).
@@ -77,6 +78,23 @@ impl Topic {
     /// Index in [`Topic::ALL`] (for tables indexed by topic).
     pub fn index(self) -> usize {
         self as usize
+    }
+
+    /// Its key's name: the [`Keys`] method (`joint_state`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Horizon => "horizon",
+            Topic::Reference => "reference",
+            Topic::Lock => "lock",
+            Topic::EeState => "ee_state",
+            Topic::JointState => "joint_state",
+            Topic::Torque => "torque",
+            Topic::GoalActive => "goal_active",
+            Topic::Disturbance => "disturbance",
+            Topic::Clock => "clock",
+            Topic::PlannerStatus => "planner_status",
+            Topic::Health => "health",
+        }
     }
 }
 
@@ -205,6 +223,26 @@ pub enum Service {
 }
 
 impl Service {
+    /// Every service.
+    pub const ALL: [Service; 5] = [
+        Service::Goal,
+        Service::NewestHorizon,
+        Service::NewestLock,
+        Service::ActiveGoal,
+        Service::NewestEe,
+    ];
+
+    /// Its key's name (the [`Keys`] method; all but `goal` share a topic's).
+    pub fn name(self) -> &'static str {
+        match self {
+            Service::Goal => "goal",
+            Service::NewestHorizon => "horizon",
+            Service::NewestLock => "lock",
+            Service::ActiveGoal => "goal_active",
+            Service::NewestEe => "ee_state",
+        }
+    }
+
     pub fn key(self, keys: &Keys) -> String {
         match self {
             Service::Goal => keys.goal(),
@@ -345,19 +383,28 @@ impl Action {
 /// (`unix_time − epoch`) in real time; in lockstep a monotonic clock used
 /// only for timers (simulated time comes from the messages themselves).
 pub trait Machine: Send {
+    /// Who it is, what it hears, says, answers and asks, and its timer.
+    fn manifest(&self) -> Manifest;
     /// Peer name: `planner`, `selector`, `controller`, `sim`.
-    fn name(&self) -> &'static str;
+    fn name(&self) -> &'static str {
+        self.manifest().peer.name()
+    }
     /// Topics this machine receives.
-    fn subscriptions(&self) -> &'static [Topic];
-    /// Topics this machine publishes (a machine never receives its own
-    /// messages, even on a topic it also subscribes to, e.g. health).
-    fn publications(&self) -> &'static [Topic];
+    fn subscriptions(&self) -> &'static [Topic] {
+        self.manifest().subscribes
+    }
+    /// Topics this machine publishes.
+    fn publications(&self) -> &'static [Topic] {
+        self.manifest().publishes
+    }
     /// Queryables this machine answers.
     fn services(&self) -> &'static [Service] {
-        &[]
+        self.manifest().serves
     }
     /// Period of [`Event::Tick`], s; `None` for no timer.
-    fn tick_period(&self) -> Option<f64>;
+    fn tick_period(&self) -> Option<f64> {
+        self.manifest().tick_period
+    }
     /// Whether the shell may drop a publication when a link is congested
     /// (its queue full: the link is cut or too slow) instead of blocking
     /// until it drains. Lockstep must not lose a step, so blocking is the
@@ -379,20 +426,8 @@ pub trait Machine: Send {
 /// A boxed machine is a machine (the in-process transports hold several
 /// kinds in one list).
 impl<M: Machine + ?Sized> Machine for Box<M> {
-    fn name(&self) -> &'static str {
-        (**self).name()
-    }
-    fn subscriptions(&self) -> &'static [Topic] {
-        (**self).subscriptions()
-    }
-    fn publications(&self) -> &'static [Topic] {
-        (**self).publications()
-    }
-    fn services(&self) -> &'static [Service] {
-        (**self).services()
-    }
-    fn tick_period(&self) -> Option<f64> {
-        (**self).tick_period()
+    fn manifest(&self) -> Manifest {
+        (**self).manifest()
     }
     fn drop_when_congested(&self) -> bool {
         (**self).drop_when_congested()
@@ -419,7 +454,11 @@ mod tests {
         keys.sort();
         keys.dedup();
         assert_eq!(keys.len(), Topic::ALL.len());
-        let described: Vec<String> = k.describe().into_iter().map(|d| d.key).collect();
+        let described: Vec<String> = k
+            .describe(&crate::topology::Topology::silent())
+            .into_iter()
+            .map(|d| d.key)
+            .collect();
         for key in keys {
             assert!(described.contains(&key), "{key} not in Keys::describe");
         }

@@ -52,7 +52,9 @@ impl Recording {
     /// the plant's progress as an observer of the health alone sees it (it
     /// stops when the sim stops stepping).
     pub fn sim_health_t(&self) -> f64 {
-        self.health.get("sim").map_or(0.0, |h| h.t)
+        self.health
+            .get(crate::PeerId::Sim.name())
+            .map_or(0.0, |h| h.t)
     }
 
     /// Lockstep: whether everything a trace up to `t` needs has been

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
 use dtp_interfaces::codec::{
-    decode, decode_checked, describe, encode, encode_checked, json_schema, CodecError,
+    decode, decode_checked, encode, encode_checked, json_schema, message_schemas, CodecError,
 };
 use dtp_interfaces::*;
 use proptest::prelude::*;
@@ -588,9 +588,6 @@ fn rejects_ragged_joint_states() {
 /// the codec writes is in the schema and every required field is written.
 #[test]
 fn description_matches_encoding() {
-    let d = describe(&Keys::default());
-    assert_eq!(d["schema_version"], json!(SCHEMA_VERSION));
-    assert_eq!(d["encoding"], json!("application/json"));
     let ee = EeState {
         t: 0.0,
         position: [0.0; 3],
@@ -611,10 +608,5 @@ fn description_matches_encoding() {
     for r in schema["required"].as_array().unwrap() {
         assert!(v.get(r.as_str().unwrap()).is_some(), "{r} not written");
     }
-    assert_eq!(d["messages"].as_object().unwrap().len(), 13);
-    assert!(d["keys"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|k| k["key"] == json!("dtp/arm6/horizon")));
+    assert_eq!(message_schemas().len(), 13);
 }

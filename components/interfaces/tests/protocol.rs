@@ -1,19 +1,5 @@
-//! `protocol.json` (keys and a JSON Schema per message, what other
-//! languages load: the Python simulator does) is exactly what the code
-//! describes. Regenerate it with
-//! `dtp interfaces --json > components/interfaces/protocol.json`.
-
-use dtp_interfaces::{codec::describe, Keys};
-
-#[test]
-fn protocol_file_is_current() {
-    let text = include_str!("../protocol.json");
-    let want = serde_json::to_string_pretty(&describe(&Keys::default())).expect("json");
-    assert!(
-        text.trim_end() == want,
-        "components/interfaces/protocol.json is stale: run `dtp interfaces --json > components/interfaces/protocol.json`"
-    );
-}
+//! The protocol as the docs write it. (`protocol.json` is held to the code
+//! by the `dtp` command's tests: its topology comes from the machines.)
 
 /// Every `"schema": N` written in the docs (examples users paste into
 /// zenoh-cli) is the version this build speaks.

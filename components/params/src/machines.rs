@@ -4,7 +4,7 @@
 
 use dtp_controller::peer::ControllerMachine;
 use dtp_controller::{Controller, MomentumObserver};
-use dtp_interfaces::TimeMode;
+use dtp_interfaces::{Machine, Manifest, PeerId, Service, TimeMode, Topic, Topology};
 use dtp_planner::peer::PlannerMachine;
 use dtp_planner::Planner;
 use dtp_selector::peer::{SelectorMachine, SelectorSafety};
@@ -81,4 +81,63 @@ pub fn sim(p: &Params, mut peer: SimPeerConfig) -> Result<SimMachine, BuildError
     core.set_disturbances(&p.disturbances)
         .map_err(BuildError::Disturbances)?;
     Ok(SimMachine::new(core, peer, &p.disturbances))
+}
+
+/// The four machines' manifests, in [`PeerId::ALL`]'s order, built with the
+/// parameters `p` on clock `mode`: the one topology every table of who
+/// publishes, subscribes, serves and asks what is derived from.
+pub fn manifests(p: &Params, mode: TimeMode) -> Result<[Manifest; 4], BuildError> {
+    let sim = SimPeerConfig {
+        mode,
+        ..SimPeerConfig::default()
+    };
+    Ok([
+        planner(p, mode)?.manifest(),
+        selector(p, mode)?.manifest(),
+        controller(p, mode)?.manifest(),
+        self::sim(p, sim)?.manifest(),
+    ])
+}
+
+/// What a peer does on either clock with the default parameters: the
+/// topics it publishes and subscribes, the services it serves and asks (each
+/// the union of both clocks' manifests, in declaration order).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Role {
+    pub publishes: Vec<Topic>,
+    pub subscribes: Vec<Topic>,
+    pub serves: Vec<Service>,
+    pub asks: Vec<Service>,
+}
+
+/// The manifests on both clocks with the parameters `p`.
+pub fn topology(p: &Params) -> Result<Topology, BuildError> {
+    Ok(Topology {
+        lockstep: manifests(p, TimeMode::Sim)?,
+        wall: manifests(p, TimeMode::Wall)?,
+    })
+}
+
+/// [`Role`] of every peer, in [`PeerId::ALL`]'s order.
+pub fn roles() -> [(PeerId, Role); 4] {
+    let t = topology(&Params::default()).expect("the default parameters build every machine");
+    let mut roles = PeerId::ALL.map(|id| (id, Role::default()));
+    for ms in [t.lockstep, t.wall] {
+        for ((id, r), m) in roles.iter_mut().zip(ms) {
+            debug_assert_eq!(*id, m.peer);
+            union(&mut r.publishes, m.publishes);
+            union(&mut r.subscribes, m.subscribes);
+            union(&mut r.serves, m.serves);
+            union(&mut r.asks, m.asks);
+        }
+    }
+    roles
+}
+
+fn union<T: Copy + PartialEq>(into: &mut Vec<T>, from: &[T]) {
+    for x in from {
+        if !into.contains(x) {
+            into.push(*x);
+        }
+    }
 }

@@ -21,6 +21,7 @@
 //! last, which starts stepping once the others here are up (and the peers of
 //! `--wait-for` elsewhere, which must be linked as for `dtp sim`).
 
+use dtp_interfaces::PeerId;
 use std::sync::Mutex;
 
 use dtp_interfaces::{Keys, Machine};
@@ -38,12 +39,12 @@ pub struct Args {
     /// The peers to run here, comma separated (the others run elsewhere:
     /// e.g. `planner,selector,controller` next to a robot's own driver).
     #[arg(long, value_delimiter = ',', default_value = "planner,selector,controller,sim",
-          value_parser = ["planner", "selector", "controller", "sim"])]
+          value_parser = PeerId::NAMES)]
     pub peers: Vec<String>,
 }
 
 /// The peers of one arm, in start order.
-pub const PEERS: [&str; 4] = ["planner", "selector", "controller", "sim"];
+pub const PEERS: [&str; 4] = PeerId::NAMES;
 
 pub fn run(a: Args) -> i32 {
     exit("arm", serve(&a))
@@ -59,20 +60,20 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
     let has = |p: &str| here.contains(&p);
     // Every machine is built before any thread starts: a bad parameter is an
     // error, not three peers running without the fourth.
-    let planner = has("planner")
+    let planner = has(PeerId::Planner.name())
         .then(|| dtp_params::machines::planner(&params, time))
         .transpose()?;
-    let selector = has("selector")
+    let selector = has(PeerId::Selector.name())
         .then(|| dtp_params::machines::selector(&params, time))
         .transpose()?;
-    let controller = has("controller")
+    let controller = has(PeerId::Controller.name())
         .then(|| dtp_params::machines::controller(&params, time))
         .transpose()?;
-    let sim = match has("sim") {
+    let sim = match has(PeerId::Sim.name()) {
         true => {
             // The sim waits for the others here too (no link needed).
             let (sim, mut opts) = a.sim.machine(&params, time)?;
-            for q in here.iter().filter(|q| **q != "sim") {
+            for q in here.iter().filter(|q| **q != PeerId::Sim.name()) {
                 if !opts.wait_for.iter().any(|w| w == q) {
                     opts.wait_for.push(q.to_string());
                 }

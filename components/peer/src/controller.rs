@@ -7,6 +7,7 @@
 
 use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
+use dtp_interfaces::PeerId;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -15,7 +16,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> i32 {
-    exit("controller", serve(&a))
+    exit(PeerId::Controller.name(), serve(&a))
 }
 
 fn serve(a: &Args) -> Result<i32, PeerError> {

@@ -9,6 +9,7 @@
 
 use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
+use dtp_interfaces::PeerId;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -17,7 +18,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> i32 {
-    exit("planner", serve(&a))
+    exit(PeerId::Planner.name(), serve(&a))
 }
 
 fn serve(a: &Args) -> Result<i32, PeerError> {

@@ -10,6 +10,7 @@
 
 use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError};
+use dtp_interfaces::PeerId;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -18,7 +19,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> i32 {
-    exit("selector", serve(&a))
+    exit(PeerId::Selector.name(), serve(&a))
 }
 
 fn serve(a: &Args) -> Result<i32, PeerError> {
@@ -32,7 +33,7 @@ fn serve(a: &Args) -> Result<i32, PeerError> {
 pub fn options() -> Options {
     Options {
         ask_timeout: Some(std::time::Duration::from_secs(1)),
-        ask_owner: Some(("planner", std::time::Duration::from_secs(3))),
+        ask_owner: Some((PeerId::Planner.name(), std::time::Duration::from_secs(3))),
         ..Options::default()
     }
 }

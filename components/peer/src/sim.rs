@@ -9,6 +9,7 @@
 
 use crate::shell::Options;
 use crate::{exit, PeerArgs, PeerError, TimeMode};
+use dtp_interfaces::PeerId;
 use dtp_params::Params;
 use dtp_sim::peer::{SimMachine, SimPeerConfig};
 
@@ -64,8 +65,10 @@ impl SimFlags {
         let wait_for = match &self.wait_for {
             Some(v) if v.iter().any(|s| s == "none") => Vec::new(),
             Some(v) => v.clone(),
-            None if lockstep => vec!["controller".into(), "selector".into(), "planner".into()],
-            None => vec!["controller".into()],
+            None if lockstep => [PeerId::Controller, PeerId::Selector, PeerId::Planner]
+                .map(|p| p.name().to_string())
+                .to_vec(),
+            None => vec![PeerId::Controller.name().to_string()],
         };
         let opts = Options {
             wait_for,
@@ -76,7 +79,7 @@ impl SimFlags {
 }
 
 pub fn run(a: Args) -> i32 {
-    exit("sim", serve(&a))
+    exit(PeerId::Sim.name(), serve(&a))
 }
 
 fn serve(a: &Args) -> Result<i32, PeerError> {

@@ -62,6 +62,7 @@ use dtp_interfaces::{
     Msg, PeerState, PlannerStatus, Query, QueryId, Reply, RunStatus, Schedule, Service, TimeMode,
     Timing, Topic,
 };
+use dtp_interfaces::{Manifest, PeerId};
 use serde::{Deserialize, Serialize};
 
 /// The planner's safe-state rules; documented defaults.
@@ -286,7 +287,7 @@ impl PlannerMachine {
             poll: None,
             max_k: None,
             ahead: VecDeque::with_capacity(ahead_room(timing)),
-            health: HealthMonitor::new("planner", safety.health_period),
+            health: HealthMonitor::new(PeerId::Planner, safety.health_period),
         }
     }
 
@@ -939,41 +940,38 @@ fn rejected(e: &GoalRejection, goal: Option<Goal>) -> GoalReply {
 }
 
 impl Machine for PlannerMachine {
-    fn name(&self) -> &'static str {
-        "planner"
-    }
-
-    fn subscriptions(&self) -> &'static [Topic] {
-        if self.lockstep() {
-            &[Topic::EeState, Topic::Lock]
-        } else {
-            &[] // polled at each tick (`on_tick`)
+    fn manifest(&self) -> Manifest {
+        let lockstep = self.lockstep();
+        Manifest {
+            peer: PeerId::Planner,
+            subscribes: if lockstep {
+                &[Topic::EeState, Topic::Lock]
+            } else {
+                &[] // polled at each tick (`on_tick`)
+            },
+            publishes: &[
+                Topic::Horizon,
+                Topic::PlannerStatus,
+                Topic::GoalActive,
+                Topic::Health,
+            ],
+            serves: &[Service::Goal, Service::NewestHorizon],
+            // The start's asks; on the wall clock also each tick's polls.
+            asks: if lockstep {
+                &[Service::NewestLock, Service::ActiveGoal]
+            } else {
+                &[Service::NewestLock, Service::ActiveGoal, Service::NewestEe]
+            },
+            tick_period: Some(if lockstep {
+                self.safety.health_period
+            } else {
+                1.0 / self.planner_hz
+            }),
         }
-    }
-
-    fn publications(&self) -> &'static [Topic] {
-        &[
-            Topic::Horizon,
-            Topic::PlannerStatus,
-            Topic::GoalActive,
-            Topic::Health,
-        ]
-    }
-
-    fn services(&self) -> &'static [Service] {
-        &[Service::Goal, Service::NewestHorizon]
     }
 
     fn drop_when_congested(&self) -> bool {
         !self.lockstep()
-    }
-
-    fn tick_period(&self) -> Option<f64> {
-        Some(if self.lockstep() {
-            self.safety.health_period
-        } else {
-            1.0 / self.planner_hz
-        })
     }
 
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {

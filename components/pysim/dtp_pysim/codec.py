@@ -421,6 +421,7 @@ class Protocol:
         self.encoding = get("encoding", str)
         self.key_base = get("key_base", str)
         self.keys = get("keys", list)
+        self.topology = get("topology", dict)
         messages = get("messages", dict)
         self._checkers = {}
         for name, s in messages.items():
@@ -437,6 +438,26 @@ class Protocol:
         lost = sorted(set(CHECKS) - set(self._checkers))
         if lost:
             raise ProtocolError(f"{where}: messages {lost} have cross-field checks here but are not in the file")
+
+    def role(self, peer: str, lockstep: bool) -> dict:
+        """What ``peer`` subscribes, publishes, serves and asks on its clock
+        (the machines' manifests, ``topology`` of the file): key names."""
+        clock = "lockstep" if lockstep else "wall"
+        try:
+            r = self.topology[peer][clock]
+            for k in ("subscribes", "publishes", "serves", "asks"):
+                if not (isinstance(r[k], list) and all(isinstance(x, str) for x in r[k])):
+                    raise TypeError(k)
+        except (KeyError, TypeError) as e:
+            raise ProtocolError(f"{self.path}: topology.{peer}.{clock}: {e} missing or not a list of key names") from None
+        return r
+
+    def payload(self, name: str) -> str:
+        """The message type on key ``name``."""
+        for e in self.keys:
+            if isinstance(e, dict) and e.get("name") == name:
+                return e.get("payload")
+        raise ProtocolError(f"{self.path}: no key {name!r}")
 
     @property
     def message_names(self):

@@ -44,6 +44,8 @@ from .safety import Health, SimSafety, Watchdog
 from .sim import ARM6_HOME_Q, Disturbance, RobotError, RobotModel, Sim, SimError, find_urdf
 
 NAME = "sim"
+# What this simulator publishes (its handlers are in `run`).
+PUBLISHES = ("joint_state", "clock", "health")
 log = logging.getLogger("dtp_pysim")
 
 
@@ -426,20 +428,37 @@ def main(argv=None) -> int:
 
 
 def run(session, keys, prm, core, lockstep, wait_for, a, stop):
+    # The keys are the sim machine's manifest (the protocol file's topology).
+    proto = codec.protocol()
+    role = proto.role(NAME, lockstep)
+
+    def key(name):
+        return keys.health(NAME) if name == "health" else getattr(keys, name)()
+
+    if sorted(role["publishes"]) != sorted(PUBLISHES) or role["serves"] or role["asks"]:
+        raise codec.ProtocolError(
+            f"the protocol's sim publishes {role['publishes']}, serves {role['serves']} and asks "
+            f"{role['asks']}; this simulator publishes {list(PUBLISHES)} only"
+        )
+    outs = {n: Out(session, key(n), proto.payload(n), droppable=not lockstep) for n in role["publishes"]}
     state = State(
         core,
         a.until if a.until is not None else math.inf,
         lockstep,
-        Out(session, keys.joint_state(), "JointState", droppable=not lockstep),
-        Out(session, keys.clock(), "Clock", droppable=not lockstep),
+        outs["joint_state"],
+        outs["clock"],
         prm.disturbances,
         prm.safety,
-        Out(session, keys.health(NAME), "Health", droppable=not lockstep),
+        outs["health"],
         a.epoch,
     )
+    handlers = {"torque": state.on_torque, "disturbance": state.on_disturbance}
+    if sorted(role["subscribes"]) != sorted(handlers):
+        raise codec.ProtocolError(
+            f"the protocol's sim subscribes {role['subscribes']}; this simulator handles {sorted(handlers)}"
+        )
     subs = [
-        subscribe(session, keys.torque(), "TorqueCommand", state.on_torque, state.malformed),
-        subscribe(session, keys.disturbance(), "Disturbance", state.on_disturbance, state.malformed),
+        subscribe(session, key(n), proto.payload(n), handlers[n], state.malformed) for n in role["subscribes"]
     ]
     token = session.liveliness().declare_token(keys.ready(NAME))
     # Start order does not matter: wait for the peers we need.

@@ -74,8 +74,7 @@ pub fn serve(
         .start_blocking()
         .map_err(err)?;
     started(server.port());
-    let proto = codec::describe(keys);
-    let schemas = proto["messages"].as_object().cloned().unwrap_or_default();
+    let schemas = codec::message_schemas();
     let mut scene = if opts.scene_hz > 0.0 {
         Some(Scene::new(&opts.urdf, &opts.base, &opts.tip, opts.scene_hz).map_err(err)?)
     } else {

@@ -193,8 +193,7 @@ impl McapSink {
         )
         .map_err(mc)?;
         let keys = Keys::new(&info.prefix, &info.robot)?;
-        let proto = codec::describe(&keys);
-        let schemas = proto["messages"].as_object().cloned().unwrap_or_default();
+        let schemas = codec::message_schemas();
         let scene = if opts.scene_hz > 0.0 {
             let r = &info.params.robot;
             match Scene::new(&info.urdf, &r.base, &r.tip, opts.scene_hz) {

@@ -17,7 +17,8 @@
 //!   [`Driver::polled`];
 //! - **own echoes**: a machine never hears its own messages (a shared
 //!   session hears local publications): [`Driver::is_own_echo`];
-//! - **publications**: only on the topics the machine declares;
+//! - **the manifest**: a machine publishes only on the topics, and asks or
+//!   polls only the services, its [`Manifest`] declares;
 //! - **stamping**: after a tick's or a poll's actions are performed, the
 //!   machine is told the transport's time then (`Machine::after_tick`: the
 //!   planner's computation time, eq. 15);
@@ -29,6 +30,8 @@ pub mod gate;
 
 use std::collections::VecDeque;
 
+#[cfg(doc)]
+use dtp_interfaces::Manifest;
 use dtp_interfaces::{Action, Event, Level, Machine, Msg, QueryId, Reply, Service, Topic};
 
 /// What carries a machine's actions, and its clock.
@@ -115,12 +118,24 @@ impl<M: Machine> Driver<M> {
         let mut out = std::mem::take(&mut self.out);
         self.machine.handle(now, Event::Start, &mut out);
         let mut asks = Vec::new();
+        let declared = self.machine.manifest().asks;
         out.retain(|a| match a {
             Action::Ask(s) => {
                 asks.push(*s);
                 false
             }
             _ => true,
+        });
+        asks.retain(|s| {
+            let ok = declared.contains(s);
+            if !ok {
+                io.log(
+                    self.machine.name(),
+                    Level::Warn,
+                    format!("ask for {s:?} ignored (not in its manifest)"),
+                );
+            }
+            ok
         });
         self.perform(&mut out, io);
         self.out = out;
@@ -204,7 +219,14 @@ impl<M: Machine> Driver<M> {
                     Level::Warn,
                     format!("ask for {s:?} outside start ignored"),
                 ),
-                Action::Poll { service, timeout } => io.request(service, timeout),
+                Action::Poll { service, timeout } if self.asks(service) => {
+                    io.request(service, timeout)
+                }
+                Action::Poll { service, .. } => io.log(
+                    name,
+                    Level::Warn,
+                    format!("poll of {service:?} ignored (not in its manifest)"),
+                ),
                 Action::Log { level, text } => io.log(name, level, text),
                 Action::Exit { code, output } => {
                     self.exit = Some(code);
@@ -216,6 +238,10 @@ impl<M: Machine> Driver<M> {
 
     fn publishes(&self, t: Topic) -> bool {
         self.machine.publications().contains(&t)
+    }
+
+    fn asks(&self, s: Service) -> bool {
+        self.machine.manifest().asks.contains(&s)
     }
 }
 

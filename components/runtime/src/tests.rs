@@ -1,7 +1,7 @@
 #![allow(clippy::unwrap_used)]
 
 use super::*;
-use dtp_interfaces::{Clock, Drops, Health, LockState, PeerState, Query};
+use dtp_interfaces::{Clock, Drops, Health, LockState, Manifest, PeerId, PeerState, Query};
 
 /// A machine that keeps every event it gets (its kind and `now`) and
 /// answers as told.
@@ -23,17 +23,15 @@ fn kind(e: &Event) -> &'static str {
 }
 
 impl Machine for Echo {
-    fn name(&self) -> &'static str {
-        "selector"
-    }
-    fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::Clock, Topic::Lock, Topic::Health]
-    }
-    fn publications(&self) -> &'static [Topic] {
-        &[Topic::Lock, Topic::Health]
-    }
-    fn tick_period(&self) -> Option<f64> {
-        Some(0.01)
+    fn manifest(&self) -> Manifest {
+        Manifest {
+            peer: PeerId::Selector,
+            subscribes: &[Topic::Clock, Topic::Lock, Topic::Health],
+            publishes: &[Topic::Lock, Topic::Health],
+            serves: &[],
+            asks: &[Service::NewestHorizon, Service::NewestEe],
+            tick_period: Some(0.01),
+        }
     }
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
         self.seen.push((kind(&event), now));
@@ -51,7 +49,13 @@ impl Machine for Echo {
                 service: Service::NewestEe,
                 timeout: 0.1,
             }),
-            Event::Polled(_) => out.push(Action::Ask(Service::NewestLock)),
+            Event::Polled(_) => {
+                out.push(Action::Ask(Service::NewestLock));
+                out.push(Action::Poll {
+                    service: Service::Goal, // not in its manifest
+                    timeout: 0.1,
+                });
+            }
             _ => {}
         }
     }
@@ -158,7 +162,7 @@ fn a_machine_never_hears_itself() {
 }
 
 #[test]
-fn ticks_and_polls_are_stamped_after_their_actions_and_asks_outside_start_refused() {
+fn ticks_and_polls_are_stamped_after_their_actions_and_asks_outside_start_or_manifest_refused() {
     let (mut d, mut io) = (driver(), Io::default());
     d.start(&mut io);
     d.open(&mut io);
@@ -169,7 +173,17 @@ fn ticks_and_polls_are_stamped_after_their_actions_and_asks_outside_start_refuse
     assert_eq!(d.machine().stamps, vec![handled + 1.0]);
     d.polled(Service::NewestEe, &mut io);
     assert_eq!(d.machine().stamps.len(), 2);
-    assert!(io.logs.last().unwrap().contains("outside start ignored"));
+    let n = io.logs.len();
+    assert!(
+        io.logs[n - 2].contains("outside start ignored"),
+        "{:?}",
+        io.logs
+    );
+    assert!(
+        io.logs[n - 1].contains("poll of Goal ignored"),
+        "{:?}",
+        io.logs
+    );
     assert!(io.requests.len() == 1, "an Ask is not a request");
 }
 

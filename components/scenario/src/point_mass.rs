@@ -19,6 +19,7 @@ use dtp_interfaces::{
     Action, Disturbance, DisturbanceKind, EeState, Event, JointState, JointVec, Machine, Msg,
     Reference, Schedule, Timing, Topic,
 };
+use dtp_interfaces::{Manifest, PeerId};
 
 use crate::spec::PointMassConfig;
 
@@ -190,20 +191,17 @@ impl PointMassMachine {
 }
 
 impl Machine for PointMassMachine {
-    fn name(&self) -> &'static str {
-        "point-mass"
-    }
-
-    fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::Reference]
-    }
-
-    fn publications(&self) -> &'static [Topic] {
-        &[Topic::JointState, Topic::EeState]
-    }
-
-    fn tick_period(&self) -> Option<f64> {
-        None
+    /// In the sim's place (the plant), and the controller's (it answers the
+    /// reference with the EE state).
+    fn manifest(&self) -> Manifest {
+        Manifest {
+            peer: PeerId::Sim,
+            subscribes: &[Topic::Reference],
+            publishes: &[Topic::JointState, Topic::EeState],
+            serves: &[],
+            asks: &[],
+            tick_period: None,
+        }
     }
 
     fn handle(&mut self, _now: f64, event: Event, out: &mut Vec<Action>) {

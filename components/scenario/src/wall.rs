@@ -14,7 +14,7 @@
 //! - each machine's timer ticks every [`Machine::tick_period`], paced by
 //!   the runtime's [`Pacer`] as the shell paces it;
 //! - a published message reaches every other subscriber of its topic after
-//!   a latency; a poll's query reaches the serving machine, its answer comes
+//!   a latency (more on a slow [`Link`], unless lost); a poll's query reaches the serving machine, its answer comes
 //!   back, and `Polled` follows the last answer or the poll's timeout;
 //! - a stalled machine (its thread not scheduled) handles nothing until the
 //!   stall ends, then everything that arrived meanwhile in arrival order;
@@ -24,7 +24,7 @@
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap};
 
-use dtp_interfaces::{Event, Machine, Msg, Query, QueryId, Recording, Service, TimeMode};
+use dtp_interfaces::{Event, Machine, Msg, PeerId, Query, QueryId, Recording, Service, TimeMode};
 use dtp_runtime::{ns, Driver, Pacer, Transport};
 use dtp_sim::peer::SimPeerConfig;
 
@@ -58,6 +58,20 @@ pub struct Conditions {
     /// (a congested link dropping it; the wall-clock peers publish with
     /// congestion control `drop`).
     pub drop: f64,
+    /// A slow or lossy link between two machines.
+    pub link: Option<Link>,
+}
+
+/// Extra one-way delay, and loss, on the deliveries between two machines
+/// (both ways; a proxy or a bad cable between their hosts).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Link {
+    /// The two machines' names.
+    pub between: [&'static str; 2],
+    /// Added to every delivery's latency, s.
+    pub delay: f64,
+    /// Probability that a published message is lost.
+    pub drop: f64,
 }
 
 impl Default for Conditions {
@@ -72,6 +86,7 @@ impl Default for Conditions {
             host_stall_max: 0.0,
             planner_compute: 1e-3,
             drop: 0.0,
+            link: None,
         }
     }
 }
@@ -120,6 +135,8 @@ struct Net {
     next_id: u64,
     cond: Conditions,
     rng: u64,
+    /// Each node's machine name.
+    names: Vec<&'static str>,
 }
 
 impl Net {
@@ -133,9 +150,25 @@ impl Net {
         (z >> 11) as f64 / (1u64 << 53) as f64
     }
 
-    fn latency(&mut self) -> Ns {
+    /// The latency of one delivery from node `a` to node `b`.
+    fn latency(&mut self, a: usize, b: usize) -> Ns {
         let [lo, hi] = self.cond.latency;
-        ns(lo + (hi - lo) * self.uniform())
+        ns(lo + (hi - lo) * self.uniform() + self.link(a, b).map_or(0.0, |l| l.delay))
+    }
+
+    /// Whether a message from `a` to `b` is lost.
+    fn lost(&mut self, a: usize, b: usize) -> bool {
+        let p = self.cond.drop.max(self.link(a, b).map_or(0.0, |l| l.drop));
+        p > 0.0 && self.uniform() < p
+    }
+
+    /// The link between nodes `a` and `b`, if it is the conditions' one.
+    fn link(&self, a: usize, b: usize) -> Option<Link> {
+        self.cond.link.filter(|l| {
+            let [x, y] = l.between;
+            let (na, nb) = (self.names[a], self.names[b]);
+            (na == x && nb == y) || (na == y && nb == x)
+        })
     }
 
     fn push(&mut self, t: Ns, node: usize, due: Due) {
@@ -173,10 +206,10 @@ impl Transport for WallIo<'_> {
         // Not back to the sender's own session (zenoh's `Locality::Remote`).
         let to = std::mem::take(&mut self.net.subs[m.topic().index()]);
         for &j in to.iter().filter(|&&j| j != self.node) {
-            if self.net.cond.drop > 0.0 && self.net.uniform() < self.net.cond.drop {
+            if self.net.lost(self.node, j) {
                 continue;
             }
-            let at = self.then + self.net.latency();
+            let at = self.then + self.net.latency(self.node, j);
             self.net.push(at, j, Due::Event(Event::Message(m.clone())));
         }
         self.net.subs[m.topic().index()] = to;
@@ -184,7 +217,7 @@ impl Transport for WallIo<'_> {
     fn reply(&mut self, to: QueryId, reply: Option<dtp_interfaces::Reply>) {
         if let Some(poll) = self.net.queries.remove(&to) {
             if let Some(asker) = self.net.polls.get(&poll).map(|p| p.asker) {
-                let at = self.then + self.net.latency();
+                let at = self.then + self.net.latency(self.node, asker);
                 self.net.push(at, asker, Due::Answer(poll, reply));
             }
         }
@@ -199,12 +232,12 @@ impl Transport for WallIo<'_> {
         for &j in &servers {
             let id = net.new_id();
             net.queries.insert(id, poll);
-            let at = t + net.latency();
+            let at = t + net.latency(i, j);
             let query = Query::plain(service);
             net.push(at, j, Due::Event(Event::Query { id, query }));
         }
         if servers.is_empty() {
-            let at = t + net.latency();
+            let at = t + net.latency(i, i);
             net.push(at, i, Due::Event(Event::Polled(service)));
         } else {
             net.polls.insert(
@@ -245,7 +278,9 @@ pub struct VirtualWall {
 
 impl VirtualWall {
     pub fn new(nodes: Vec<Box<dyn Machine>>, cond: Conditions) -> Self {
-        let planner = nodes.iter().position(|n| n.name() == "planner");
+        let planner = nodes
+            .iter()
+            .position(|n| n.manifest().peer == PeerId::Planner);
         let n = nodes.len();
         VirtualWall {
             net: Net {
@@ -259,6 +294,7 @@ impl VirtualWall {
                 next_id: 1,
                 cond,
                 rng: cond.seed ^ 0x5DEE_CE66_D1CE_4E5B,
+                names: nodes.iter().map(|n| n.name()).collect(),
             },
             nodes: nodes.into_iter().map(Driver::new).collect(),
             pacers: vec![None; n],
@@ -303,7 +339,7 @@ impl VirtualWall {
     ) {
         let end = ns(until);
         for i in 0..self.nodes.len() {
-            let at = if self.nodes[i].machine().name() == "sim" {
+            let at = if self.nodes[i].machine().manifest().peer == PeerId::Sim {
                 ns(sim_start)
             } else {
                 0

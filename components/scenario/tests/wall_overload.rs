@@ -34,6 +34,7 @@ fn loaded(seed: u64, stalls: (f64, f64), host_stalls: (f64, f64), drop: f64) -> 
         host_stall_max: host_stalls.1,
         planner_compute: 2e-3,
         drop,
+        link: None,
     }
 }
 

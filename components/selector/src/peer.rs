@@ -35,6 +35,7 @@ use dtp_interfaces::{
     Action, ActiveGoal, EeState, Event, FaultKind, Horizon, LockState, Machine, Msg, PeerState,
     PlannerStatus, Query, Reference, Reply, Schedule, Service, TimeMode, Timing, Topic,
 };
+use dtp_interfaces::{Manifest, PeerId};
 use serde::{Deserialize, Serialize};
 
 use crate::Selector;
@@ -157,7 +158,7 @@ impl SelectorMachine {
             arm_stopped: false,
             sim_stop: String::new(),
             arm_resumed_at: None,
-            health: HealthMonitor::new("selector", safety.health_period),
+            health: HealthMonitor::new(PeerId::Selector, safety.health_period),
         }
     }
 
@@ -437,38 +438,29 @@ impl SelectorMachine {
 }
 
 impl Machine for SelectorMachine {
-    fn name(&self) -> &'static str {
-        "selector"
-    }
-
-    fn subscriptions(&self) -> &'static [Topic] {
-        &[
-            Topic::Horizon,
-            Topic::PlannerStatus,
-            Topic::EeState,
-            Topic::GoalActive,
-            Topic::Health,
-        ]
-    }
-
-    fn publications(&self) -> &'static [Topic] {
-        &[Topic::Reference, Topic::Lock, Topic::Health]
-    }
-
-    fn services(&self) -> &'static [Service] {
-        &[Service::NewestLock, Service::ActiveGoal]
+    fn manifest(&self) -> Manifest {
+        Manifest {
+            peer: PeerId::Selector,
+            subscribes: &[
+                Topic::Horizon,
+                Topic::PlannerStatus,
+                Topic::EeState,
+                Topic::GoalActive,
+                Topic::Health,
+            ],
+            publishes: &[Topic::Reference, Topic::Lock, Topic::Health],
+            serves: &[Service::NewestLock, Service::ActiveGoal],
+            asks: &[Service::NewestHorizon],
+            tick_period: Some(if self.lockstep() {
+                self.safety.health_period
+            } else {
+                1.0 / self.selector_hz
+            }),
+        }
     }
 
     fn drop_when_congested(&self) -> bool {
         !self.lockstep()
-    }
-
-    fn tick_period(&self) -> Option<f64> {
-        Some(if self.lockstep() {
-            self.safety.health_period
-        } else {
-            1.0 / self.selector_hz
-        })
     }
 
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {
@@ -485,7 +477,7 @@ impl Machine for SelectorMachine {
             Event::Message(Msg::Horizon(h)) => self.on_horizon(now, h, out),
             Event::Message(Msg::PlannerStatus(st)) => self.on_status(now, st, out),
             Event::Message(Msg::EeState(ee)) => self.on_ee(now, ee, out),
-            Event::Message(Msg::Health(h)) if h.peer == "sim" && !self.lockstep() => {
+            Event::Message(Msg::Health(h)) if h.peer == PeerId::Sim.name() && !self.lockstep() => {
                 let stopped = h.state == PeerState::Stopped;
                 if self.arm_stopped && !stopped {
                     self.arm_resumed_at = Some(now);

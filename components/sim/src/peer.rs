@@ -34,6 +34,7 @@ use dtp_interfaces::{
     Action, Clock, Disturbance, Event, FaultKind, JointState, Machine, Msg, PeerState, TimeMode,
     Topic, TorqueCommand,
 };
+use dtp_interfaces::{Manifest, PeerId};
 use serde::{Deserialize, Serialize};
 
 use crate::stop::{ProtectiveStop, StopConfig};
@@ -244,7 +245,7 @@ impl SimMachine {
             current: core.state().clone(),
             stop: ProtectiveStop::new(cfg.safety.stop, dof),
             stop_tau: vec![0.0; dof],
-            health: HealthMonitor::new("sim", cfg.safety.health_period),
+            health: HealthMonitor::new(PeerId::Sim, cfg.safety.health_period),
             core,
             cfg,
             last_progress: 0.0,
@@ -622,28 +623,23 @@ impl SimMachine {
 }
 
 impl Machine for SimMachine {
-    fn name(&self) -> &'static str {
-        "sim"
-    }
-
-    fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::Torque, Topic::Disturbance]
-    }
-
-    fn publications(&self) -> &'static [Topic] {
-        &[Topic::JointState, Topic::Clock, Topic::Health]
+    fn manifest(&self) -> Manifest {
+        Manifest {
+            peer: PeerId::Sim,
+            subscribes: &[Topic::Torque, Topic::Disturbance],
+            publishes: &[Topic::JointState, Topic::Clock, Topic::Health],
+            serves: &[],
+            asks: &[],
+            tick_period: Some(if self.lockstep() {
+                (self.cfg.resend.max(1e-3) / 4.0).min(self.cfg.safety.health_period)
+            } else {
+                self.core.dt()
+            }),
+        }
     }
 
     fn drop_when_congested(&self) -> bool {
         !self.lockstep()
-    }
-
-    fn tick_period(&self) -> Option<f64> {
-        Some(if self.lockstep() {
-            (self.cfg.resend.max(1e-3) / 4.0).min(self.cfg.safety.health_period)
-        } else {
-            self.core.dt()
-        })
     }
 
     fn handle(&mut self, now: f64, event: Event, out: &mut Vec<Action>) {

@@ -11,7 +11,8 @@ use anyhow::Context;
 use dtp_peer::session::ZenohArgs;
 
 /// The peers in start order.
-pub const PEERS: [&str; 4] = ["planner", "selector", "controller", "sim"];
+pub const PEERS: [&str; 4] = dtp_interfaces::PeerId::NAMES;
+const SIM: &str = dtp_interfaces::PeerId::Sim.name();
 
 /// `n` free loopback TCP ports (bound, then released for the peers to
 /// bind), below the kernel's ephemeral range: a port the kernel hands out
@@ -189,7 +190,7 @@ impl Launch {
     /// controller, `ports[3]` the observer (`dtp up` or a test), `ports[4]`
     /// the sim.
     pub fn port_of(&self, i: usize) -> u16 {
-        if PEERS[i] == "sim" {
+        if PEERS[i] == SIM {
             self.ports[4]
         } else {
             self.ports[i]
@@ -223,7 +224,7 @@ impl Launch {
     /// listens on the planner's port and dials the observer's.
     pub fn arm_args(&self) -> Vec<String> {
         let z = ZenohArgs::loopback(Some(self.ports[0]), &[self.ports[3]]);
-        self.args_for("sim", z)
+        self.args_for(SIM, z)
     }
 
     /// Spawns `dtp arm`, its log `arm.log`.
@@ -255,7 +256,7 @@ impl Launch {
             "--robot".into(),
             self.robot.clone(),
         ]);
-        if name == "sim" {
+        if name == SIM {
             v.extend([
                 "--wait-for".into(),
                 "controller,selector,planner,up".into(),
@@ -278,7 +279,7 @@ impl Launch {
             Some(c) => self.args_with_config(i, c),
             None => self.args(i),
         };
-        if name == "sim" {
+        if name == SIM {
             if let Some((program, pre)) = &self.sim_program {
                 return PeerProc::spawn_program(
                     program,

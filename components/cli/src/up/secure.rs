@@ -29,7 +29,8 @@ use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use dtp_interfaces::{Keys, Service, Topic};
+use dtp_interfaces::{Keys, PeerId, Service, Topic};
+use dtp_params::machines::Role;
 use serde_json::{json, Value};
 
 /// A principal of a secure deployment: the four peers, `observer` (read
@@ -60,14 +61,22 @@ impl User {
     /// arrives on links it authenticated.
     pub const PEERS: [User; 4] = [User::Sim, User::Controller, User::Selector, User::Planner];
 
+    /// The peer it is, if it is one.
+    pub fn peer(self) -> Option<PeerId> {
+        match self {
+            User::Sim => Some(PeerId::Sim),
+            User::Controller => Some(PeerId::Controller),
+            User::Selector => Some(PeerId::Selector),
+            User::Planner => Some(PeerId::Planner),
+            User::Observer | User::Operator => None,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
-            User::Sim => "sim",
-            User::Controller => "controller",
-            User::Selector => "selector",
-            User::Planner => "planner",
             User::Observer => "observer",
             User::Operator => "operator",
+            p => p.peer().map_or("?", PeerId::name),
         }
     }
 
@@ -75,40 +84,38 @@ impl User {
         User::ALL.into_iter().find(|u| u.name() == name)
     }
 
-    /// Keys this user may put (`health/<peer>`: its own).
-    pub fn puts(self) -> &'static [Topic] {
-        match self {
-            User::Sim => &[Topic::JointState, Topic::Clock, Topic::Health],
-            User::Controller => &[Topic::Torque, Topic::EeState, Topic::Health],
-            User::Selector => &[Topic::Reference, Topic::Lock, Topic::Health],
-            User::Planner => &[
-                Topic::Horizon,
-                Topic::PlannerStatus,
-                Topic::GoalActive,
-                Topic::Health,
-            ],
-            User::Observer => &[],
-            User::Operator => &[Topic::Disturbance],
+    /// What a peer does on either clock: its machines' manifests.
+    fn role(self) -> Option<&'static Role> {
+        static ROLES: std::sync::OnceLock<[(PeerId, Role); 4]> = std::sync::OnceLock::new();
+        let p = self.peer()?;
+        ROLES
+            .get_or_init(dtp_params::machines::roles)
+            .iter()
+            .find(|(id, _)| *id == p)
+            .map(|(_, r)| r)
+    }
+
+    /// Keys this user may put (`health/<peer>`: its own): a peer's
+    /// publications; the operator's disturbances.
+    pub fn puts(self) -> Vec<Topic> {
+        match (self.role(), self) {
+            (Some(r), _) => r.publishes.clone(),
+            (None, User::Operator) => vec![Topic::Disturbance],
+            (None, _) => Vec::new(),
         }
     }
 
-    /// Queryables this user declares and answers.
-    pub fn serves(self) -> &'static [Service] {
-        match self {
-            User::Planner => &[Service::Goal, Service::NewestHorizon],
-            User::Selector => &[Service::NewestLock, Service::ActiveGoal],
-            User::Controller => &[Service::NewestEe],
-            _ => &[],
-        }
+    /// Queryables this user declares and answers: a peer's services.
+    pub fn serves(self) -> Vec<Service> {
+        self.role().map_or_else(Vec::new, |r| r.serves.clone())
     }
 
-    /// Queries this user sends.
-    pub fn asks(self) -> &'static [Service] {
-        match self {
-            User::Planner => &[Service::ActiveGoal, Service::NewestLock, Service::NewestEe],
-            User::Selector => &[Service::NewestHorizon],
-            User::Operator => &[Service::Goal],
-            _ => &[],
+    /// Queries this user sends: a peer's asks and polls; the operator's goals.
+    pub fn asks(self) -> Vec<Service> {
+        match (self.role(), self) {
+            (Some(r), _) => r.asks.clone(),
+            (None, User::Operator) => vec![Service::Goal],
+            (None, _) => Vec::new(),
         }
     }
 
@@ -211,13 +218,13 @@ pub fn access_control(keys: &Keys, me: User, remotes: &[(User, Ident)]) -> Value
             id: format!("{}-puts", me.name()),
             flows: &["egress"],
             messages: &["put"],
-            keys: topic_keys(keys, me, me.puts()),
+            keys: topic_keys(keys, me, &me.puts()),
         }),
         add(Grant {
             id: format!("{}-serves", me.name()),
             flows: &["egress"],
             messages: &["declare_queryable"],
-            keys: service_keys(keys, me.serves().iter().copied()),
+            keys: service_keys(keys, me.serves().into_iter()),
         }),
         add(Grant {
             id: format!("{}-token", me.name()),
@@ -238,8 +245,9 @@ pub fn access_control(keys: &Keys, me: User, remotes: &[(User, Ident)]) -> Value
         }
         subjects.push(subject);
         // Queries between the two, each way.
-        let asked_of_me = me.serves().iter().copied().filter(|s| r.asks().contains(s));
-        let asked_by_me = r.serves().iter().copied().filter(|s| me.asks().contains(s));
+        let (my_asks, their_asks) = (me.asks(), r.asks());
+        let asked_of_me = me.serves().into_iter().filter(|s| their_asks.contains(s));
+        let asked_by_me = r.serves().into_iter().filter(|s| my_asks.contains(s));
         let asked_of_me: Vec<Service> = asked_of_me.collect();
         let asked_by_me: Vec<Service> = asked_by_me.collect();
         let theirs = [
@@ -247,13 +255,13 @@ pub fn access_control(keys: &Keys, me: User, remotes: &[(User, Ident)]) -> Value
                 id: format!("{name}-puts-in"),
                 flows: &["ingress"],
                 messages: &["put"],
-                keys: topic_keys(keys, *r, r.puts()),
+                keys: topic_keys(keys, *r, &r.puts()),
             }),
             add(Grant {
                 id: format!("{name}-serves-in"),
                 flows: &["ingress"],
                 messages: &["declare_queryable"],
-                keys: service_keys(keys, r.serves().iter().copied()),
+                keys: service_keys(keys, r.serves().into_iter()),
             }),
             add(Grant {
                 id: format!("{name}-token-in"),
@@ -879,35 +887,32 @@ mod tests {
         assert!(User::Sim.dials().is_empty());
     }
 
-    /// The table says what the machines do: every topic a peer publishes
-    /// and every service it serves is granted to it (when a machine gains
-    /// a topic, this fails until the table has it).
+    /// The grants are the machines' manifests: each peer may put exactly
+    /// what its machines publish and serve exactly what they serve, on
+    /// either clock; the sim, whose commands arrive on links it accepted,
+    /// asks nothing.
     #[test]
-    fn table_covers_every_machine() {
-        use dtp_interfaces::Machine;
+    fn the_grants_are_the_manifests() {
         let params = dtp_params::Params::default();
-        let mode = dtp_interfaces::TimeMode::Sim;
-        let check = |u: User, publications: &[Topic], services: &[Service]| {
-            for t in publications {
-                assert!(u.puts().contains(t), "{} publishes {t:?}", u.name());
+        for mode in [
+            dtp_interfaces::TimeMode::Sim,
+            dtp_interfaces::TimeMode::Wall,
+        ] {
+            for m in dtp_params::machines::manifests(&params, mode).unwrap() {
+                let u = User::from_name(m.peer.name()).unwrap();
+                for t in m.publishes {
+                    assert!(u.puts().contains(t), "{} publishes {t:?}", u.name());
+                }
+                for s in m.serves.iter().chain(m.asks) {
+                    assert!(
+                        u.serves().contains(s) || u.asks().contains(s),
+                        "{} and {s:?}",
+                        u.name()
+                    );
+                }
             }
-            for s in services {
-                assert!(u.serves().contains(s), "{} serves {s:?}", u.name());
-            }
-        };
-        let m = dtp_params::machines::planner(&params, mode).unwrap();
-        check(User::Planner, m.publications(), m.services());
-        let m = dtp_params::machines::selector(&params, mode).unwrap();
-        check(User::Selector, m.publications(), m.services());
-        let m = dtp_params::machines::controller(&params, mode).unwrap();
-        check(User::Controller, m.publications(), m.services());
-        let cfg = dtp_sim::peer::SimPeerConfig {
-            mode,
-            until: 1.0,
-            ..Default::default()
-        };
-        let m = dtp_params::machines::sim(&params, cfg).unwrap();
-        check(User::Sim, m.publications(), m.services());
+        }
+        assert!(User::Sim.asks().is_empty() && User::Observer.puts().is_empty());
     }
 
     #[test]
