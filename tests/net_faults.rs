@@ -32,8 +32,8 @@
 //! The runs use the shared-host parameters (`Params::shared_host`: torque
 //! timeout 60 ms, 60 of 100 commands may be missing, a softer wrist, ...),
 //! so that a CI VM's own stalls of the 1 kHz loop are not taken for the
-//! fault (seen in CI with the defaults: 25 stops in 18 s on the clean
-//! path); the faults last far longer than those timeouts. The sweep also
+//! fault (with the defaults such a host stops the arm on the clean path
+//! too); the faults last far longer than those timeouts. The sweep also
 //! runs 2 ms of delay with the defaults.
 //!
 //! Needs root, iproute2 and nftables (it fails without them, as the other

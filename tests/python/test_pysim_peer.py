@@ -440,8 +440,8 @@ def test_swap_in_runs_in_real_time(tmp_path):
     # silence monitors would stop the arm, each stop holding the reference
     # for 0.5 s after it (tests/python/test_pysim_safety.py and
     # tests/safety_faults.rs test those): loosened here, this test is about
-    # the clocks and the loop. (Seen in CI: four 20 ms silences between the
-    # first tick at 2.0 s and a hold at 3.0 s, the arm never moved.)
+    # the clocks and the loop (on a loaded host a few 20 ms silences early
+    # on would keep the arm from ever moving).
     params.setdefault("safety", {}).setdefault("sim", {}).update(
         command_deadline=0.01, max_late=30, torque_timeout=0.1
     )

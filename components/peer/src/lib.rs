@@ -20,6 +20,7 @@ pub mod controller;
 pub mod link;
 pub mod observe;
 pub mod planner;
+pub mod secure;
 pub mod selector;
 pub mod session;
 pub mod shell;

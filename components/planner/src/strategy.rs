@@ -845,9 +845,9 @@ fn measured_rotation(
 /// accelerating even at `a_max` the plan swings far between two samples
 /// (0.44 m in 0.7 s, past the target), and the reference the selector
 /// interpolates linearly between them then moves at 0.6 m/s with every
-/// sample within its bounds — the tip followed it at 0.69 m/s after a
-/// release in a CI run (`tests/safety_overload.rs`; replayed exactly by
-/// `components/scenario/tests/wall_overload.rs`). Started at rest in
+/// sample within its bounds, and the tip follows it (0.69 m/s after a
+/// release under overload; `components/scenario/tests/wall_overload.rs`
+/// replays such runs exactly). Started at rest in
 /// acceleration, the reference stays within `v_max` between samples; the
 /// transient is the holder's, the impedance absorbs it.
 ///

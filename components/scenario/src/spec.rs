@@ -72,7 +72,7 @@ impl Default for PointMassConfig {
     }
 }
 
-/// How the simulated arm differs from the controller's model (issue 12):
+/// How the simulated arm differs from the controller's model:
 /// mapped onto the simulator's fields of the same names
 /// ([`dtp_sim::SimConfig`]); every default keeps the plant equal to the
 /// model (the paper's scenarios). The point-mass plant ignores it.

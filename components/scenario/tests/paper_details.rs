@@ -1,4 +1,4 @@
-//! The paper's details of issue 12 in closed loop on the arm: the impedance
+//! The paper's details in closed loop on the arm: the impedance
 //! feed-forward in `free`, the controller at 320 Hz in `interrupted`, and a
 //! seeded random computation time that the planner's moving average follows
 //! (Fig. 7).

@@ -10,8 +10,8 @@
 //! The runs are deterministic: a seed that broke a bound is a fixed case
 //! here. The first three are the runs, out of 1200 swept, in which the
 //! planner's locked re-plan started from the release's measured
-//! acceleration and the tip ran at 0.5–0.6 m/s past t = 11 s (what a CI run
-//! of the real overload test met: 0.69 m/s).
+//! acceleration and the tip ran at 0.5–0.6 m/s past t = 11 s (the real
+//! overload test can meet the same: 0.69 m/s).
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 

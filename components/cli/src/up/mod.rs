@@ -18,7 +18,7 @@
 pub mod launch;
 pub mod observe;
 pub mod report;
-pub mod secure;
+pub use dtp_peer::secure;
 
 use std::path::PathBuf;
 
