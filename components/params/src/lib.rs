@@ -371,6 +371,59 @@ mod tests {
         }
     }
 
+    /// The arm's planner refuses a target out of the arm's reach, naming
+    /// the distance and the reach; a target within it is planned.
+    #[test]
+    fn the_arms_planner_refuses_targets_out_of_reach() {
+        use dtp_interfaces::{Action, EeState, Event, Goal, Machine, Msg, Query, Reply};
+        let p = Params::default();
+        let reach = p.robot.load().unwrap().reach();
+        let mut m = crate::machines::planner(&p, dtp_interfaces::TimeMode::Sim).unwrap();
+        let mut out = Vec::new();
+        m.handle(0.0, Event::Start, &mut out);
+        let home = [-0.4956, -0.1333, 0.2603];
+        let ee = EeState {
+            t: 0.0,
+            position: home,
+            velocity: [0.0; 3],
+            acceleration: [0.0; 3],
+            quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+            angular_velocity: [0.0; 3],
+            angular_acceleration: [0.0; 3],
+            estimated_force: None,
+        };
+        m.handle(0.0, Event::Message(Msg::EeState(ee)), &mut out);
+        let mut ask = |target: [f64; 3], id| {
+            let mut out = Vec::new();
+            let goal = Goal {
+                target,
+                duration: Some(5.0),
+                orientation: None,
+            };
+            let query = Query::SubmitGoal(Ok(goal));
+            m.handle(0.0, Event::Query { id, query }, &mut out);
+            out.into_iter()
+                .find_map(|a| match a {
+                    Action::Reply {
+                        reply: Some(Reply::Goal(r)),
+                        ..
+                    } => Some(r),
+                    _ => None,
+                })
+                .unwrap()
+        };
+        let far = ask([-0.4, -0.2, 3.3], 1);
+        assert!(!far.accepted, "{far:?}");
+        assert!(
+            far.reason.starts_with("out of reach: the target is 3.1")
+                && far.reason.contains(&format!("{:.3} m", reach.radius)),
+            "{}",
+            far.reason
+        );
+        let near = ask([home[0] + 0.1, home[1], home[2]], 2);
+        assert!(near.accepted, "{near:?}");
+    }
+
     #[test]
     fn defaults_are_valid_and_round_trip() {
         let p = Params::default();

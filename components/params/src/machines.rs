@@ -32,15 +32,22 @@ pub enum BuildError {
     Disturbances(dtp_sim::SimError),
 }
 
+/// The planner machine for the robot's arm: it refuses targets out of the
+/// arm's reach ([`dtp_robot::RobotModel::reach`]).
 pub fn planner(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError> {
-    let core = Planner::new(&p.planner)?;
-    Ok(PlannerMachine::new(
-        core,
-        &p.timing,
-        mode,
-        &p.goals,
-        &p.safety.planner,
-    ))
+    let reach = p.robot.load()?.reach();
+    let core = Planner::new(&p.planner)?.with_reach(reach.center, reach.radius);
+    Ok(planner_machine(core, p, mode))
+}
+
+/// The planner machine for another plant than the robot's arm (the point
+/// mass): no reach.
+pub fn planner_without_arm(p: &Params, mode: TimeMode) -> Result<PlannerMachine, BuildError> {
+    Ok(planner_machine(Planner::new(&p.planner)?, p, mode))
+}
+
+fn planner_machine(core: Planner, p: &Params, mode: TimeMode) -> PlannerMachine {
+    PlannerMachine::new(core, &p.timing, mode, &p.goals, &p.safety.planner)
 }
 
 /// The selector machine, its thresholds resolved from forces with the

@@ -244,6 +244,8 @@ pub enum GoalRejection {
     Malformed(String),
     #[error("outside the workspace: |target[{axis}]| = {value} > s_max {limit}")]
     OutsideWorkspace { axis: usize, value: f64, limit: f64 },
+    #[error("out of reach: the target is {distance:.3} m from the arm's first joint, which reaches {radius:.3} m")]
+    OutOfReach { distance: f64, radius: f64 },
     #[error("unreachable in time: duration {duration} s is shorter than the computation time plus min_horizon")]
     TooShort { duration: f64 },
     #[error(
@@ -328,9 +330,19 @@ pub struct Planner {
     prev: Option<Horizon>,
     /// Planning is suspended (hold published, or goal finished).
     idle: bool,
+    /// The arm's reach: a ball (centre, radius; m) no target outside of
+    /// which is accepted.
+    reach: Option<([f64; 3], f64)>,
 }
 
 impl Planner {
+    /// Refuses targets farther than `radius` from `center` (the arm's
+    /// reach, from its model; `dtp_robot::RobotModel::reach`).
+    pub fn with_reach(mut self, center: [f64; 3], radius: f64) -> Self {
+        self.reach = Some((center, radius));
+        self
+    }
+
     pub fn new(cfg: &PlannerConfig) -> Result<Self, PlannerError> {
         cfg.validate()?;
         let rot_limits = cfg.angular_limits.as_limits();
@@ -358,6 +370,7 @@ impl Planner {
             next_horizon_id: 1,
             prev: None,
             idle: true,
+            reach: None,
         })
     }
 
@@ -415,6 +428,15 @@ impl Planner {
             }
             None => None,
         };
+        if let Some((c, radius)) = self.reach {
+            let distance = (0..3)
+                .map(|i| (goal.target[i] - c[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if distance > radius {
+                return Err(GoalRejection::OutOfReach { distance, radius });
+            }
+        }
         if let Some(s) = self.cfg.limits.s_max {
             for ax in 0..3 {
                 if goal.target[ax].abs() > s[ax] {

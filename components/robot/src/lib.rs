@@ -126,6 +126,24 @@ pub struct MomentumTerms<'d> {
     pub gravity: &'d na::DVector<f64>,
 }
 
+/// A ball the tip of an arm never leaves ([`RobotModel::reach`]), base
+/// frame, m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reach {
+    pub center: [f64; 3],
+    pub radius: f64,
+}
+
+impl Reach {
+    /// How far `p` is from the centre.
+    pub fn distance(&self, p: &[f64; 3]) -> f64 {
+        (0..3)
+            .map(|i| (p[i] - self.center[i]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+}
+
 /// Immutable robot model (a serial chain extracted from a URDF).
 #[derive(Debug, Clone)]
 pub struct RobotModel {
@@ -222,6 +240,33 @@ impl RobotModel {
             message: e.to_string(),
         })?;
         chain::build(&robot, base, tip)
+    }
+
+    /// A ball, in the base frame, that the tip never leaves whatever the
+    /// joint positions: centred on the first joint's origin (fixed in the
+    /// base frame when that joint is revolute), its radius the sum of the
+    /// distances between successive joint origins and to the tip, plus each
+    /// prismatic joint's travel. A target outside it is out of the arm's
+    /// reach; one inside may still be.
+    pub fn reach(&self) -> Reach {
+        let travel = |i: usize| {
+            let j = &self.joints[i];
+            match j.kind {
+                JointKind::Prismatic => j.lower.abs().max(j.upper.abs()),
+                _ => 0.0,
+            }
+        };
+        let (center, first) = match self.bodies.first() {
+            Some(b) if !b.prismatic => (b.pos_tree, 1),
+            _ => (Vector3::zeros(), 0),
+        };
+        let links: f64 = (first..self.bodies.len())
+            .map(|i| self.bodies[i].pos_tree.norm() + travel(i))
+            .sum();
+        Reach {
+            center: [center.x, center.y, center.z],
+            radius: links + self.tip_pos.norm(),
+        }
     }
 
     /// Number of movable joints between base and tip.

@@ -924,3 +924,45 @@ fn bad_payloads_and_scales_are_refused_naming_the_field() {
         Err(RobotError::SizeMismatch { .. })
     ));
 }
+
+/// The reach ball holds every tip position (20 000 random joint positions
+/// within the limits) and is not much larger than what the arm reaches.
+#[test]
+fn arm6_never_leaves_its_reach_ball() {
+    use std::f64::consts::PI;
+    let m = arm();
+    let r = m.reach();
+    let mut d = m.new_data();
+    let mut rng = Rng(7);
+    let mut farthest = 0.0f64;
+    for _ in 0..20_000 {
+        let q: Vec<f64> = m
+            .joints()
+            .iter()
+            .map(|j| rng.uniform(j.lower.max(-PI), j.upper.min(PI)))
+            .collect();
+        let p = m.tip_pose(&mut d, &q).expect("pose").translation.vector;
+        let dist = r.distance(&[p.x, p.y, p.z]);
+        assert!(
+            dist <= r.radius + 1e-12,
+            "{dist} m > {} m at {q:?}",
+            r.radius
+        );
+        farthest = farthest.max(dist);
+    }
+    // UR5e-like: upper arm 0.425 m, forearm 0.392 m, wrist offsets; the
+    // sum counts the offsets at right angles as if in line (1.150 m; the
+    // samples reach 0.968 m).
+    assert!(r.radius > 0.9 && r.radius < 1.3, "{r:?}");
+    assert!(farthest > 0.8 * r.radius, "{farthest} m of {r:?}");
+    // The centre is the first joint's origin: a turn of joint 1 moves the
+    // tip on a circle about its axis, at a fixed distance from the centre.
+    let mut q = arm6::HOME_Q.to_vec();
+    let at = |q: &[f64], d: &mut RobotData| {
+        let p = m.tip_pose(d, q).expect("pose").translation.vector;
+        r.distance(&[p.x, p.y, p.z])
+    };
+    let d0 = at(&q, &mut d);
+    q[0] += 1.0;
+    assert_close(at(&q, &mut d), d0, 1e-12, "joint 1 keeps the distance");
+}

@@ -199,8 +199,12 @@ pub fn scenario_machines(
 ) -> Result<Vec<Box<dyn Machine>>, RunError> {
     let p = sc.params();
     let lockstep = TimeMode::Sim;
+    let planner = match plant {
+        PlantKind::Arm => machines::planner(&p, lockstep)?,
+        PlantKind::PointMass => machines::planner_without_arm(&p, lockstep)?,
+    };
     let mut nodes: Vec<Box<dyn Machine>> = vec![
-        Box::new(machines::planner(&p, lockstep)?),
+        Box::new(planner),
         Box::new(machines::selector(&p, lockstep)?),
     ];
     match plant {
