@@ -193,6 +193,31 @@ def test_a_missing_protocol_file_is_one_clear_line(tmp_path):
     assert len(lines) == 1 and str(missing) in lines[0] and "DTP_PROTOCOL" in lines[0], r.stderr
 
 
+def test_the_sims_defaults_come_from_the_protocol_file(tmp_path, raw, monkeypatch, described):
+    """The simulator's defaults are the Rust parameters' (the file's
+    ``parameters``, what `dtp interfaces --json` prints), not copies: a file
+    with other defaults gives other defaults."""
+    from dtp_pysim.params import Params
+    from dtp_pysim.safety import SimSafety
+    from dtp_pysim.sim import SimConfig
+
+    want = described["parameters"]
+    s = SimSafety()
+    for k, v in want["safety"]["sim"].items():
+        got = getattr(s, k)
+        assert (vars(got) if k == "stop" else got) == v, k
+    c = SimConfig()
+    for k in ("dt", "integrator", "substeps", "enforce_joint_limits", "coulomb_velocity"):
+        assert getattr(c, k) == want["sim"][k], k
+    assert Params().timing == {k: want["timing"][k] for k in ("dt", "selector_hz", "planner_hz", "planner_latency")}
+    raw["parameters"]["safety"]["sim"]["torque_timeout"] = 0.125
+    raw["parameters"]["sim"]["substeps"] = 3
+    p = tmp_path / "protocol.json"
+    p.write_text(json.dumps(raw))
+    monkeypatch.setenv("DTP_PROTOCOL", str(p))
+    assert SimSafety().torque_timeout == 0.125 and SimConfig().substeps == 3
+
+
 def test_the_env_override_is_used(tmp_path, raw, monkeypatch):
     raw["messages"]["Clock"]["properties"]["t"] = {"type": "integer", "minimum": 0}
     p = tmp_path / "protocol.json"

@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from dtp_pysim import codec
 from dtp_pysim import params as P
 from dtp_pysim import sim as S
 
@@ -312,7 +313,7 @@ def test_config_from_dict_and_params():
         }
     )
     assert c.payload.mass == 0.5 and c.payload.inertia == (0.0,) * 6
-    assert c.coulomb_velocity == S.DEFAULT_COULOMB_VELOCITY
+    assert c.coulomb_velocity == codec.parameter_default("sim", "coulomb_velocity") == 0.05
     for bad, field in (
         ({"payload": {"mas": 1}}, "payload.mas"),
         ({"payload": {"com": [0, 0]}}, "payload.com"),

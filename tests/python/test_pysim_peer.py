@@ -158,11 +158,12 @@ def test_toml_and_json5_params_are_read(tmp_path):
 def test_the_sections_are_the_rust_parameter_files():
     """The parameter file `dtp scenario --print-params` writes (every section
     of the Rust `Params`) loads, and the Python sim knows no section it lacks."""
-    from dtp_pysim import params
+    from dtp_pysim import codec, params
 
     out = subprocess.run([str(DTP), "scenario", "interrupted", "--print-params"], capture_output=True, text=True, check=True)
     rust = json.loads(out.stdout)
-    assert set(rust) == set(params.SECTIONS)
+    assert set(rust) == set(codec.parameter_default())
+    assert params.Params.from_dict(rust).sim.dt == rust["sim"]["dt"]
     assert params.load(ROOT / "deploy" / "params" / "interrupted.json").sim.dt == rust["sim"]["dt"]
 
 

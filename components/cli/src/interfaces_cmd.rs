@@ -27,7 +27,7 @@ pub fn run(a: Args) -> i32 {
         }
     };
     if a.json {
-        let d = dtp_interfaces::codec::describe(&keys, &topology);
+        let d = description(&keys, &topology);
         println!("{}", serde_json::to_string_pretty(&d).unwrap_or_default());
         return 0;
     }
@@ -53,10 +53,22 @@ pub fn run(a: Args) -> i32 {
     0
 }
 
+/// The protocol's description (`dtp_interfaces::codec::describe`) and the
+/// default parameters (`parameters`: every field of the parameter file with
+/// its default, which the Python simulator reads instead of copying).
+fn description(
+    keys: &dtp_interfaces::Keys,
+    topology: &dtp_interfaces::Topology,
+) -> serde_json::Value {
+    let mut d = dtp_interfaces::codec::describe(keys, topology);
+    d["parameters"] = serde_json::to_value(dtp_params::Params::default()).unwrap_or_default();
+    d
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
-    use dtp_interfaces::{codec::describe, Keys};
+    use dtp_interfaces::Keys;
 
     /// `protocol.json` (what other languages load: the Python simulator
     /// does) is exactly what `dtp interfaces --json` prints.
@@ -64,7 +76,7 @@ mod tests {
     fn protocol_file_is_current() {
         let text = include_str!("../../interfaces/protocol.json");
         let t = dtp_params::machines::topology(&dtp_params::Params::default()).unwrap();
-        let want = serde_json::to_string_pretty(&describe(&Keys::default(), &t)).unwrap();
+        let want = serde_json::to_string_pretty(&super::description(&Keys::default(), &t)).unwrap();
         assert!(
             text.trim_end() == want,
             "components/interfaces/protocol.json is stale: run `dtp interfaces --json > components/interfaces/protocol.json`"

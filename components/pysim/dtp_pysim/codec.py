@@ -17,6 +17,7 @@ is written here: the cross-field rules of Rust's ``Message::check``.
 dicts, without ``schema``.
 """
 
+import copy
 import json
 import math
 import os
@@ -422,6 +423,7 @@ class Protocol:
         self.key_base = get("key_base", str)
         self.keys = get("keys", list)
         self.topology = get("topology", dict)
+        self.parameters = get("parameters", dict)
         messages = get("messages", dict)
         self._checkers = {}
         for name, s in messages.items():
@@ -540,6 +542,17 @@ def load(path) -> Protocol:
     if not isinstance(raw, dict):
         raise ProtocolError(f"protocol file {path}: expected a JSON object")
     return Protocol(raw, path)
+
+
+def parameter_default(*path):
+    """The default of one parameter (or section) of the parameter file: the
+    protocol file's ``parameters``, the Rust peers' ``Params::default()``."""
+    v = protocol().parameters
+    for i, k in enumerate(path):
+        if not isinstance(v, dict) or k not in v:
+            raise ProtocolError(f"{protocol().path}: parameters.{'.'.join(path[: i + 1])} missing")
+        v = v[k]
+    return copy.deepcopy(v)
 
 
 def protocol() -> Protocol:

@@ -24,8 +24,8 @@ from . import codec
 from .safety import SafetyError, SimSafety
 from .sim import ARM6_BASE, ARM6_TIP, ARM6_URDF, Disturbance, SimConfig, SimError
 
-SECTIONS = ("timing", "planner", "selector", "controller", "observer", "sim", "robot", "goals", "disturbances", "safety")
-TIMING_FIELDS = {"dt": 0.001, "selector_hz": 320.0, "planner_hz": 5.0, "planner_latency": 0.0}
+#: The timing fields the sim uses; their defaults are the protocol file's.
+TIMING_FIELDS = ("dt", "selector_hz", "planner_hz", "planner_latency")
 # Timing fields of the other peers (the planner's computation-time model, the
 # controller's rate and which EE states it publishes): accepted with their Rust
 # shape, not used by the sim.
@@ -39,7 +39,7 @@ class ParamsError(ValueError):
 
 @dataclass
 class Params:
-    timing: dict = field(default_factory=lambda: dict(TIMING_FIELDS))
+    timing: dict = field(default_factory=lambda: {k: codec.parameter_default("timing", k) for k in TIMING_FIELDS})
     sim: SimConfig = field(default_factory=SimConfig)
     urdf: str = ARM6_URDF
     base: str = ARM6_BASE
@@ -53,8 +53,9 @@ class Params:
             raise ParamsError("parameters: must be a table/object")
         p = cls()
         for k in d:
-            if k not in SECTIONS:
-                raise ParamsError(f"{k}: unknown section, expected one of {', '.join(SECTIONS)}")
+            sections = codec.parameter_default()
+            if k not in sections:
+                raise ParamsError(f"{k}: unknown section, expected one of {', '.join(sections)}")
         t = d.get("timing", {})
         if not isinstance(t, dict):
             raise ParamsError("timing: must be a table/object")

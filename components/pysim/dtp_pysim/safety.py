@@ -29,7 +29,15 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-HEALTH_PERIOD = 0.5
+from . import codec
+
+
+def _default(*path):
+    """A field whose default is ``safety.sim.<path>`` of the protocol file's
+    parameters (the Rust sim's)."""
+    return field(default_factory=lambda: codec.parameter_default("safety", "sim", *path))
+
+
 RECENT = 256
 
 
@@ -39,32 +47,32 @@ class SafetyError(ValueError):
 
 @dataclass
 class StopConfig:
-    brake_time: float = 0.04
-    max_deceleration: float = 50.0
-    hold_stiffness: float = 900.0
-    hold_damping: float = 60.0
+    brake_time: float = _default("stop", "brake_time")
+    max_deceleration: float = _default("stop", "max_deceleration")
+    hold_stiffness: float = _default("stop", "hold_stiffness")
+    hold_damping: float = _default("stop", "hold_damping")
 
 
 @dataclass
 class SimSafety:
-    torque_timeout: float = 0.02
-    command_deadline: float = 0.003
-    deadline_window: int = 100
-    max_late: int = 10
-    resume_after: int = 100
-    resume_max_late: int = 2
-    resume_ramp: float = 0.5
+    torque_timeout: float = _default("torque_timeout")
+    command_deadline: float = _default("command_deadline")
+    deadline_window: int = _default("deadline_window")
+    max_late: int = _default("max_late")
+    resume_after: int = _default("resume_after")
+    resume_max_late: int = _default("resume_max_late")
+    resume_ramp: float = _default("resume_ramp")
     #: A joint faster than its URDF velocity limit times this: protective stop
     #: (fault ``joint_speed``, an unstable loop). As the Rust sim.
-    speed_limit_scale: float = 1.0
+    speed_limit_scale: float = _default("speed_limit_scale")
     #: This many joint-speed stops within ``latch_window`` (s) latch the stop
     #: until the commands pause for ``latch_silence`` (s); 0: never. Stops for
     #: silence or late commands do not count. As the Rust sim.
-    latch_after: int = 3
-    latch_window: float = 10.0
-    latch_silence: float = 0.25
+    latch_after: int = _default("latch_after")
+    latch_window: float = _default("latch_window")
+    latch_silence: float = _default("latch_silence")
     stop: StopConfig = field(default_factory=StopConfig)
-    health_period: float = HEALTH_PERIOD
+    health_period: float = _default("health_period")
 
     @classmethod
     def from_params(cls, d) -> "SimSafety":

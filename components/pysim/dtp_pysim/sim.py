@@ -52,9 +52,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-DEFAULT_DT = 0.001
+from . import codec
+
+#: The viscous friction of a joint the ``sim`` section leaves empty (as
+#: ``dtp_sim::DEFAULT_VISCOUS_FRICTION``).
 DEFAULT_VISCOUS_FRICTION = 0.05
-DEFAULT_COULOMB_VELOCITY = 0.05
 #: Largest h * lambda of the friction accepted with RK4 (stability limit 2.785).
 RK4_FRICTION_LIMIT = 2.5
 #: Largest h * lambda of the Coulomb friction accepted with the semi-implicit Euler.
@@ -185,20 +187,26 @@ class Inertial:
         return {"mass": self.mass, "com": list(self.com), "inertia": list(self.inertia)}
 
 
+def _default(name):
+    """A field whose default is ``sim.<name>`` of the protocol file's
+    parameters (the Rust sim's)."""
+    return field(default_factory=lambda: codec.parameter_default("sim", name))
+
+
 @dataclass
 class SimConfig:
     """Simulator settings (the ``sim`` section of the parameter file); empty
     vectors take their per-joint default."""
 
-    dt: float = DEFAULT_DT
-    integrator: str = "rk4"
-    substeps: int = 1
+    dt: float = _default("dt")
+    integrator: str = _default("integrator")
+    substeps: int = _default("substeps")
     viscous_friction: list = field(default_factory=list)
     q0: list = field(default_factory=list)
     qd0: list = field(default_factory=list)
-    enforce_joint_limits: bool = True
+    enforce_joint_limits: bool = _default("enforce_joint_limits")
     coulomb_friction: list = field(default_factory=list)
-    coulomb_velocity: float = DEFAULT_COULOMB_VELOCITY
+    coulomb_velocity: float = _default("coulomb_velocity")
     payload: Inertial = field(default_factory=Inertial)
     link_mass_scale: list = field(default_factory=list)
     link_inertia_scale: list = field(default_factory=list)
