@@ -27,16 +27,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// duplicates — one or a few per key.
 fn hostile(t: f64) -> Vec<Msg> {
     let home = [-0.4956, -0.1333, 0.2603];
-    let ee = |t: f64| EeState {
-        t,
-        position: home,
-        velocity: [0.0; 3],
-        acceleration: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-        angular_velocity: [0.0; 3],
-        angular_acceleration: [0.0; 3],
-        estimated_force: None,
-    };
+    let ee = |t: f64| EeState::at_rest(t, home);
     let js = |t: f64, seq: u64| JointState {
         t,
         seq,

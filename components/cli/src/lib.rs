@@ -101,6 +101,22 @@ pub fn stop_on_signals() -> anyhow::Result<std::sync::Arc<std::sync::atomic::Ato
     Ok(stop)
 }
 
+/// The exit code of a command's outcome: 0, or the error printed after
+/// `what` and 2 for [`BadInput`], 1 for anything else.
+pub fn exit_code(what: &str, r: anyhow::Result<()>) -> i32 {
+    match r {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("{what}: {e:#}");
+            if e.is::<BadInput>() {
+                2
+            } else {
+                1
+            }
+        }
+    }
+}
+
 /// A bad flag, file or parameter (exit code 2); the text names it.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]

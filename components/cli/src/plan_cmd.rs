@@ -449,13 +449,41 @@ fn answer(
     writeln!(out, "{reply}").and_then(|_| out.flush()).is_ok()
 }
 
+/// What answering the problems of one stream keeps.
+struct Stream<O, E> {
+    solvers: Solvers,
+    code: i32,
+    answered: usize,
+    out: O,
+    err: E,
+}
+
+impl<O: Write, E: Write> Stream<O, E> {
+    /// Answers the problem `text` (from line `at`); false when stdout failed.
+    fn answer(&mut self, text: &str, at: usize) -> bool {
+        self.answered += 1;
+        answer(
+            text,
+            at,
+            &mut self.solvers,
+            &mut self.code,
+            &mut self.out,
+            &mut self.err,
+        )
+    }
+}
+
 /// Answers the problems read from `input`, one line each on `out` (flushed
 /// after each); messages for bad input go to `err`. Returns the exit code
 /// (module docs).
-pub fn serve(mut input: impl BufRead, mut out: impl Write, mut err: impl Write) -> i32 {
-    let mut solvers = Solvers::default();
-    let mut code = 0;
-    let mut answered = 0usize;
+pub fn serve(mut input: impl BufRead, out: impl Write, err: impl Write) -> i32 {
+    let mut s = Stream {
+        solvers: Solvers::default(),
+        code: 0,
+        answered: 0,
+        out,
+        err,
+    };
     let mut pending = String::new();
     let mut first_line = 0usize;
     let mut line_no = 0usize;
@@ -466,7 +494,7 @@ pub fn serve(mut input: impl BufRead, mut out: impl Write, mut err: impl Write) 
             Ok(0) => break,
             Ok(_) => {}
             Err(e) => {
-                let _ = writeln!(err, "dtp plan: cannot read stdin: {e}");
+                let _ = writeln!(s.err, "dtp plan: cannot read stdin: {e}");
                 return 1;
             }
         }
@@ -479,15 +507,7 @@ pub fn serve(mut input: impl BufRead, mut out: impl Write, mut err: impl Write) 
             first_line = line_no;
         } else if whole_object(line.trim_end()) {
             // The pending text was a truncated problem: answer it, start anew.
-            answered += 1;
-            if !answer(
-                &pending,
-                first_line,
-                &mut solvers,
-                &mut code,
-                &mut out,
-                &mut err,
-            ) {
+            if !s.answer(&pending, first_line) {
                 return 1;
             }
             pending.clear();
@@ -497,42 +517,24 @@ pub fn serve(mut input: impl BufRead, mut out: impl Write, mut err: impl Write) 
         match serde_json::from_str::<Value>(&pending) {
             Err(e) if e.is_eof() => continue,
             _ => {
-                answered += 1;
-                if !answer(
-                    &pending,
-                    first_line,
-                    &mut solvers,
-                    &mut code,
-                    &mut out,
-                    &mut err,
-                ) {
+                if !s.answer(&pending, first_line) {
                     return 1;
                 }
                 pending.clear();
             }
         }
     }
-    if !pending.trim().is_empty() {
-        answered += 1;
-        if !answer(
-            &pending,
-            first_line,
-            &mut solvers,
-            &mut code,
-            &mut out,
-            &mut err,
-        ) {
-            return 1;
-        }
+    if !pending.trim().is_empty() && !s.answer(&pending, first_line) {
+        return 1;
     }
-    if answered == 0 {
+    if s.answered == 0 {
         let _ = writeln!(
-            err,
+            s.err,
             "dtp plan: no problem on stdin (expected a JSON object)"
         );
         return 2;
     }
-    code
+    s.code
 }
 
 // A test fails by panicking.

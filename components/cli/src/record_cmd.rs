@@ -55,17 +55,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> i32 {
     dtp_peer::init_log();
-    match record(&a) {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("dtp record: {e:#}");
-            if e.is::<crate::BadInput>() {
-                2
-            } else {
-                1
-            }
-        }
-    }
+    crate::exit_code("dtp record", record(&a))
 }
 
 /// The run information stored in a recording: parameters from `params`,

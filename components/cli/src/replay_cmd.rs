@@ -37,17 +37,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> i32 {
     dtp_peer::init_log();
-    match replay(&a) {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("dtp replay: {e:#}");
-            if e.is::<crate::BadInput>() {
-                2
-            } else {
-                1
-            }
-        }
-    }
+    crate::exit_code("dtp replay", replay(&a))
 }
 
 fn replay(a: &Args) -> anyhow::Result<()> {

@@ -27,17 +27,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> i32 {
-    match report(&a) {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("dtp report: {e:#}");
-            if e.is::<crate::BadInput>() {
-                2
-            } else {
-                1
-            }
-        }
-    }
+    crate::exit_code("dtp report", report(&a))
 }
 
 /// The trace of a recording read back (the one rebuilding of `dtp up`).

@@ -32,17 +32,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> i32 {
     dtp_peer::init_log();
-    match view(&a) {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("dtp view: {e:#}");
-            if e.is::<crate::BadInput>() {
-                2
-            } else {
-                1
-            }
-        }
-    }
+    crate::exit_code("dtp view", view(&a))
 }
 
 fn view(a: &Args) -> anyhow::Result<()> {

@@ -236,16 +236,7 @@ impl Controller {
     fn check_joint_state(&self, js: &JointState) -> Result<(), ControllerError> {
         let n = self.model.dof();
         for (what, v) in [("q", &js.q), ("qd", &js.qd)] {
-            if v.len() != n {
-                return Err(ControllerError::SizeMismatch {
-                    what,
-                    got: v.len(),
-                    expected: n,
-                });
-            }
-            if !v.iter().all(|x| x.is_finite()) {
-                return Err(ControllerError::NonFinite { what });
-            }
+            observer::check(what, v, n)?;
         }
         if !js.t.is_finite() {
             return Err(ControllerError::NonFinite { what: "t" });

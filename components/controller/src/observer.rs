@@ -280,7 +280,8 @@ impl MomentumObserver {
     }
 }
 
-fn check(what: &'static str, v: &[f64], n: usize) -> Result<(), ControllerError> {
+/// `v` has `n` values, all finite.
+pub(crate) fn check(what: &'static str, v: &[f64], n: usize) -> Result<(), ControllerError> {
     if v.len() != n {
         return Err(ControllerError::SizeMismatch {
             what,

@@ -181,6 +181,21 @@ pub struct EeState {
 }
 
 impl EeState {
+    /// At rest at `position`, in the base frame's orientation, at time `t`
+    /// (no force estimate).
+    pub fn at_rest(t: f64, position: [f64; 3]) -> EeState {
+        EeState {
+            t,
+            position,
+            velocity: [0.0; 3],
+            acceleration: [0.0; 3],
+            quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
+            angular_velocity: [0.0; 3],
+            angular_acceleration: [0.0; 3],
+            estimated_force: None,
+        }
+    }
+
     /// The Cartesian state `[X, Ẋ, Ẍ, Y, Ẏ, Ÿ, Z, Ż, Z̈]`.
     pub fn cart_state(&self) -> CartState {
         let mut x = [0.0; STATE_DIM];

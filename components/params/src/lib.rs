@@ -382,16 +382,7 @@ mod tests {
         let mut out = Vec::new();
         m.handle(0.0, Event::Start, &mut out);
         let home = [-0.4956, -0.1333, 0.2603];
-        let ee = EeState {
-            t: 0.0,
-            position: home,
-            velocity: [0.0; 3],
-            acceleration: [0.0; 3],
-            quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-            angular_velocity: [0.0; 3],
-            angular_acceleration: [0.0; 3],
-            estimated_force: None,
-        };
+        let ee = EeState::at_rest(0.0, home);
         m.handle(0.0, Event::Message(Msg::EeState(ee)), &mut out);
         let mut ask = |target: [f64; 3], id| {
             let mut out = Vec::new();

@@ -27,16 +27,7 @@ fn machine(mode: TimeMode, goals: &[ScheduledGoal]) -> PlannerMachine {
 }
 
 fn ee(k: u64) -> EeState {
-    EeState {
-        t: k as f64 * 1e-3,
-        position: [0.0; 3],
-        velocity: [0.0; 3],
-        acceleration: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-        angular_velocity: [0.0; 3],
-        angular_acceleration: [0.0; 3],
-        estimated_force: None,
-    }
+    EeState::at_rest(k as f64 * 1e-3, [0.0; 3])
 }
 
 fn lock(t_us: u64, horizon_id: u64) -> LockState {

@@ -19,16 +19,7 @@ fn machine(mode: TimeMode) -> SelectorMachine {
 }
 
 fn ee(k: u64) -> EeState {
-    EeState {
-        t: k as f64 * 1e-3,
-        position: [0.0; 3],
-        velocity: [0.0; 3],
-        acceleration: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-        angular_velocity: [0.0; 3],
-        angular_acceleration: [0.0; 3],
-        estimated_force: None,
-    }
+    EeState::at_rest(k as f64 * 1e-3, [0.0; 3])
 }
 
 /// A horizon moving along x from 0 to 0.1 m over 1 s from `t0`.
