@@ -6,9 +6,10 @@
 //! `DTP_OVERLOAD_RUNS` sets how many (default 4: two arms per core; and 8,
 //! four per core, of `dtp up --one-process`, whose four peers share one
 //! process and one session, in a second test that runs after the first). The
-//! runs start 1 s apart, so the load rises under arms already moving: a run
-//! that never starts (the sim starts stopped until an on-time stream of
-//! commands) would prove nothing, and the first one must have moved.
+//! runs start 3 s apart, so the first arm is moving when the load rises
+//! under it: a run that never starts (the sim starts stopped until an
+//! on-time stream of commands) would prove nothing, and the first one must
+//! have moved.
 
 #![allow(clippy::unwrap_used)] // tests: a panic is the failure report
 
@@ -42,13 +43,13 @@ fn one_process_arms_side_by_side_complete_or_stop_safely_and_stay_gentle() {
     overload("overload-one-process", runs(8), &["--one-process"]);
 }
 
-/// `n` arms of `dtp up --realtime … <extra>`, 1 s apart.
+/// `n` arms of `dtp up --realtime … <extra>`, 3 s apart.
 fn overload(name: &str, n: usize, extra: &[&str]) {
     let dir = harness::scratch(name);
     let children: Vec<_> = (0..n)
         .map(|k| {
             if k > 0 {
-                std::thread::sleep(std::time::Duration::from_secs(1));
+                std::thread::sleep(std::time::Duration::from_secs(3));
             }
             Command::new(harness::dtp_exe())
                 .args([

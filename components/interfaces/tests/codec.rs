@@ -588,16 +588,7 @@ fn rejects_ragged_joint_states() {
 /// the codec writes is in the schema and every required field is written.
 #[test]
 fn description_matches_encoding() {
-    let ee = EeState {
-        t: 0.0,
-        position: [0.0; 3],
-        velocity: [0.0; 3],
-        acceleration: [0.0; 3],
-        quaternion_xyzw: [0.0, 0.0, 0.0, 1.0],
-        angular_velocity: [0.0; 3],
-        angular_acceleration: [0.0; 3],
-        estimated_force: None,
-    };
+    let ee = EeState::at_rest(0.0, [0.0; 3]);
     let v: Value = serde_json::from_slice(&encode(&ee).unwrap()).unwrap();
     let schema = json_schema::<EeState>();
     let props = schema["properties"].as_object().unwrap();
