@@ -97,6 +97,10 @@ pub struct Args {
     /// Folder for logs, the anchors' job and the peers' files.
     #[arg(long, default_value = "out/bench")]
     pub work: PathBuf,
+    /// Print the table of an earlier run's bench.json and measure nothing
+    /// (docs/performance.md's last-run table is this of docs/bench.json).
+    #[arg(long, value_name = "BENCH_JSON")]
+    pub render: Option<PathBuf>,
     #[arg(long, hide = true)]
     pub echo_listen: Option<u16>,
     #[arg(long, hide = true, default_value_t = 0)]
@@ -116,6 +120,18 @@ pub struct Args {
 
 pub fn run(a: Args) -> i32 {
     dtp_peer::init_log();
+    if let Some(path) = &a.render {
+        return match render(path) {
+            Ok(t) => {
+                print!("{t}");
+                0
+            }
+            Err(e) => {
+                eprintln!("dtp-bench --render: {e:#}");
+                2
+            }
+        };
+    }
     if let Some(p) = a.echo_listen {
         return match net::echo(p, a.echo_reply_bytes) {
             Ok(()) => 0,
@@ -343,11 +359,24 @@ fn bench(a: &Args, groups: &[String]) -> anyhow::Result<()> {
         "rows": rows,
         "skipped_groups": skipped_groups,
     });
-    print!("{}", table(&doc, &rows));
+    print!("{}", table(&doc));
     std::fs::write(&a.out, serde_json::to_string_pretty(&doc)?)
         .with_context(|| a.out.display().to_string())?;
     eprintln!("dtp-bench: wrote {}", a.out.display());
     Ok(())
+}
+
+/// The table of the bench.json at `path`.
+pub fn render(path: &Path) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let doc: Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    anyhow::ensure!(
+        doc["schema"] == 1 && doc["rows"].is_array(),
+        "{}: not a bench.json of schema 1",
+        path.display()
+    );
+    Ok(table(&doc))
 }
 
 fn num(x: f64) -> String {
@@ -375,8 +404,9 @@ fn ratio(x: f64) -> String {
     }
 }
 
-/// The table (Markdown, so it can go into the README as printed).
-pub fn table(doc: &Value, rows: &[Row]) -> String {
+/// The table of a `bench.json` document (Markdown, so it can go into the
+/// docs as printed: `dtp-bench --render bench.json`).
+pub fn table(doc: &Value) -> String {
     let m = &doc["machine"];
     let mut s = format!(
         "machine: {} x {}, load {} at start, {} at end{}\n\n",
@@ -391,41 +421,51 @@ pub fn table(doc: &Value, rows: &[Row]) -> String {
         }
     );
     s.push_str("| row | unit | p50 | p99 | max | n | ratio p50 / p99 (this / that) | note |\n|---|---|---|---|---|---|---|---|\n");
-    for r in rows {
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    let text = |v: &Value| v.as_str().unwrap_or("?").to_string();
+    for r in doc["rows"].as_array().into_iter().flatten() {
         let note = extra_note(r);
-        match (&r.stats, &r.skipped) {
-            (Some(st), _) => {
-                let ratios: Vec<String> = r
-                    .ratios
-                    .iter()
-                    .map(|x| format!("{} / {} vs {}", ratio(x.p50), ratio(x.p99), x.against))
-                    .collect();
-                s.push_str(&format!(
-                    "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
-                    r.what,
-                    r.unit,
-                    num(st.p50),
-                    num(st.p99),
-                    num(st.max),
-                    st.n,
-                    ratios.join("; "),
-                    note
-                ));
-            }
-            (None, why) => s.push_str(&format!(
+        let st = &r["stats"];
+        if st.is_object() {
+            let ratios: Vec<String> = r["ratios"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|x| {
+                    format!(
+                        "{} / {} vs {}",
+                        ratio(f(&x["p50"])),
+                        ratio(f(&x["p99"])),
+                        text(&x["against"])
+                    )
+                })
+                .collect();
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                text(&r["what"]),
+                text(&r["unit"]),
+                num(f(&st["p50"])),
+                num(f(&st["p99"])),
+                num(f(&st["max"])),
+                st["n"],
+                ratios.join("; "),
+                note
+            ));
+        } else {
+            s.push_str(&format!(
                 "| {} | {} | — | — | — | — | | skipped: {} |\n",
-                r.what,
-                r.unit,
-                why.as_deref().unwrap_or("?")
-            )),
+                text(&r["what"]),
+                text(&r["unit"]),
+                text(&r["skipped"])
+            ));
         }
     }
     s
 }
 
-/// The one or two facts of `extra` worth a table cell.
-fn extra_note(r: &Row) -> String {
-    let e = &r.extra;
+/// The one or two facts of a row's `extra` worth a table cell.
+fn extra_note(r: &Value) -> String {
+    let e = &r["extra"];
     let mut v = Vec::new();
     if let Some(x) = e["allocations_per_message"].as_f64() {
         v.push(format!("{x} allocs/msg"));
@@ -443,7 +483,7 @@ fn extra_note(r: &Row) -> String {
             run["tN_shift_s"].as_f64().unwrap_or(f64::NAN)
         ));
     }
-    if r.group == "horizon" {
+    if r["group"] == "horizon" {
         let share = |k: &str| e[k].as_f64().unwrap_or(0.0) * 100.0;
         if e.get("axes_clarabel").is_some() {
             v.push(format!(
