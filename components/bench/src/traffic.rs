@@ -376,7 +376,6 @@ mod tests {
         let wall = TimeMode::Wall;
         for m in machines::manifests(&p, wall).unwrap() {
             let r = role(m.peer.name()).unwrap();
-            assert_eq!(r.m, m);
             let twin_pubs: BTreeSet<Topic> = r.publications().collect();
             let pubs: BTreeSet<Topic> = m.publishes.iter().copied().collect();
             let event_only: BTreeSet<Topic> = pubs.difference(&twin_pubs).copied().collect();

@@ -43,16 +43,13 @@ pub struct Args {
     pub peers: Vec<String>,
 }
 
-/// The peers of one arm, in start order.
-pub const PEERS: [&str; 4] = PeerId::NAMES;
-
 pub fn run(a: Args) -> i32 {
     exit("arm", serve(&a))
 }
 
 fn serve(a: &Args) -> Result<i32, PeerError> {
     let (keys, params) = a.peer.start()?;
-    let here: Vec<&'static str> = PEERS
+    let here: Vec<&'static str> = PeerId::NAMES
         .into_iter()
         .filter(|p| a.peers.iter().any(|q| q == p))
         .collect();

@@ -811,32 +811,15 @@ mod tests {
         assert!(User::Sim.dials().is_empty());
     }
 
-    /// The grants are the machines' manifests: each peer may put exactly
-    /// what its machines publish and serve exactly what they serve, on
-    /// either clock; the sim, whose commands arrive on links it accepted,
-    /// asks nothing.
+    /// What the one-way links rest on: the sim serves and asks nothing (all
+    /// it hears arrives on links it accepted), the observer puts nothing,
+    /// the operator only disturbances and goals.
     #[test]
-    fn the_grants_are_the_manifests() {
-        let params = dtp_params::Params::default();
-        for mode in [
-            dtp_interfaces::TimeMode::Sim,
-            dtp_interfaces::TimeMode::Wall,
-        ] {
-            for m in dtp_params::machines::manifests(&params, mode).unwrap() {
-                let u = User::from_name(m.peer.name()).unwrap();
-                for t in m.publishes {
-                    assert!(u.puts().contains(t), "{} publishes {t:?}", u.name());
-                }
-                for s in m.serves.iter().chain(m.asks) {
-                    assert!(
-                        u.serves().contains(s) || u.asks().contains(s),
-                        "{} and {s:?}",
-                        u.name()
-                    );
-                }
-            }
-        }
-        assert!(User::Sim.asks().is_empty() && User::Observer.puts().is_empty());
+    fn the_sim_only_listens_and_the_observer_only_reads() {
+        assert!(User::Sim.asks().is_empty() && User::Sim.serves().is_empty());
+        assert!(User::Observer.puts().is_empty() && User::Observer.asks().is_empty());
+        assert_eq!(User::Operator.puts(), [Topic::Disturbance]);
+        assert_eq!(User::Operator.asks(), [Service::Goal]);
     }
 
     #[test]

@@ -30,9 +30,9 @@ pub mod gate;
 
 use std::collections::VecDeque;
 
-#[cfg(doc)]
-use dtp_interfaces::Manifest;
-use dtp_interfaces::{Action, Event, Level, Machine, Msg, QueryId, Reply, Service, Topic};
+use dtp_interfaces::{
+    Action, Event, Level, Machine, Manifest, Msg, QueryId, Reply, Service, Topic,
+};
 
 /// What carries a machine's actions, and its clock.
 pub trait Transport {
@@ -55,6 +55,8 @@ pub trait Transport {
 /// A machine and what its runtime keeps for it.
 pub struct Driver<M> {
     machine: M,
+    /// The machine's manifest, read once: it is fixed at construction.
+    manifest: Manifest,
     /// Events that came before the start barrier (`None` once passed).
     early: Option<VecDeque<Event>>,
     /// The action buffer, reused.
@@ -65,6 +67,7 @@ pub struct Driver<M> {
 impl<M: Machine> Driver<M> {
     pub fn new(machine: M) -> Self {
         Driver {
+            manifest: machine.manifest(),
             machine,
             early: Some(VecDeque::new()),
             out: Vec::with_capacity(64),
@@ -91,8 +94,8 @@ impl<M: Machine> Driver<M> {
     /// is its own, except health, which every peer publishes under its name.
     pub fn is_own_echo(&self, m: &Msg) -> bool {
         match m {
-            Msg::Health(h) => h.peer == self.machine.name(),
-            m => self.machine.publications().contains(&m.topic()),
+            Msg::Health(h) => h.peer == self.manifest.peer.name(),
+            m => self.manifest.publishes.contains(&m.topic()),
         }
     }
 
@@ -118,7 +121,7 @@ impl<M: Machine> Driver<M> {
         let mut out = std::mem::take(&mut self.out);
         self.machine.handle(now, Event::Start, &mut out);
         let mut asks = Vec::new();
-        let declared = self.machine.manifest().asks;
+        let (declared, name) = (self.manifest.asks, self.manifest.peer.name());
         out.retain(|a| match a {
             Action::Ask(s) => {
                 asks.push(*s);
@@ -130,7 +133,7 @@ impl<M: Machine> Driver<M> {
             let ok = declared.contains(s);
             if !ok {
                 io.log(
-                    self.machine.name(),
+                    name,
                     Level::Warn,
                     format!("ask for {s:?} ignored (not in its manifest)"),
                 );
@@ -204,7 +207,7 @@ impl<M: Machine> Driver<M> {
 
     /// Performs and drains `out`, in order.
     fn perform(&mut self, out: &mut Vec<Action>, io: &mut impl Transport) {
-        let name = self.machine.name();
+        let name = self.manifest.peer.name();
         for a in out.drain(..) {
             match a {
                 Action::Publish(m) if self.publishes(m.topic()) => io.publish(m),
@@ -237,11 +240,11 @@ impl<M: Machine> Driver<M> {
     }
 
     fn publishes(&self, t: Topic) -> bool {
-        self.machine.publications().contains(&t)
+        self.manifest.publishes.contains(&t)
     }
 
     fn asks(&self, s: Service) -> bool {
-        self.machine.manifest().asks.contains(&s)
+        self.manifest.asks.contains(&s)
     }
 }
 
